@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from taskgraph import DataStore, SharedPolicy, TaskGraph, ThreadedExecutor, open_device
+from taskgraph import DataStore, TaskGraph, ThreadedExecutor, open_device, shared_policy
 
 from .recorder import Recorder
 
@@ -94,7 +94,7 @@ def per_task_us(graph, data, device, workers, steps, recording, repeats) -> floa
 def measure(width=200, steps=20, repeats=7, workers=1) -> dict[str, float]:
     device = open_device()
     gpu_data = DataStore({"x": np.zeros(1, np.int32)})
-    gpu_data.attach(SharedPolicy(device))
+    gpu_data.attach(shared_policy(device))
     cases = {
         "cpu-wide": (cpu_graph(width, chain=False), DataStore(), None),
         "cpu-chain": (cpu_graph(width, chain=True), DataStore({"x": np.zeros(1)}), None),

@@ -108,7 +108,9 @@ class SuiteConfig:
 
     name: str = "quick"
     paper_scene: str = "paper"  #: a preset or TOML file; its small discs feed the reference
-    modes: tuple[str, ...] = ("shared", "copy")
+    #: ``shared`` uses the device's best zero-copy mechanism (fine-grained SVM on PoCL);
+    #: ``mapped`` forces map/unmap commands, for comparison.
+    modes: tuple[str, ...] = ("shared", "mapped", "copy")
     cpu_workers: int | None = None  #: None: cores - 1, at least 1 (as ``hetsim run``)
     paper_steps: int = 200  #: per run (the first is warm-up)
     paper_repeats: int = 3  #: runs per mode
@@ -783,6 +785,7 @@ def bench_paper(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, 
             "steps_per_run": config.paper_steps,
             "steps_measured": len(per_step["step_ms"]),
             "cpu_workers": summaries[0]["cpu_workers"],
+            "memory": tl.meta.get("memory"),
             "device": summaries[0]["device"],
             "pocl_threads": summaries[0]["pocl_threads"],
             "dt_s": summaries[0]["dt_s"],
@@ -1534,7 +1537,8 @@ def format_results(results: dict[str, Any]) -> str:
                 continue
             st, ref, an = sec["step_ms"], sec["reference_ms"], sec["analysis"]
             lines.append(
-                f"  {mode:<6} step {st['median']:.3f} [{st['p10']:.3f}, {st['p90']:.3f}]  "
+                f"  {mode:<6} ({sec.get('memory', '?')}) step {st['median']:.3f} "
+                f"[{st['p10']:.3f}, {st['p90']:.3f}]  "
                 f"period {an['period_ms']['median']:.3f}  numba reference {ref['median']:.3f}  "
                 f"step/reference {figs[f'paper.{mode}.step_per_reference']['value']:.2f}  "
                 f"runs {', '.join(f'{x:.3f}' for x in sec['run_medians_ms'])}"

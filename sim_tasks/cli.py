@@ -36,8 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--mode",
         default=None,
-        choices=["shared", "copy"],
-        help="memory mode: shared (zero-copy, an APU; the default) or copy (a discrete GPU)",
+        choices=["shared", "mapped", "copy"],
+        help="memory mode: shared (zero-copy, an APU; fine-grained SVM where the device "
+        "has it; the default), mapped (zero-copy through map/unmap commands) or copy "
+        "(a discrete GPU)",
     )
     run.add_argument("--steps", type=_positive, default=100)
     run.add_argument(
@@ -111,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("--precisions", default="float32,float64")
     sw.add_argument("--sort", default="on,off", help="on, off or both")
-    sw.add_argument("--modes", default="shared", help="shared, copy or both")
+    sw.add_argument("--modes", default="shared", help="shared, mapped, copy (comma-separated)")
     sw.add_argument("--cpu-workers", default="1", help="worker counts (comma-separated)")
     sw.add_argument(
         "--horizon",
@@ -150,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     graph.add_argument("--format", choices=["mermaid", "dot"], default="mermaid")
     graph.add_argument(
         "--mode",
-        choices=["none", "shared", "copy"],
+        choices=["none", "shared", "mapped", "copy"],
         default="none",
         help="draw the graph with a memory mode's inserted tasks",
     )
@@ -276,7 +278,7 @@ def cmd_sweep(args) -> int:
         steps_per_contact=_list(args.steps_per_contact, "steps-per-contact", float),
         precisions=_list(args.precisions, "precisions", allowed={"float32", "float64"}),
         sorts=[sorts[v] for v in _list(args.sort, "sort", allowed=set(sorts))],
-        modes=_list(args.modes, "modes", allowed={"shared", "copy"}),
+        modes=_list(args.modes, "modes", allowed={"shared", "mapped", "copy"}),
         workers=_list(args.cpu_workers, "cpu-workers", int),
         horizon=args.horizon,
         warmup=args.warmup,

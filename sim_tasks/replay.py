@@ -47,6 +47,8 @@ import numpy as np
 from profiles import Recorder, Timeline, save_chrome_trace, step_summary, write_report
 from profiles.costmodel import FittedCosts, fit_costs
 from taskgraph.replay import (
+    MEMORY_MODES,
+    ZERO_COPY_MODES,
     Link,
     Machine,
     MachineError,
@@ -281,8 +283,9 @@ def replay_timeline(
     Args:
         timeline: a recorded threaded run with ``meta["graph"]``.
         machine: where to replay it.
-        mode: memory mode ``shared`` or ``copy`` (default: the recorded one, or ``copy``
-            on a machine without zero-copy memory).
+        mode: memory mode ``shared`` (zero-copy through maps), ``svm`` (zero-copy with no
+            maps) or ``copy`` (default: the recorded one, or ``copy`` on a machine without
+            zero-copy memory).
         steps: steps to replay (default: as many as were recorded).
         cpu_workers: worker count (default: the machine's, else the recorded one). For a
             simulation run with another count than recorded, the step graph is rebuilt
@@ -309,10 +312,11 @@ def replay_timeline(
         )
     recorded_mode = meta.get("memory", "host")
     if mode is None:
-        mode = recorded_mode if (machine.zero_copy or recorded_mode != "shared") else "copy"
-    if mode not in ("shared", "copy", "host"):
-        raise SceneError(f"mode must be 'shared' or 'copy', got {mode!r}")
-    if mode == "shared" and not machine.zero_copy:
+        zero_copy_recorded = recorded_mode in ZERO_COPY_MODES
+        mode = recorded_mode if (machine.zero_copy or not zero_copy_recorded) else "copy"
+    if mode not in MEMORY_MODES:
+        raise SceneError(f"mode must be one of {', '.join(MEMORY_MODES)}, got {mode!r}")
+    if mode in ZERO_COPY_MODES and not machine.zero_copy:
         raise SceneError(
             f"machine {machine.name!r} has no zero-copy memory (zero_copy = false): "
             "replay it in copy mode"
@@ -439,9 +443,10 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "--mode",
-        choices=["shared", "copy"],
+        choices=["shared", "svm", "copy"],
         default=None,
-        help="memory mode to predict (default: the recorded one; copy without zero-copy)",
+        help="memory mode to predict: shared (zero-copy, mapped), svm (zero-copy, no maps) "
+        "or copy (default: the recorded one; copy without zero-copy)",
     )
     rep.add_argument(
         "--cpu-workers", type=_positive, default=None, help="worker count (default: recorded)"
@@ -559,7 +564,10 @@ def predicted_panels(measured: dict[str, Timeline], preset: str | Path | Machine
         source = measured.get(mode) or measured.get("copy") or measured.get("shared")
         if source is None:
             continue
-        predicted = replay_timeline(source, machine, mode=mode)
+        memory = mode
+        if mode == "shared" and source.meta.get("memory") in ZERO_COPY_MODES:
+            memory = source.meta["memory"]  # the mechanism the run used: maps or SVM
+        predicted = replay_timeline(source, machine, mode=memory)
         label = f"({letters[len(panels)]}) {mode} memory, predicted on {machine.name}"
         panels.append((label, predicted))
     return panels
@@ -595,11 +603,12 @@ def figure4_predictions(
             label = f"({letter}) " + label.split(") ", 1)[1]
             panels.append((label, tl))
             machine = tl.meta["machine"]["name"]
-            folder = out / "predicted" / f"{machine}-{tl.meta['memory']}"
+            mode = "shared" if tl.meta["memory"] in ZERO_COPY_MODES else tl.meta["memory"]
+            folder = out / "predicted" / f"{machine}-{mode}"
             tl.save(folder / "timeline.json")
             save_chrome_trace(tl, folder / "trace.json")
             skip = min(s for s, _, _ in tl.steps) + 1 if len(tl.steps) > 2 else 0
-            entry.setdefault(machine, {})[tl.meta["memory"]] = {
+            entry.setdefault(machine, {})[mode] = {
                 "step_ms": step_summary(tl, skip_steps=skip)["step_ms"]
             }
     scene = next(iter(measured.values())).meta.get("scene", "")

@@ -49,6 +49,7 @@ from taskgraph import (
     open_device,
     part,
     part_range,
+    shared_policy,
 )
 
 from .guard import GuardError
@@ -58,7 +59,10 @@ from .scene import Scene, SceneError
 #: The handles that carry a simulation from one step to the next: a checkpoint.
 STATE_HANDLES = ("pos_s", "vel_s", "ids_s", "pos_L", "vel_L")
 
-MODES = {"shared": SharedPolicy, "copy": CopyPolicy}
+#: Memory modes and the policy each gives a device. ``shared`` is the seed's APU mode by
+#: the best mechanism the device has (fine-grained SVM, else mapped buffers); ``mapped``
+#: forces mapped buffers, to compare the two.
+MODES = {"shared": shared_policy, "mapped": SharedPolicy, "copy": CopyPolicy}
 _LOCAL = 64  # global sizes are rounded up to this; kernels ignore the excess items
 NEAREST_CHUNK = 1024  # discs per work item of the guard's nearest-distance reduction
 
@@ -74,8 +78,10 @@ class Simulation:
         scene: what to simulate.
         cpu_workers: CPU worker threads (and large-disc groups and merge slices).
         device: a ``taskgraph.Device``; opened automatically when the scene has small discs.
-        mode: memory mode: ``shared`` (zero-copy buffers, mapped for CPU access: an APU)
-            or ``copy`` (device buffers and explicit copies: a discrete GPU).
+        mode: memory mode (:data:`MODES`): ``shared`` (zero-copy memory, as on an APU:
+            fine-grained SVM where the device offers it, else buffers mapped for CPU
+            access), ``mapped`` (zero-copy through maps, whatever the device offers) or
+            ``copy`` (device buffers and explicit copies: a discrete GPU).
 
     Attributes:
         data: the ``DataStore``: small discs ``pos_s``, ``vel_s`` (n, 2) in m and m/s

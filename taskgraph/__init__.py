@@ -6,7 +6,16 @@ Nothing here knows about particles. See ``docs/architecture.md``.
 from .device import Device, confine_pocl, list_devices, open_device
 from .errors import DeviceError, GraphError, ShutdownTimeout, TaskFailed
 from .graph import EXPLICIT, RAW, WAR, WAW, TaskGraph
-from .memory import CopyPolicy, DataStore, MemoryPolicy, SharedPolicy, aligned_copy, aligned_empty
+from .memory import (
+    CopyPolicy,
+    DataStore,
+    MemoryPolicy,
+    SharedPolicy,
+    SVMPolicy,
+    aligned_copy,
+    aligned_empty,
+    shared_policy,
+)
 from .observer import Observer, RunInfo, SpanKind, now_ns
 from .replay import (
     CostModel,
@@ -57,6 +66,7 @@ __all__ = [
     "RunInfo",
     "SerialExecutor",
     "SharedPolicy",
+    "SVMPolicy",
     "ShutdownTimeout",
     "SpanKind",
     "Task",
@@ -75,4 +85,5 @@ __all__ = [
     "open_device",
     "part",
     "part_range",
+    "shared_policy",
 ]

@@ -92,6 +92,25 @@ class Device:
     clock_offset_ns: int = 0
     programs: dict[Any, Any] = field(default_factory=dict)
 
+    @property
+    def fine_grain_svm(self) -> bool:
+        """Whether the device offers fine-grained buffer SVM (OpenCL 2.0): memory that host
+        and device both use in place, coherent at each event, with no map or copy
+        (an APU's and PoCL's CPU device's memory; not NVIDIA's)."""
+        import pyopencl as cl
+
+        try:
+            caps = self.cl_device.svm_capabilities
+        except (cl.LogicError, cl.RuntimeError, AttributeError):  # an OpenCL 1.x device
+            return False
+        return bool(caps & cl.device_svm_capabilities.FINE_GRAIN_BUFFER)
+
+    @property
+    def svm_alignment(self) -> int:
+        """Byte alignment to ask of an SVM allocation (the device's base address
+        alignment; PoCL refuses more)."""
+        return max(int(self.cl_device.mem_base_addr_align) // 8, 16)
+
     def to_host_ns(self, device_ns: int) -> int:
         """A device profiling timestamp on the host clock."""
         return device_ns + self.clock_offset_ns

@@ -4,13 +4,19 @@ A :class:`DataStore` maps handle names to host numpy arrays. A memory policy dec
 the OpenCL device sees for each handle, and which synchronisation tasks the graph needs
 (``taskgraph.transfers``):
 
-* :class:`SharedPolicy` is the seed's APU mode: one host allocation that the device uses
-  in place (``USE_HOST_PTR``); CPU tasks touch it between a map and an unmap, so kernels
-  and CPU tasks share the bytes and nothing is copied.
+* :class:`SVMPolicy` is the seed's APU mode on a device with fine-grained buffer SVM
+  (OpenCL 2.0; PoCL's CPU device, AMD APUs): one allocation that host and device both use
+  in place, coherent at every event, so nothing is copied or mapped and the graph runs
+  as written.
+* :class:`SharedPolicy` is the same mode through OpenCL 1.2's zero-copy buffers: one host
+  allocation that the device uses in place (``USE_HOST_PTR``); CPU tasks touch it between
+  a map and an unmap, so kernels and CPU tasks share the bytes and nothing is copied, but
+  every map and unmap is a command on the queue.
 * :class:`CopyPolicy` is the seed's discrete-GPU mode: a device buffer beside each host
   array, and copies wherever the data flow crosses from one side to the other.
 
-The kernels and the tasks are the same under both; only the buffers and the inserted
+:func:`shared_policy` picks the first where the device offers it, else the second. The
+kernels and the tasks are the same under every policy; only the buffers and the inserted
 tasks differ.
 """
 
@@ -69,7 +75,7 @@ class DataStore(Mapping[str, np.ndarray]):
             raise GraphError(f"handle {name!r}: object arrays cannot be shared with a device")
         self._host[name] = aligned_copy(array)
         if self.policy is not None:
-            self._buffers[name] = self.policy.make_buffer(self._host[name])
+            self._host[name], self._buffers[name] = self.policy.adopt(self._host[name])
         return self._host[name]
 
     def __getitem__(self, name: str) -> np.ndarray:
@@ -85,9 +91,15 @@ class DataStore(Mapping[str, np.ndarray]):
         return len(self._host)
 
     def attach(self, policy: MemoryPolicy) -> None:
-        """Give every handle, present and future, a device buffer under ``policy``."""
+        """Give every handle, present and future, a device buffer under ``policy``.
+
+        A policy may move a handle's host array (SVM memory is allocated by the device):
+        look arrays up after attaching, not before.
+        """
         self.policy = policy
-        self._buffers = {name: policy.make_buffer(a) for name, a in self._host.items()}
+        self._buffers = {}
+        for name, array in list(self._host.items()):
+            self._host[name], self._buffers[name] = policy.adopt(array)
 
     def buffer(self, name: str) -> Any:
         """The OpenCL buffer of handle ``name`` (needs an attached policy)."""
@@ -134,6 +146,11 @@ class MemoryPolicy:
 
     def make_buffer(self, array: np.ndarray) -> Any:
         raise NotImplementedError
+
+    def adopt(self, array: np.ndarray) -> tuple[np.ndarray, Any]:
+        """The host array a handle keeps under this policy (``array`` itself, unless the
+        policy must allocate the memory) and what kernels are given for it."""
+        return array, self.make_buffer(array)
 
     def plan(self, graph: Any, store: DataStore) -> MemoryPlan:
         """The graph that runs under this policy, with its inserted tasks (cached)."""
@@ -259,6 +276,67 @@ class SharedPolicy(MemoryPolicy):
         if previous is not None:
             self._map(self.device.queue, store, name, previous[1], blocking=True)
         self.device.queue.finish()
+
+
+class SVMPolicy(MemoryPolicy):
+    """Coherent zero-copy placement: each handle lives in fine-grained buffer SVM.
+
+    Host and device address the same bytes, and the memory is coherent at every
+    synchronisation point, so CPU tasks use a handle without a map as soon as the events
+    of the kernels that wrote it have completed, which the scheduler waits on anyway.
+    No task is inserted. The host arrays are allocated by the device
+    (:meth:`DataStore.attach` copies each handle in); kernels get ``pyopencl.SVM``
+    arguments where the other policies give buffers.
+
+    Raises:
+        GraphError: the device has no fine-grained buffer SVM (see
+            :attr:`taskgraph.Device.fine_grain_svm`; :func:`shared_policy` falls back).
+    """
+
+    name = "svm"
+
+    def __init__(self, device: Any):
+        if not device.fine_grain_svm:
+            raise GraphError(
+                f"device {device.name!r} has no fine-grained buffer SVM; "
+                "use SharedPolicy (mapped zero-copy buffers) or CopyPolicy"
+            )
+        super().__init__(device)
+
+    def adopt(self, array: np.ndarray) -> tuple[np.ndarray, Any]:
+        import pyopencl as cl
+
+        flags = cl.svm_mem_flags.READ_WRITE | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
+        # A zero-sized allocation is not allowed; empty handles get one spare byte.
+        raw = cl.svm_empty(
+            self.device.context,
+            flags,
+            (max(array.nbytes, 1),),
+            np.uint8,
+            alignment=self.device.svm_alignment,
+        )
+        host = raw[: array.nbytes].view(array.dtype).reshape(array.shape)
+        host[...] = array
+        return host, cl.SVM(raw)
+
+    def make_buffer(self, array: np.ndarray) -> Any:
+        raise GraphError("SVMPolicy allocates its memory: use adopt()")
+
+    def _make_plan(self, graph: Any, store: DataStore) -> MemoryPlan:
+        return MemoryPlan(graph, [], set(store.keys()))
+
+    def to_host(self, store: DataStore, name: str) -> None:
+        # Coherent once the queue has drained (a run ends with it drained).
+        self.device.queue.finish()
+
+    def before_host_write(self, store: DataStore, name: str) -> None:
+        self.device.queue.finish()
+
+
+def shared_policy(device: Any) -> MemoryPolicy:
+    """The zero-copy policy for ``device``: :class:`SVMPolicy` where it offers
+    fine-grained buffer SVM, else :class:`SharedPolicy` (mapped host buffers)."""
+    return SVMPolicy(device) if device.fine_grain_svm else SharedPolicy(device)
 
 
 class CopyPolicy(MemoryPolicy):

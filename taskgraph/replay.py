@@ -81,7 +81,9 @@ from .transfers import MemoryPlan, SyncTask, plan_copies, plan_maps, row_range
 #: synchronisation tasks.
 TASK_KINDS = ("cpu", "kernel", "map", "unmap", "h2d", "d2h")
 SYNC_KINDS = ("map", "unmap", "h2d", "d2h")
-MEMORY_MODES = ("shared", "copy", "host")
+#: ``svm`` is zero-copy memory without maps (``SVMPolicy``); ``shared`` maps it.
+MEMORY_MODES = ("shared", "svm", "copy", "host")
+ZERO_COPY_MODES = ("shared", "svm")
 
 
 class MachineError(GraphError):
@@ -477,8 +479,9 @@ def plan_replay(
     description: Mapping[str, Any], memory: str, hints: Mapping[str, float] | None = None
 ) -> MemoryPlan:
     """The graph of ``description`` (a timeline's ``meta["graph"]``) as it runs under
-    ``memory`` (``shared``, ``copy`` or ``host``): planned by ``transfers.plan_maps`` or
-    ``plan_copies`` exactly as the memory policies plan it, each inserted task's
+    ``memory`` (``shared``, ``svm``, ``copy`` or ``host``): planned by ``transfers.plan_maps``
+    or ``plan_copies`` exactly as the memory policies plan it (``svm`` and ``host`` insert
+    nothing), each inserted task's
     :class:`Placeholder` carrying the bytes it maps or moves."""
     if memory not in MEMORY_MODES:
         raise GraphError(f"memory mode must be one of {', '.join(MEMORY_MODES)}, got {memory!r}")

@@ -84,7 +84,7 @@ def test_results_carry_machine_versions_commit_and_every_section(results):
     assert set(results["sections_run"]) == set(bs.SECTIONS)
     assert set(results["load"]) == set(bs.SECTIONS)
     figs = results["figures"]
-    for mode in ("shared", "copy"):
+    for mode in ("shared", "mapped", "copy"):
         for key in (
             "step_ms",
             "step_p10_ms",
@@ -100,7 +100,10 @@ def test_results_carry_machine_versions_commit_and_every_section(results):
             assert f"paper.{mode}.{key}" in figs, (mode, key)
         assert figs[f"paper.{mode}.phase.collide_ss_ms"]["value"] > 0
         assert figs[f"paper.{mode}.phase.collide_ss_per_reference"]["value"] > 0
-    assert figs["paper.shared.launches.maps_per_step"]["value"] > 0
+    memory = {mode: results["paper"][mode]["memory"] for mode in ("shared", "mapped", "copy")}
+    assert memory == {"shared": "svm", "mapped": "shared", "copy": "copy"}  # PoCL has SVM
+    assert figs["paper.shared.launches.maps_per_step"]["value"] == 0
+    assert figs["paper.mapped.launches.maps_per_step"]["value"] > 0
     assert figs["paper.copy.launches.copies_per_step"]["value"] > 0
     assert figs["paper.shared.launches.kernels_per_step"]["value"] >= 10
     for name in (

@@ -279,6 +279,13 @@ def test_shared_mode_graph_cannot_run_without_zero_copy():
         replay(plan.graph, FixedCosts(), zero_copy=False)
 
 
+def test_svm_plan_inserts_nothing():
+    plan = plan_replay(copy_description(), "svm")
+    assert plan.inserted == [] and plan.graph.names == [
+        t["name"] for t in copy_description()["tasks"]
+    ]
+
+
 # -- the machine description ------------------------------------------------------------
 def test_machine_round_trips_through_dict_json_and_toml(tmp_path):
     m = Machine(

@@ -18,7 +18,7 @@ def state(path):
         return {k: z[k].copy() for k in STATE_HANDLES}, int(z["step"])
 
 
-@pytest.mark.parametrize("mode", ["shared", "copy"])
+@pytest.mark.parametrize("mode", ["shared", "mapped", "copy"])
 def test_resume_continues_bit_identically(tmp_path, mode):
     scene = load_scene("pile")
     run_scene(scene, 30, cpu_workers=2, mode=mode, out=tmp_path / "straight", progress=False)

@@ -23,6 +23,7 @@ from sim_tasks.replay import (
 )
 from sim_tasks.runner import run_scene
 from sim_tasks.scene import SceneError, scene_from_dict
+from sim_tasks.simulation import Simulation
 from taskgraph import Machine, plan_replay
 
 pytestmark = pytest.mark.timeout(300)
@@ -190,15 +191,23 @@ def test_another_worker_count_needs_the_recorded_graph(recordings):
 def test_plans_rebuilt_from_a_timeline_match_the_recorded_plans(recordings):
     runs = recordings.runs
     shared, copy = runs["shared3"][0], runs["copy3"][0]
-    for recorded, mode in ((shared, "copy"), (copy, "shared"), (shared, "shared")):
-        target = copy if mode == "copy" else shared
-        plan = plan_replay(recorded.meta["graph"], mode)
+    assert shared.meta["memory"] == "svm"  # PoCL's CPU device has fine-grained SVM
+    for recorded, target in ((shared, copy), (copy, shared), (shared, shared)):
+        plan = plan_replay(recorded.meta["graph"], target.meta["memory"])
         assert [[s.name, s.kind, s.handle, s.before] for s in plan.inserted] == target.meta[
             "inserted"
         ]
         assert plan.graph.names == list(target.meta["tasks"])
         edges = sorted(map(tuple, target.meta["edges"]))
         assert sorted(plan.graph.scheduling_dag().edges()) == edges
+
+
+def test_a_mapped_plan_rebuilt_from_a_timeline_matches_the_policys(recordings):
+    sim = Simulation(recordings.scene, 3, mode="mapped")
+    planned = sim.data.policy.plan(sim.graph, sim.data)
+    rebuilt = plan_replay(recordings.runs["copy3"][0].meta["graph"], "shared")
+    assert planned.inserted and rebuilt.inserted == planned.inserted
+    assert rebuilt.graph.names == planned.graph.names
 
 
 def test_presets_load_and_bad_names_and_files_are_named(tmp_path):
@@ -220,12 +229,13 @@ def test_presets_load_and_bad_names_and_files_are_named(tmp_path):
     bad.write_text("cpu_workers = 'three'\n")
     with pytest.raises(SceneError, match="'cpu_workers' must be a positive integer"):
         load_machine(bad)
-    with pytest.raises(SceneError, match="zero-copy"):
-        replay_timeline(
-            Timeline(lanes=[], meta={"graph": {}, "tasks": {}, "memory": "shared"}),
-            "pcie2-x16",
-            mode="shared",
-        )
+    for mode in ("shared", "svm"):
+        with pytest.raises(SceneError, match="zero-copy"):
+            replay_timeline(
+                Timeline(lanes=[], meta={"graph": {}, "tasks": {}, "memory": mode}),
+                "pcie2-x16",
+                mode=mode,
+            )
     with pytest.raises(SceneError, match="meta\\['graph'\\]"):
         replay_timeline(Timeline(lanes=["gpu-control"]), "apu")
 

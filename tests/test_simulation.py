@@ -214,14 +214,15 @@ def test_pile_settles_inside_the_box(device):
 
 
 @pytest.mark.parametrize("scene_fn,steps", [(lambda: load_scene("paper"), 3), (dense_scene, 300)])
-def test_shared_and_copy_modes_give_identical_results(device, scene_fn, steps):
+def test_shared_mapped_and_copy_modes_give_identical_results(device, scene_fn, steps):
     states = []
-    for mode in ("shared", "copy"):
+    for mode in ("shared", "mapped", "copy"):
         sim = Simulation(scene_fn(), cpu_workers=2, device=device, mode=mode)
         sim.run(steps)
         states.append(sim.state())
-    for k in states[0]:
-        assert states[0][k].tobytes() == states[1][k].tobytes(), k
+    for other in states[1:]:
+        for k in states[0]:
+            assert states[0][k].tobytes() == other[k].tobytes(), k
 
 
 def test_copy_mode_inserts_the_seed_transfers(device):
