@@ -24,14 +24,19 @@ def spread_bits_16(value):
     return v
 
 
+#: spread_bits_16 of every byte: a key is four table look-ups (half the time of the bit
+#: twiddling on the development machine).
+_SPREAD_BYTE = np.array([spread_bits_16(v) for v in range(256)], dtype=np.uint32)
+
+
 @numba.njit(nogil=True, cache=True)
 def _morton_cell(coord, inv_cell):
-    scaled = np.floor(coord * inv_cell)
+    scaled = coord * inv_cell
     if not scaled >= 0.0:  # also catches NaN
         return 0
-    if scaled > 0xFFFF:
+    if scaled >= 65535.0:
         return 0xFFFF
-    return int(scaled)
+    return int(scaled)  # truncation is floor for scaled >= 0
 
 
 @numba.njit(nogil=True, cache=True)
@@ -45,7 +50,16 @@ def morton_keys(pos, lo, hi, inv_cell, keys):
     for i in range(lo, hi):
         cx = _morton_cell(pos[i, 0], inv_cell)
         cy = _morton_cell(pos[i, 1], inv_cell)
-        keys[i] = np.uint32(spread_bits_16(cx) | (spread_bits_16(cy) << 1))
+        sx = _SPREAD_BYTE[cx & 0xFF] | (_SPREAD_BYTE[cx >> 8] << 16)
+        sy = _SPREAD_BYTE[cy & 0xFF] | (_SPREAD_BYTE[cy >> 8] << 16)
+        keys[i] = sx | (sy << 1)
+
+
+@numba.njit(nogil=True, cache=True)
+def identity(perm, lo, hi):
+    """perm[i] = i for i in lo..hi-1 (perm (n,) int32): the sort's starting payload."""
+    for i in range(lo, hi):
+        perm[i] = i
 
 
 def n_pairs(n, block, parity):

@@ -115,6 +115,7 @@ class Simulation:
             device = open_device()
         self.device = device
         self.steps_done = 0
+        self._scratch_dirty = False  # a failed run may leave the grid's counts non-zero
         # A hair over the diameter: touching discs on a cell border stay neighbours
         # despite rounding of the cell coordinate.
         self.cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
@@ -278,6 +279,8 @@ class Simulation:
             "dt": self.dt,
             "particles": {"small": self.scene.n_small, "large": self.scene.n_large},
         }
+        if self._scratch_dirty and self.scene.n_small:
+            self.data.write("cell_count", 0)
         if serial:
             executor = SerialExecutor(self.device, observer)
         else:
@@ -289,6 +292,7 @@ class Simulation:
                 on_step_end(step)
 
         try:
+            self._scratch_dirty = True  # until the run has ended well
             executor.run(
                 self.graph,
                 self.data,
@@ -297,6 +301,7 @@ class Simulation:
                 meta=meta,
                 first_step=self.steps_done,
             )
+            self._scratch_dirty = False
             if steps:
                 self.check()
         except TaskFailed as exc:
@@ -388,12 +393,9 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
     chunk = cl_kernels.DEFAULT_SCAN_CHUNK
     n_chunks = cl_kernels.n_scan_chunks(sim.n_cells, chunk)
     b = d.buffer
+    # cell_count is zero at every step's start: it starts so, and sort_cells zeroes each
+    # count after the scan has read it (Simulation.run zeroes it again after a failed run).
     launches = [
-        (
-            "fill_int",
-            _bound_kernel(sim, "fill_int", b("cell_count"), i32(sim.n_cells), i32(0)),
-            _global(sim.n_cells),
-        ),
         (
             "count_cells",
             _bound_kernel(
@@ -462,7 +464,14 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
         ),
         (
             "sort_cells",
-            _bound_kernel(sim, "sort_cells", b("cell_start"), i32(sim.n_cells), b("sorted_idx")),
+            _bound_kernel(
+                sim,
+                "sort_cells",
+                b("cell_start"),
+                i32(sim.n_cells),
+                b("sorted_idx"),
+                b("cell_count"),
+            ),
             _global(sim.n_cells),
         ),
     ]
@@ -603,7 +612,7 @@ def _add_zsort(sim: Simulation, g: TaskGraph, workers: int) -> None:
 
         def keys(ctx, lo=lo, hi=hi):
             zorder.morton_keys(ctx["pos_s"], lo, hi, inv_cell, ctx["zkeys"])
-            ctx["perm"][lo:hi] = np.arange(lo, hi, dtype=np.int32)
+            zorder.identity(ctx["perm"], lo, hi)
 
         g.add_task(
             f"zsort_keys[{w}]",

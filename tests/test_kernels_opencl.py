@@ -68,16 +68,19 @@ def from_device(queue, buffer, shape, dtype):
     return out
 
 
-def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, chunk=64):
-    """Run the grid.cl sequence; returns (cell_start_buf, sorted_idx_buf)."""
+def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, chunk=64, count=None):
+    """Run the grid.cl sequence; returns (cell_start_buf, sorted_idx_buf). ``count``: a
+    cell-count buffer left zero by a previous build (else a new one, zero-filled)."""
     n_cells = grid_w * grid_h
     n_chunks = n_scan_chunks(n_cells, chunk)
     ints = [np.int32(v) for v in (n, grid_w, grid_h, n_cells, chunk, n_chunks)]
     i_n, i_w, i_h, i_cells, i_chunk, i_chunks = ints
     empty = lambda count: cl.Buffer(queue.context, MF.READ_WRITE, 4 * max(count, 1))  # noqa: E731
-    cell_of, rank, count = empty(n), empty(n), empty(n_cells)
+    cell_of, rank = empty(n), empty(n)
     cell_start, chunk_sum, sorted_idx = empty(n_cells + 1), empty(n_chunks), empty(n)
-    program.fill_int(queue, (n_cells,), None, count, i_cells, np.int32(0))
+    if count is None:
+        count = empty(n_cells)
+        program.fill_int(queue, (n_cells,), None, count, i_cells, np.int32(0))
     program.count_cells(
         queue, (max(n, 1),), None, pos_buf, i_n, real(inv_cell), i_w, i_h, cell_of, rank, count
     )
@@ -85,7 +88,7 @@ def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, chun
     program.scan_chunk_sums(queue, (1,), None, chunk_sum, i_chunks, cell_start, i_cells)
     program.scan_add_offsets(queue, (n_chunks,), None, cell_start, i_cells, i_chunk, chunk_sum)
     program.scatter(queue, (max(n, 1),), None, cell_of, rank, cell_start, i_n, sorted_idx)
-    program.sort_cells(queue, (n_cells,), None, cell_start, i_cells, sorted_idx)
+    program.sort_cells(queue, (n_cells,), None, cell_start, i_cells, sorted_idx, count)
     return cell_start, sorted_idx
 
 
@@ -176,6 +179,25 @@ def test_grid_matches_cpu_random_positions(queue, programs, chunk):
     expected_start, expected_idx = build_grid_cpu(pos, 1.0 / CELL, *grid_dims(BOX_W, BOX_H, CELL))
     np.testing.assert_array_equal(cell_start, expected_start)
     np.testing.assert_array_equal(sorted_idx, expected_idx)
+
+
+def test_grid_build_leaves_the_counts_zero_for_the_next_one(queue, programs):
+    program = programs["float", False]
+    rng = np.random.default_rng(3)
+    grid_w, grid_h = grid_dims(BOX_W, BOX_H, CELL)
+    n_cells = grid_w * grid_h
+    count = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_cells)
+    program.fill_int(queue, (n_cells,), None, count, np.int32(n_cells), np.int32(0))
+    for _ in range(2):  # the second build reuses the first one's counts, unfilled
+        pos = rng.uniform(0, [BOX_W, BOX_H], (500, 2)).astype(np.float32)
+        cell_start, sorted_idx = device_grid(
+            queue, program, to_device(queue, pos), 500, np.float32, 1.0 / CELL, grid_w,
+            grid_h, count=count,
+        )  # fmt: skip
+        assert not from_device(queue, count, n_cells, np.int32).any()
+        expected = build_grid_cpu(pos, 1.0 / CELL, grid_w, grid_h)
+        assert np.array_equal(from_device(queue, cell_start, n_cells + 1, np.int32), expected[0])
+        assert np.array_equal(from_device(queue, sorted_idx, 500, np.int32), expected[1])
 
 
 def test_grid_all_discs_in_one_cell(queue, programs):

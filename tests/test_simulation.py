@@ -256,3 +256,10 @@ def test_no_shear_compiles_no_shear_term():
     assert {k for k in fresh.programs if k[0] == "hetsim"} == {("hetsim", "float", False)}
     Simulation(gas_scene(shear=0.01), cpu_workers=1, device=fresh)
     assert {("hetsim", "float", False), ("hetsim", "float", True)} <= set(fresh.programs)
+
+
+def test_each_step_leaves_the_grid_counts_zero_for_the_next_build(device):
+    sim = Simulation(load_scene("pile"), cpu_workers=1, device=device)
+    sim.run(3)
+    assert sim.data.read("cell_count").any() == 0
+    assert sim.data.read("cell_start")[-1] == sim.scene.n_small  # the grid was built

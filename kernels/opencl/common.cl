@@ -15,13 +15,15 @@
 
 /* Clamped cell coordinate of one position component: clamp(floor(x * inv_cell),
  * 0, cells_on_axis - 1), NaN -> 0. Clamping before the int conversion keeps huge
- * inputs from overflowing. Same formula as kernels.grid_cpu.cell_coordinate. */
+ * inputs from overflowing. Same result as kernels.grid_cpu.cell_coordinate; the
+ * truncating conversion is floor once negatives are out, and PoCL's floor() is a
+ * library call that made it the largest cost of count_cells. */
 inline int cell_coordinate(const REAL coord, const REAL inv_cell, const int cells_on_axis)
 {
-    const REAL scaled = floor(coord * inv_cell);
+    const REAL scaled = coord * inv_cell;
     if (!(scaled >= (REAL)0))
         return 0;
-    if (scaled > (REAL)(cells_on_axis - 1))
+    if (scaled >= (REAL)(cells_on_axis - 1))
         return cells_on_axis - 1;
     return (int)scaled;
 }

@@ -1,13 +1,13 @@
 /* Uniform grid build by counting sort (needs common.cl).
  *
- * Sequence, all on one in-order queue:
- *   fill_int(cell_count, n_cells, 0)               global size >= n_cells
+ * Sequence, all on one in-order queue, with cell_count zero on entry (fill_int
+ * once, before the first build: sort_cells leaves it zero for the next one):
  *   count_cells(...)                               global size >= n
  *   scan_chunks(cell_count, ..., chunk, ...)       global size >= n_chunks
  *   scan_chunk_sums(chunk_sum, n_chunks, ...)      global size 1
  *   scan_add_offsets(cell_start, ..., chunk, ...)  global size >= n_chunks
  *   scatter(...)                                   global size >= n
- *   sort_cells(cell_start, n_cells, sorted_idx)    global size >= n_cells
+ *   sort_cells(cell_start, n_cells, sorted_idx, cell_count)  global size >= n_cells
  * with n_chunks = ceil(n_cells / chunk). The result (cell_start (n_cells + 1),
  * sorted_idx (n), each cell's members ascending) does not depend on the order
  * in which the atomics ran.
@@ -98,13 +98,15 @@ __kernel void scatter(__global const int *cell_of, __global const int *rank_in_c
 }
 
 /* Insertion sort of each cell's members by index: removes the atomics' order.
- * Cells hold a handful of discs; a collapsed cluster in one cell is slow but correct. */
+ * Cells hold a handful of discs; a collapsed cluster in one cell is slow but correct.
+ * Zeroes the cell's count (read by then), so the next build needs no fill. */
 __kernel void sort_cells(__global const int *cell_start, const int n_cells,
-                         __global int *sorted_idx)
+                         __global int *sorted_idx, __global int *cell_count)
 {
     const int gid = get_global_id(0);
     if (gid >= n_cells)
         return;
+    cell_count[gid] = 0;
     const int begin = cell_start[gid];
     const int end = cell_start[gid + 1];
     for (int a = begin + 1; a < end; ++a) {

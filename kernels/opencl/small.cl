@@ -38,7 +38,9 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *vel
                 continue;
             const REAL2 x_j = pos[j];
             const REAL2 r = x_j - x_i;
-            nearest2 = fmin(nearest2, dot(r, r));
+            const REAL d2 = dot(r, r);
+            if (d2 < nearest2)  /* not fmin(): PoCL's is a library call */
+                nearest2 = d2;
             f += pair_force(x_i, v_i, x_j, vel[j], contact_distance, k, c_ss, k_t);
         }
     }
