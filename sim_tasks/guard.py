@@ -19,10 +19,11 @@ class GuardError(RuntimeError):
         step: the step whose result failed (-1: the initial state).
         body: ``"small"`` or ``"large"``.
         slot: the disc's slot in the state arrays (small discs are re-sorted; the scene
-            index is ``disc`` once known).
+            index is ``disc`` once known); -1 when unknown or not one disc.
         quantity: what failed (``position``, ``velocity``, ``wall depth``, ``overlap``).
         value: the offending value (depths in small radii).
-        disc: the disc's index in the scene (None until mapped from the slot).
+        disc: the disc's index in the scene (None until mapped from the slot, unless
+            given).
     """
 
     def __init__(
@@ -33,18 +34,19 @@ class GuardError(RuntimeError):
         quantity: str,
         value: object,
         limit: float | None = None,
+        disc: int | None = None,
     ):
         self.step, self.body, self.slot = step, body, slot
         self.quantity, self.value, self.limit = quantity, value, limit
-        self.disc: int | None = None
+        self.disc: int | None = disc
         super().__init__(self._message())
 
     def _message(self) -> str:
         when = "initial state" if self.step < 0 else f"after step {self.step}"
-        if self.slot < 0:
-            who = f"{self.body} discs"
-        elif self.disc is not None:
+        if self.disc is not None:
             who = f"{self.body} disc {self.disc}"
+        elif self.slot < 0:
+            who = f"{self.body} discs"
         else:
             who = f"{self.body} disc in slot {self.slot}"
         if self.quantity in ("position", "velocity"):

@@ -161,7 +161,7 @@ class Simulation:
             # 3 radii: "no neighbour closer", what the collision kernel writes for none.
             "nearest_s": np.full(n, 3.0 * s.small_radius, real),
             "nearest_min": np.full(-(-n // NEAREST_CHUNK), 3.0 * s.small_radius, real),
-            "nearest_arg": np.zeros(-(-n // NEAREST_CHUNK), np.int32),
+            "nearest_disc": np.zeros(-(-n // NEAREST_CHUNK), np.int32),
             "force_ls": np.zeros((n, 2), real),
             # One group writes the merged force directly; several need local buffers.
             "ls_local": np.zeros((self.groups if self.groups > 1 else 0, n, 2), real),
@@ -326,6 +326,8 @@ class Simulation:
 
     def _name_disc(self, error: GuardError) -> None:
         """Put the scene index of the failing disc in the guard's message."""
+        if error.disc is not None:
+            return
         if error.body == "small" and error.slot >= 0:
             error.name_disc(int(self.data.read("ids_s")[error.slot]))
         elif error.body == "large" and error.slot >= 0:
@@ -360,6 +362,12 @@ def build_step_graph(sim: Simulation) -> TaskGraph:
 
 
 # -- GPU tasks ---------------------------------------------------------------------------
+#: The small discs' state is double-buffered: the integration writes the ``_next``
+#: handles and the executor swaps them in between steps, so no copy kernel runs.
+SMALL_STATE_SWAPS = (("pos_s", "pos_s_next"), ("vel_s", "vel_s_next"), ("ids_s", "ids_s_next"))
+_SWAPPED = {h for pair in SMALL_STATE_SWAPS for h in pair}
+
+
 def _program(sim: Simulation):
     real = "float" if sim.real == np.float32 else "double"
     shear = sim.scene.material.shear > 0
@@ -369,115 +377,105 @@ def _program(sim: Simulation):
     )
 
 
-def _bound_kernel(sim: Simulation, name: str, *args: Any):
-    """A kernel with its arguments set once: buffers never change between steps."""
-    import pyopencl as cl
+class _Launch:
+    """One kernel of a GPU task, its arguments set once.
 
-    kernel = cl.Kernel(_program(sim), name)
-    kernel.set_args(*args)
-    return kernel
+    ``args`` are numpy scalars or handle names (``str``), which become the handles'
+    buffers. Double-buffered handles change buffers between steps, so those arguments are
+    re-pointed at the current buffer before a launch, when it changed.
+    """
+
+    def __init__(self, sim: Simulation, name: str, size: tuple[int, ...], *args: Any):
+        import pyopencl as cl
+
+        self.name, self.size = name, size
+        self.kernel = cl.Kernel(_program(sim), name)
+        buffers = [sim.data.buffer(a) if isinstance(a, str) else a for a in args]
+        self.kernel.set_args(*buffers)
+        self.swapped = [
+            (i, a, buffers[i]) for i, a in enumerate(args) if isinstance(a, str) and a in _SWAPPED
+        ]
+
+    def enqueue(self, ctx) -> tuple[str, Any]:
+        import pyopencl as cl
+
+        for k, (index, handle, bound) in enumerate(self.swapped):
+            current = ctx.buffer(handle)
+            if current is not bound:
+                self.kernel.set_arg(index, current)
+                self.swapped[k] = (index, handle, current)
+        return self.name, cl.enqueue_nd_range_kernel(ctx.queue, self.kernel, self.size, None)
 
 
-def _enqueue_all(queue, launches):
-    import pyopencl as cl
-
-    return [
-        (name, cl.enqueue_nd_range_kernel(queue, kernel, size, None))
-        for name, kernel, size in launches
-    ]
+def _enqueue_all(launches: list[_Launch]):
+    """A GPU task's function: enqueue ``launches`` in order; their ``(name, event)``s."""
+    return lambda ctx: [launch.enqueue(ctx) for launch in launches]
 
 
 def _add_grid(sim: Simulation, g: TaskGraph) -> None:
-    d, n, r = sim.data, sim.scene.n_small, sim.real.type
-    i32 = np.int32
+    n, r, i32 = sim.scene.n_small, sim.real.type, np.int32
     chunk = cl_kernels.DEFAULT_SCAN_CHUNK
     n_chunks = cl_kernels.n_scan_chunks(sim.n_cells, chunk)
-    b = d.buffer
+    cells, w, h = i32(sim.n_cells), i32(sim.grid_w), i32(sim.grid_h)
     # cell_count is zero at every step's start: it starts so, and sort_cells zeroes each
     # count after the scan has read it (Simulation.run zeroes it again after a failed run).
     launches = [
-        (
+        _Launch(
+            sim,
             "count_cells",
-            _bound_kernel(
-                sim,
-                "count_cells",
-                b("pos_s"),
-                i32(n),
-                r(1.0 / sim.cell),
-                i32(sim.grid_w),
-                i32(sim.grid_h),
-                b("cell_of"),
-                b("rank_in_cell"),
-                b("cell_count"),
-            ),
             _global(n),
+            "pos_s",
+            i32(n),
+            r(1.0 / sim.cell),
+            w,
+            h,
+            "cell_of",
+            "rank_in_cell",
+            "cell_count",
         ),
-        (
+        _Launch(
+            sim,
             "scan_chunks",
-            _bound_kernel(
-                sim,
-                "scan_chunks",
-                b("cell_count"),
-                i32(sim.n_cells),
-                i32(chunk),
-                b("cell_start"),
-                b("chunk_sum"),
-            ),
             _global(n_chunks),
+            "cell_count",
+            cells,
+            i32(chunk),
+            "cell_start",
+            "chunk_sum",
         ),
-        (
-            "scan_chunk_sums",
-            _bound_kernel(
-                sim,
-                "scan_chunk_sums",
-                b("chunk_sum"),
-                i32(n_chunks),
-                b("cell_start"),
-                i32(sim.n_cells),
-            ),
-            (1,),
-        ),
-        (
+        _Launch(sim, "scan_chunk_sums", (1,), "chunk_sum", i32(n_chunks), "cell_start", cells),
+        _Launch(
+            sim,
             "scan_add_offsets",
-            _bound_kernel(
-                sim,
-                "scan_add_offsets",
-                b("cell_start"),
-                i32(sim.n_cells),
-                i32(chunk),
-                b("chunk_sum"),
-            ),
             _global(n_chunks),
+            "cell_start",
+            cells,
+            i32(chunk),
+            "chunk_sum",
         ),
-        (
+        _Launch(
+            sim,
             "scatter",
-            _bound_kernel(
-                sim,
-                "scatter",
-                b("cell_of"),
-                b("rank_in_cell"),
-                b("cell_start"),
-                i32(n),
-                b("sorted_idx"),
-            ),
             _global(n),
+            "cell_of",
+            "rank_in_cell",
+            "cell_start",
+            i32(n),
+            "sorted_idx",
         ),
-        (
+        _Launch(
+            sim,
             "sort_cells",
-            _bound_kernel(
-                sim,
-                "sort_cells",
-                b("cell_start"),
-                i32(sim.n_cells),
-                b("sorted_idx"),
-                b("cell_count"),
-            ),
             _global(sim.n_cells),
+            "cell_start",
+            cells,
+            "sorted_idx",
+            "cell_count",
         ),
     ]
     g.add_task(
         "build_grid",
-        lambda ctx: _enqueue_all(ctx.queue, launches),
+        _enqueue_all(launches),
         "gpu",
         reads=["pos_s"],
         writes=["cell_of", "rank_in_cell", "cell_count", "cell_start", "chunk_sum", "sorted_idx"],
@@ -486,17 +484,18 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
 
 
 def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
-    s, d, r = sim.scene, sim.data, sim.real.type
+    s, r, n = sim.scene, sim.real.type, sim.scene.n_small
     m = s.small_mass
     c_ss = 2.0 * sim.zeta * np.sqrt(s.material.stiffness * m / 2.0)
-    kernel = _bound_kernel(
+    collide = _Launch(
         sim,
         "collide_small",
-        d.buffer("pos_s"),
-        d.buffer("vel_s"),
-        np.int32(s.n_small),
-        d.buffer("cell_start"),
-        d.buffer("sorted_idx"),
+        _global(n),
+        "pos_s",
+        "vel_s",
+        np.int32(n),
+        "cell_start",
+        "sorted_idx",
         r(1.0 / sim.cell),
         np.int32(sim.grid_w),
         np.int32(sim.grid_h),
@@ -504,13 +503,12 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
         r(s.material.stiffness),
         r(c_ss),
         r(s.material.shear),
-        d.buffer("force_ss"),
-        d.buffer("nearest_s"),
+        "force_ss",
+        "nearest_s",
     )
-    launch = [("collide_small", kernel, _global(s.n_small))]
     g.add_task(
         "collide_ss",
-        lambda ctx: _enqueue_all(ctx.queue, launch),
+        _enqueue_all([collide]),
         "gpu",
         reads=["pos_s", "vel_s", "cell_start", "sorted_idx"],
         writes=["force_ss", "nearest_s"],
@@ -518,41 +516,43 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
     )
     if s.checks.guard:
         # The guard reads per-chunk minima of the nearest-neighbour distances, a task of
-        # their own: the guard then holds (maps) a few values, never an array collide_ss
-        # writes, so the big kernel never waits for it.
-        reduce = _bound_kernel(
+        # their own: the guard then holds a few values, never an array collide_ss writes,
+        # so the big kernel never waits for it. Each minimum's disc is stored as its scene
+        # index, read before the integration re-sorts the slots.
+        chunks = _Launch(
             sim,
             "nearest_chunks",
-            d.buffer("nearest_s"),
-            np.int32(s.n_small),
+            _global(len(sim.data["nearest_min"])),
+            "nearest_s",
+            "ids_s",
+            np.int32(n),
             np.int32(NEAREST_CHUNK),
-            d.buffer("nearest_min"),
-            d.buffer("nearest_arg"),
+            "nearest_min",
+            "nearest_disc",
         )
-        chunks = [("nearest_chunks", reduce, _global(len(d["nearest_min"])))]
         g.add_task(
             "nearest_chunks",
-            lambda ctx: _enqueue_all(ctx.queue, chunks),
+            _enqueue_all([chunks]),
             "gpu",
-            reads=["nearest_s"],
-            writes=["nearest_min", "nearest_arg"],
+            reads=["nearest_s", "ids_s"],
+            writes=["nearest_min", "nearest_disc"],
             cost_hint=2e-5,
         )
 
 
 def _add_integrate_small(sim: Simulation, g: TaskGraph) -> None:
-    s, d, r, n = sim.scene, sim.data, sim.real.type, sim.scene.n_small
+    s, r, n = sim.scene, sim.real.type, sim.scene.n_small
     m = s.small_mass
     c_wall = 2.0 * sim.zeta * np.sqrt(s.material.stiffness * m)
-    b = d.buffer
-    integrate = _bound_kernel(
+    integrate = _Launch(
         sim,
         "integrate_small",
-        b("pos_s"),
-        b("vel_s"),
-        b("force_ss"),
-        b("force_ls"),
-        b("perm"),
+        _global(n),
+        "pos_s",
+        "vel_s",
+        "force_ss",
+        "force_ls",
+        "perm",
         np.int32(n),
         r(m),
         r(sim.dt),
@@ -563,41 +563,21 @@ def _add_integrate_small(sim: Simulation, g: TaskGraph) -> None:
         r(s.small_radius),
         r(s.material.stiffness),
         r(c_wall),
-        b("pos_s_next"),
-        b("vel_s_next"),
-        b("ids_s"),
-        b("ids_s_next"),
+        "pos_s_next",
+        "vel_s_next",
+        "ids_s",
+        "ids_s_next",
     )
-    launches = [
-        ("integrate_small", integrate, _global(n)),
-        (
-            "copy_pos",
-            _bound_kernel(sim, "copy_real2", b("pos_s_next"), b("pos_s"), np.int32(n)),
-            _global(n),
-        ),
-        (
-            "copy_vel",
-            _bound_kernel(sim, "copy_real2", b("vel_s_next"), b("vel_s"), np.int32(n)),
-            _global(n),
-        ),
-    ]
-    sorting = s.sort.enabled and s.sort.phases_per_step > 0
-    if sorting:  # the slot order changes only when the sort ran
-        launches.append(
-            (
-                "copy_ids",
-                _bound_kernel(sim, "copy_int", b("ids_s_next"), b("ids_s"), np.int32(n)),
-                _global(n),
-            )
-        )
     g.add_task(
         "integrate_small",
-        lambda ctx: _enqueue_all(ctx.queue, launches),
+        _enqueue_all([integrate]),
         "gpu",
         reads=["pos_s", "vel_s", "force_ss", "force_ls", "perm", "ids_s"],
-        writes=["pos_s", "vel_s", "ids_s", "pos_s_next", "vel_s_next", "ids_s_next"],
+        writes=["pos_s_next", "vel_s_next", "ids_s_next"],
         cost_hint=3e-4,
     )
+    for a, b in SMALL_STATE_SWAPS:
+        g.swap_after_step(a, b)
 
 
 # -- CPU tasks ---------------------------------------------------------------------------
@@ -796,9 +776,12 @@ def guard_check(sim: Simulation, arrays, step: int) -> None:
     if s.n_small:
         check("small", arrays["pos_s"], arrays["vel_s"], _NO_RADII)
         chunk, nearest = guard_k.closest_pair(arrays["nearest_min"])
-        i = arrays["nearest_arg"][chunk]
         if 2.0 * r - nearest > limit * r:
-            raise GuardError(step, "small", int(i), "overlap", (2 * r - nearest) / r, limit)
+            # nearest_disc holds scene indices: the slots it was measured in are re-sorted
+            # by the integration that followed.
+            disc = int(arrays["nearest_disc"][chunk])
+            depth = (2 * r - nearest) / r
+            raise GuardError(step, "small", -1, "overlap", depth, limit, disc=disc)
     if s.n_large:
         check("large", arrays["pos_L"], arrays["vel_L"], arrays["rad_L"])
         deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
@@ -812,7 +795,7 @@ _NO_RADII = np.zeros(0)
 def _guard_reads(scene: Scene) -> list[str]:
     reads = []
     if scene.n_small:
-        reads += ["pos_s", "vel_s", "nearest_min", "nearest_arg"]
+        reads += ["pos_s", "vel_s", "nearest_min", "nearest_disc"]
     if scene.n_large:
         reads += ["pos_L", "vel_L", "rad_L", "deepest_ls", "deepest_ll"]
     return reads

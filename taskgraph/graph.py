@@ -5,6 +5,10 @@ another depends on it when one writes a handle the other reads (read-after-write
 a handle the other later writes (write-after-read), or both write it (write-after-write).
 Explicit predecessors (``Task.after``) are added on top. The graph is a networkx
 ``DiGraph`` whose edges carry the hazards that caused them.
+
+Double buffering is declared, not copied: :meth:`TaskGraph.swap_after_step` names two
+handles whose storage the executor exchanges between steps, so a step that writes ``x_next``
+from ``x`` hands its result to the next step as ``x`` without a copy kernel.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ class TaskGraph:
         self.name = name
         self._tasks: dict[str, Task] = {}
         self.dag = nx.DiGraph()
+        #: Pairs of handles whose storage is exchanged after every step, in order.
+        self.swaps: list[tuple[str, str]] = []
 
     # -- building -----------------------------------------------------------------
     def add(self, task: Task) -> Task:
@@ -59,6 +65,25 @@ class TaskGraph:
         return self.add(
             Task(name, fn, affinity, tuple(reads), tuple(writes), tuple(after), cost_hint, meta)
         )
+
+    def swap_after_step(self, a: str, b: str) -> None:
+        """Exchange the storage of handles ``a`` and ``b`` after every step (double
+        buffering): what the step wrote to ``b`` is ``a`` in the next step, and the old
+        ``a`` becomes the space ``b`` is written to. Both must be whole handles of the
+        same shape and dtype (checked when the graph runs on a store)."""
+        for name in (a, b):
+            if not isinstance(name, str) or not name or "[" in name:
+                raise GraphError(
+                    f"swap_after_step needs two whole handle names, got {name!r} "
+                    f"in graph {self.name!r}"
+                )
+        if a == b:
+            raise GraphError(f"swap_after_step: handle {a!r} cannot swap with itself")
+        taken = {h for pair in self.swaps for h in pair}
+        for name in (a, b):
+            if name in taken:
+                raise GraphError(f"handle {name!r} already swaps after each step")
+        self.swaps.append((a, b))
 
     def _link(self, u: str, v: str, hazards: set[str]) -> None:
         if self.dag.has_edge(u, v):

@@ -54,7 +54,8 @@ def aligned_copy(array: np.ndarray) -> np.ndarray:
 class DataStore(Mapping[str, np.ndarray]):
     """Named host arrays, and the device buffers that a memory policy gives them.
 
-    Tasks write arrays in place; the store never rebinds a name while a graph runs.
+    Tasks write arrays in place; while a graph runs, the store rebinds names only between
+    steps, for the graph's swaps (:meth:`swap`).
     """
 
     def __init__(self, arrays: Mapping[str, np.ndarray] | None = None):
@@ -111,6 +112,31 @@ class DataStore(Mapping[str, np.ndarray]):
             return self._buffers[name]
         except KeyError:
             raise KeyError(f"no handle {name!r} in the data store") from None
+
+    def swap(self, a: str, b: str) -> None:
+        """Exchange the storage of handles ``a`` and ``b`` (host arrays, device buffers
+        and the policy's state for them): the double buffering of
+        ``TaskGraph.swap_after_step``. The executor calls it between steps."""
+        self.check_swappable(a, b)
+        host = self._host
+        host[a], host[b] = host[b], host[a]
+        if self.policy is not None:
+            buffers = self._buffers
+            buffers[a], buffers[b] = buffers[b], buffers[a]
+            self.policy.swapped(a, b)
+
+    def check_swappable(self, a: str, b: str) -> None:
+        """Raise :class:`GraphError` unless ``a`` and ``b`` are handles of one shape and
+        dtype."""
+        for name in (a, b):
+            if name not in self._host:
+                raise GraphError(f"swapped handle {name!r} is not in the data store")
+        x, y = self._host[a], self._host[b]
+        if x.shape != y.shape or x.dtype != y.dtype:
+            raise GraphError(
+                f"handles {a!r} {x.shape} {x.dtype} and {b!r} {y.shape} {y.dtype} cannot "
+                "swap: they differ in shape or dtype"
+            )
 
     def read(self, name: str) -> np.ndarray:
         """The host array of ``name``, made current first (a copy from the device, or a
@@ -177,6 +203,10 @@ class MemoryPolicy:
     def after_host_write(self, store: DataStore, name: str) -> None:
         """Make a host write of ``name`` visible to the device."""
 
+    def swapped(self, a: str, b: str) -> None:
+        """The store exchanged ``a`` and ``b``: exchange any per-handle state to match.
+        (A plan's ``end_state`` already counts the swaps.)"""
+
     @staticmethod
     def _host_for_device(array: np.ndarray) -> np.ndarray:
         # A zero-sized buffer is not allowed in OpenCL; empty handles get one spare byte.
@@ -223,6 +253,14 @@ class SharedPolicy(MemoryPolicy):
         )
         self._maps[name] = (mapped, writable)
         return event
+
+    def swapped(self, a: str, b: str) -> None:
+        # A map belongs to a buffer, and the buffers changed names.
+        held_a, held_b = self._maps.pop(a, None), self._maps.pop(b, None)
+        if held_a is not None:
+            self._maps[b] = held_a
+        if held_b is not None:
+            self._maps[a] = held_b
 
     def _unmap(self, queue: Any, name: str):
         held = self._maps.pop(name, None)

@@ -461,6 +461,8 @@ def graph_from_description(
     except (KeyError, TypeError):
         raise GraphError("graph description has no 'tasks' list (meta['graph'])") from None
     graph = TaskGraph(str(description.get("name", "graph")))
+    for a, b in description.get("swaps", ()):
+        graph.swap_after_step(a, b)
     hints = hints or {}
     for t in tasks:
         graph.add_task(

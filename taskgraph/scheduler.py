@@ -95,6 +95,7 @@ class Plan:
         on_enqueue: GPU task -> GPU successors, released when it is enqueued.
         on_complete: task -> successors released when it completes.
         order: task name -> position in ``names`` (the heaps' tie-break).
+        swaps: handle pairs exchanged after every step (``TaskGraph.swap_after_step``).
     """
 
     def __init__(self, graph: TaskGraph):
@@ -119,6 +120,12 @@ class Plan:
         self.dag = dag
         self.reverse_topological = list(reversed(list(nx.topological_sort(dag))))
         self.hints = {t.name: t.cost_hint for t in graph}
+        self.swaps = list(graph.swaps)
+
+    def end_step(self, data: DataStore) -> None:
+        """Between steps: exchange the swapped handles' storage."""
+        for a, b in self.swaps:
+            data.swap(a, b)
 
     def priorities(self, durations: Mapping[str, float]) -> dict[str, float]:
         """Longest remaining path to the step's end per task (see ``TaskGraph.priorities``)."""
@@ -240,11 +247,12 @@ def _span_kind(event: Any) -> SpanKind:
 
 def describe_graph(graph: TaskGraph, data: DataStore) -> dict[str, Any]:
     """The graph as plain data for a timeline's metadata: each task's affinity, reads,
-    writes and explicit predecessors in the order added, and each handle's size
-    (``[nbytes, rows]``), so that a recorded run can be replayed under another memory
-    mode or machine (``taskgraph.replay``)."""
+    writes and explicit predecessors in the order added, the handles swapped after each
+    step, and each handle's size (``[nbytes, rows]``), so that a recorded run can be
+    replayed under another memory mode or machine (``taskgraph.replay``)."""
     return {
         "name": graph.name,
+        "swaps": [list(pair) for pair in graph.swaps],
         "tasks": [
             {
                 "name": t.name,
@@ -288,6 +296,8 @@ class _Executor:
             memory_plan.graph.validate(initial=memory_plan.initial)
             graph = memory_plan.graph
         plan = Plan(graph)
+        for a, b in plan.swaps:
+            data.check_swappable(a, b)
         if plan.gpu_tasks and self.device is None:
             raise GraphError(
                 f"graph {graph.name!r} has GPU tasks ({', '.join(plan.gpu_tasks)}) "
@@ -496,6 +506,7 @@ class ThreadedExecutor(_Executor):
                     self._dispatch(state, ctx, name, measured)
                 else:
                     self._await(state, step, taken, measured, queue_lane)
+            plan.end_step(data)
             step_end = now_ns()
             with cond:
                 self._step_bounds[step] = (step_start, step_end)
@@ -692,6 +703,7 @@ class SerialExecutor(_Executor):
                         state.enqueued(name, [])
                     else:
                         state.completed(name)
+                plan.end_step(data)
                 if obs is not None:
                     obs.on_step_end(step, step_start, now_ns())
                 self.steps_done += 1

@@ -17,8 +17,9 @@ Writes count as uses: a task that writes part of a handle needs that part valid 
 side first, since it may leave some of it unchanged.
 
 A step graph runs again and again, so a plan is computed for the steady state: the walk
-over the tasks (in the order they were added) is repeated, starting from where the
-previous walk ended, until the state at the end of a step equals the state at its start.
+over the tasks (in the order they were added), then the graph's swaps
+(``TaskGraph.swap_after_step``), is repeated, starting from where the previous walk
+ended, until the state at the end of a step equals the state at its start.
 Running the steady-state plan from a more valid state (the first step) only copies
 bytes that were already right.
 """
@@ -141,11 +142,20 @@ def row_range(length: int, lo: Fraction, hi: Fraction) -> tuple[int, int]:
 
 
 # -- the planner ----------------------------------------------------------------------
+def apply_swaps(state: dict, swaps) -> dict:
+    """Exchange the per-handle states of each swapped pair, as the executor exchanges the
+    storage between steps (``TaskGraph.swap_after_step``); returns ``state``."""
+    for a, b in swaps:
+        state[a], state[b] = state[b], state[a]
+    return state
+
+
 class _Builder:
     """Accumulates the planned graph: the original tasks renamed, plus sync tasks."""
 
     def __init__(self, graph: TaskGraph):
         self.graph = TaskGraph(graph.name)
+        self.graph.swaps = list(graph.swaps)
         self.inserted: list[SyncTask] = []
         self.used: set[str] = set(graph.names)
 
@@ -256,7 +266,7 @@ def plan_copies(graph: TaskGraph, initial: set[str], make_copy) -> MemoryPlan:
                     cost_hint=task.cost_hint,
                     **task.meta,
                 )
-        return state
+        return apply_swaps(state, graph.swaps)
 
     state = steady_state(walk, start)
     builder = _Builder(graph)
@@ -321,7 +331,7 @@ def plan_maps(graph: TaskGraph, initial: set[str], make_map, make_unmap) -> Memo
                     cost_hint=task.cost_hint,
                     **task.meta,
                 )
-        return state
+        return apply_swaps(state, graph.swaps)
 
     state = steady_state(walk, start)
     builder = _Builder(graph)

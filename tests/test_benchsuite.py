@@ -105,7 +105,9 @@ def test_results_carry_machine_versions_commit_and_every_section(results):
     assert figs["paper.shared.launches.maps_per_step"]["value"] == 0
     assert figs["paper.mapped.launches.maps_per_step"]["value"] > 0
     assert figs["paper.copy.launches.copies_per_step"]["value"] > 0
-    assert figs["paper.shared.launches.kernels_per_step"]["value"] >= 10
+    # grid: count, 3 scan kernels, scatter, in-cell sort; collision, guard's minima,
+    # integration (the double-buffered state needs no copy kernel)
+    assert figs["paper.shared.launches.kernels_per_step"]["value"] == 9
     for name in (
         "recording.fraction",
         "recording.model_fraction",
@@ -282,7 +284,9 @@ def test_paper_section_on_the_paper_scene(device):
     )
     section, figs = bs.bench_paper(config, device)
     assert section["particles"] == [50_000, 512]
-    assert figs["paper.shared.launches.kernels_per_step"]["value"] >= 10
+    # grid: count, 3 scan kernels, scatter, in-cell sort; collision, guard's minima,
+    # integration (the double-buffered state needs no copy kernel)
+    assert figs["paper.shared.launches.kernels_per_step"]["value"] == 9
     assert figs["paper.shared.reference_ms"]["value"] > 0
     assert section["shared"]["critical_path_of_median_step"]
 

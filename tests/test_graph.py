@@ -107,3 +107,15 @@ def test_scheduling_dag_drops_implied_edges_only():
     g = graph_of(("a", [], ["x"]), ("b", ["x"], ["y"]), ("c", ["x", "y"], []))
     assert set(g.dag.edges()) == {("a", "b"), ("a", "c"), ("b", "c")}
     assert set(g.scheduling_dag().edges()) == {("a", "b"), ("b", "c")}
+
+
+def test_swaps_are_whole_distinct_handles_used_once():
+    g = TaskGraph("g")
+    g.swap_after_step("a", "b")
+    assert g.swaps == [("a", "b")]
+    with pytest.raises(GraphError, match="'a' already swaps"):
+        g.swap_after_step("c", "a")
+    with pytest.raises(GraphError, match="cannot swap with itself"):
+        g.swap_after_step("c", "c")
+    with pytest.raises(GraphError, match="two whole handle names, got 'x\\[0/2\\]'"):
+        g.swap_after_step("x[0/2]", "y")

@@ -345,16 +345,26 @@ def test_integrate_small_with_walls_and_permutation(queue, programs, real):
     np.testing.assert_array_equal(ids_p, ids[perm])
 
 
-def test_copy_kernels(queue, programs):
+def test_nearest_chunks_give_each_chunks_minimum_and_its_disc(queue, programs):
     program = programs["float", False]
-    src = np.arange(20, dtype=np.float32).reshape(10, 2)
-    dst = cl.Buffer(queue.context, MF.READ_WRITE, src.nbytes)
-    program.copy_real2(queue, (16,), None, to_device(queue, src), dst, np.int32(10))
-    np.testing.assert_array_equal(from_device(queue, dst, (10, 2), np.float32), src)
-    isrc = np.arange(10, dtype=np.int32) * 3
-    idst = cl.Buffer(queue.context, MF.READ_WRITE, isrc.nbytes)
-    program.copy_int(queue, (10,), None, to_device(queue, isrc), idst, np.int32(10))
-    np.testing.assert_array_equal(from_device(queue, idst, 10, np.int32), isrc)
+    rng = np.random.default_rng(4)
+    nearest = rng.uniform(1.0, 3.0, 1000).astype(np.float32)
+    nearest[[5, 7, 700]] = [0.5, 0.5, 0.25]  # a tie goes to the first slot
+    ids = rng.permutation(1000).astype(np.int32)
+    chunk, n_chunks = 256, 4
+    mins = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_chunks)
+    discs = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_chunks)
+    program.nearest_chunks(
+        queue, (64,), None, to_device(queue, nearest), to_device(queue, ids), np.int32(1000),
+        np.int32(chunk), mins, discs,
+    )  # fmt: skip
+    got_min = from_device(queue, mins, n_chunks, np.float32)
+    got_disc = from_device(queue, discs, n_chunks, np.int32)
+    for g in range(n_chunks):
+        part = nearest[g * chunk : (g + 1) * chunk]
+        assert got_min[g] == part.min()
+        assert got_disc[g] == ids[g * chunk + int(np.argmin(part))]
+    assert got_disc[0] == ids[5] and got_disc[2] == ids[700]
 
 
 @pytest.mark.parametrize("real", ["float", "double"])

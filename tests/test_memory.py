@@ -95,3 +95,16 @@ def test_svm_policy_refuses_a_device_without_fine_grained_svm(device):
 
     with pytest.raises(GraphError, match="an OpenCL 1.2 device.*no fine-grained buffer SVM"):
         SVMPolicy(NoSVM())
+
+
+def test_swap_exchanges_arrays_buffers_and_the_maps_held(device):
+    s = DataStore({"a": np.zeros(8, np.float32), "b": np.ones(8, np.float32)})
+    policy = SharedPolicy(device)
+    s.attach(policy)
+    array_a, buffer_a = s["a"], s.buffer("a")
+    policy._map(device.queue, s, "a", False, blocking=True)  # as a CPU task's plan leaves it
+    s.swap("a", "b")
+    assert s["b"] is array_a and s.buffer("b") is buffer_a and (s["a"] == 1).all()
+    assert set(policy._maps) == {"b"}  # the map follows its buffer
+    policy._unmap(device.queue, "b")
+    device.queue.finish()

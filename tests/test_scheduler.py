@@ -292,3 +292,33 @@ def test_graph_without_gpu_tasks_runs_without_a_device():
     s = DataStore({"v": np.zeros(3)})
     ThreadedExecutor(2).run(g, s, steps=3)
     assert s["v"].tolist() == [2.0, 2.0, 2.0]
+
+
+# -- double buffering ---------------------------------------------------------------------
+def counting_graph():
+    """A CPU task writes x_next = x + 1; x and x_next swap after every step."""
+    g = TaskGraph("count")
+
+    def advance(ctx):
+        ctx["x_next"][:] = ctx["x"] + 1
+
+    g.add_task("advance", advance, "cpu", reads=["x"], writes=["x_next"])
+    g.swap_after_step("x", "x_next")
+    return g
+
+
+@pytest.mark.parametrize("executor", [ThreadedExecutor(1), SerialExecutor()])
+def test_swapped_handles_carry_each_steps_result_to_the_next(executor):
+    data = DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})
+    seen = []
+    executor.run(counting_graph(), data, steps=5, on_step_end=lambda s: seen.append(data["x"][0]))
+    assert seen == [1, 2, 3, 4, 5]  # step hooks see the step's result under the name x
+    assert (data["x"] == 5).all() and (data["x_next"] == 4).all()
+
+
+def test_swapped_handles_must_match():
+    data = DataStore({"x": np.zeros(3), "x_next": np.zeros(4)})
+    with pytest.raises(GraphError, match="'x'.*'x_next'.*cannot swap"):
+        ThreadedExecutor(1).run(counting_graph(), data, steps=1)
+    with pytest.raises(GraphError, match="swapped handle 'x_next' is not in the data store"):
+        ThreadedExecutor(1).run(counting_graph(), DataStore({"x": np.zeros(3)}), steps=1)

@@ -239,7 +239,7 @@ def test_copy_mode_inserts_the_seed_transfers(device):
         ("h2d", "force_ls"),
         ("h2d", "perm"),
         ("d2h", "nearest_min"),
-        ("d2h", "nearest_arg"),
+        ("d2h", "nearest_disc"),
     }
 
 

@@ -201,3 +201,70 @@ def test_host_writes_outside_tasks_reach_the_device(device, policy):
     out = np.empty(N, np.float32)
     cl.enqueue_copy(device.queue, out, store.buffer("x"), is_blocking=True)
     assert (out == 2.0).all() and (store.read("x") == 2.0).all()
+
+
+# -- double buffering ---------------------------------------------------------------------
+def test_a_swap_carries_the_device_result_into_the_next_steps_plan():
+    # k writes x_next from x on the device; the swap makes it next step's x, which the CPU
+    # reads: a download every step (without the swap, x would never change)
+    g = graph(("k", "gpu", ["x"], ["x_next"]), ("c", "cpu", ["x"], ["y"]))
+    g.swap_after_step("x", "x_next")
+    inserted, plan = copies(g, {"x", "x_next", "y"})
+    assert inserted == [("d2h", "x", "c")]
+    assert plan.graph.swaps == [("x", "x_next")]
+    plain = graph(("k", "gpu", ["x"], ["x_next"]), ("c", "cpu", ["x"], ["y"]))
+    assert copies(plain, {"x", "x_next", "y"})[0] == []
+    # shared: the CPU's map of x goes with its buffer, which is x_next after the swap:
+    # unmapped before the kernel writes it, and x mapped again for the CPU
+    inserted, plan = maps(g, {"x", "x_next", "y"})
+    assert inserted == [("unmap", "x_next", "k"), ("map", "x", "c")]
+
+
+NEXT_SOURCE = """
+__kernel void advance(__global const float* x, __global float* x_next, const int n) {
+    int i = get_global_id(0); if (i < n) x_next[i] = x[i] * 1.5f + 0.25f;
+}
+"""
+
+
+def run_double_buffered(device, policy, steps=5):
+    """The GPU writes x_next from x, a CPU task reads x (the step's start) into y, and
+    the two halves of x swap after each step."""
+    import pyopencl as cl
+
+    kernel = cl.Kernel(cl.Program(device.context, NEXT_SOURCE).build(), "advance")
+    store = DataStore(
+        {
+            "x": np.linspace(1, 2, N, dtype=np.float32),
+            "x_next": np.zeros(N, np.float32),
+            "y": np.zeros(N, np.float32),
+        }
+    )
+    store.attach(policy(device))
+    g = TaskGraph("double-buffered")
+
+    def advance(ctx):
+        kernel.set_args(ctx.buffer("x"), ctx.buffer("x_next"), np.int32(N))
+        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (N,), None)
+
+    def halve(ctx):
+        ctx["y"][:] = ctx["x"] * np.float32(0.5)
+
+    g.add_task("advance", advance, "gpu", reads=["x"], writes=["x_next"])
+    g.add_task("halve", halve, "cpu", reads=["x"], writes=["y"])
+    g.swap_after_step("x", "x_next")
+    ThreadedExecutor(1, device).run(g, store, steps=steps)
+    return store.read("x").copy(), store.read("y").copy()
+
+
+def test_double_buffered_steps_compute_the_same_bits_under_every_policy(device):
+    from taskgraph import shared_policy
+
+    x = np.linspace(1, 2, N, dtype=np.float32)
+    for _ in range(5):
+        y = x * np.float32(0.5)
+        x = x * np.float32(1.5) + np.float32(0.25)
+    for policy in (shared_policy, SharedPolicy, CopyPolicy):
+        got_x, got_y = run_double_buffered(device, policy)
+        np.testing.assert_array_equal(got_x, x, err_msg=str(policy))
+        np.testing.assert_array_equal(got_y, y, err_msg=str(policy))

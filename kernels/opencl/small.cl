@@ -77,27 +77,12 @@ __kernel void integrate_small(__global const REAL2 *pos, __global const REAL2 *v
     ids_out[q] = ids[i];
 }
 
-__kernel void copy_real2(__global const REAL2 *src, __global REAL2 *dst, const int n)
-{
-    const int gid = get_global_id(0);
-    if (gid >= n)
-        return;
-    dst[gid] = src[gid];
-}
-
-__kernel void copy_int(__global const int *src, __global int *dst, const int n)
-{
-    const int gid = get_global_id(0);
-    if (gid >= n)
-        return;
-    dst[gid] = src[gid];
-}
-
-/* Work item g finds the smallest of nearest[g * chunk .. (g + 1) * chunk) and where it
- * is: chunk_min[g], chunk_arg[g] (n_chunks = ceil(n / chunk) entries). The guard reads
- * these few values instead of every disc's, so it never waits for the big arrays. */
-__kernel void nearest_chunks(__global const REAL *nearest, const int n, const int chunk,
-                             __global REAL *chunk_min, __global int *chunk_arg)
+/* Work item g finds the smallest of nearest[g * chunk .. (g + 1) * chunk) and whose it
+ * is: chunk_min[g], and chunk_disc[g] = ids[slot] of the first slot holding it
+ * (n_chunks = ceil(n / chunk) entries). The guard reads these few values instead of
+ * every disc's, so it never waits for the big arrays. */
+__kernel void nearest_chunks(__global const REAL *nearest, __global const int *ids, const int n,
+                             const int chunk, __global REAL *chunk_min, __global int *chunk_disc)
 {
     const int g = get_global_id(0);
     const int begin = g * chunk;
@@ -113,5 +98,5 @@ __kernel void nearest_chunks(__global const REAL *nearest, const int n, const in
         }
     }
     chunk_min[g] = best;
-    chunk_arg[g] = where;
+    chunk_disc[g] = ids[where];
 }
