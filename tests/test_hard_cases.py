@@ -29,6 +29,7 @@ def scene(
     checks=None,
     precision="float32",
     restitution=0.5,
+    sort=None,
 ):
     data = {
         "name": "hard",
@@ -39,7 +40,7 @@ def scene(
         "small": {"radius": R, **small},
         "time": time or {},
         "checks": checks or {},
-        "sort": {"enabled": False},
+        "sort": sort or {"enabled": False},
     }
     if large:
         data["large"] = large
@@ -286,3 +287,19 @@ def test_coincident_discs_are_refused_and_when_allowed_give_no_nan(device):
     err = guard_failure(lambda: sim.run(2))
     assert err.quantity == "overlap"
     assert np.isfinite(sim.data.read("vel_s")).all()
+
+
+def test_the_guard_names_an_overlapping_disc_by_its_scene_index_under_sorting(device):
+    """The Z-order sort moves the coincident pair (scene discs 9 and 10, in the corner
+    where Morton keys are smallest) to the first slots; the guard names one of them."""
+    top = [[0.004 + 0.004 * i, 0.035] for i in range(9)]
+    s = scene(
+        {"positions": [*top, [0.003, 0.003], [0.003, 0.003]]},
+        checks={"allow_overlap": True},
+        sort={"enabled": True, "phases_per_step": 2, "block": 2},
+    )
+    sim = Simulation(s, cpu_workers=1, device=device)
+    assert list(sim.data.read("ids_s")[:2]) == [9, 10]
+    err = guard_failure(lambda: sim.run(2))
+    assert err.quantity == "overlap" and err.disc in (9, 10)
+    assert f"small disc {err.disc}: overlap" in str(err)
