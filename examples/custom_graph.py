@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 from profiles import Recorder
-from taskgraph import DataStore, SharedPolicy, TaskGraph, ThreadedExecutor, open_device, part
+from taskgraph import DataStore, TaskGraph, ThreadedExecutor, open_device, part, shared_policy
 
 SMOOTH_SOURCE = """
 __kernel void smooth(__global const float* u, __global float* w, const int n) {
@@ -127,7 +127,7 @@ def main(
     """Run the graph and write ``<out>/timeline.json``; returns (data, timeline)."""
     device = open_device()
     data = initial_data(n)
-    data.attach(SharedPolicy(device))
+    data.attach(shared_policy(device))  # SVM where the device has it, else mapped buffers
     graph = build_graph(device, n)
     recorder = Recorder()
     if executor is None:

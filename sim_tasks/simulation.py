@@ -156,6 +156,7 @@ class Simulation:
             "cell_count": np.zeros(self.n_cells, np.int32),
             "cell_start": np.zeros(self.n_cells + 1, np.int32),
             "chunk_sum": np.zeros(cl_kernels.n_scan_chunks(self.n_cells), np.int32),
+            "scattered_idx": np.zeros(n, np.int32),
             "sorted_idx": np.zeros(n, np.int32),
             "force_ss": np.zeros((n, 2), real),
             # 3 radii: "no neighbour closer", what the collision kernel writes for none.
@@ -417,7 +418,7 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
     chunk = cl_kernels.DEFAULT_SCAN_CHUNK
     n_chunks = cl_kernels.n_scan_chunks(sim.n_cells, chunk)
     cells, w, h = i32(sim.n_cells), i32(sim.grid_w), i32(sim.grid_h)
-    # cell_count is zero at every step's start: it starts so, and sort_cells zeroes each
+    # cell_count is zero at every step's start: it starts so, and order_cells zeroes each
     # count after the scan has read it (Simulation.run zeroes it again after a failed run).
     launches = [
         _Launch(
@@ -461,14 +462,16 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
             "rank_in_cell",
             "cell_start",
             i32(n),
-            "sorted_idx",
+            "scattered_idx",
         ),
         _Launch(
             sim,
-            "sort_cells",
-            _global(sim.n_cells),
+            "order_cells",
+            _global(n),
+            "cell_of",
             "cell_start",
-            cells,
+            "scattered_idx",
+            i32(n),
             "sorted_idx",
             "cell_count",
         ),
@@ -478,7 +481,15 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
         _enqueue_all(launches),
         "gpu",
         reads=["pos_s"],
-        writes=["cell_of", "rank_in_cell", "cell_count", "cell_start", "chunk_sum", "sorted_idx"],
+        writes=[
+            "cell_of",
+            "rank_in_cell",
+            "cell_count",
+            "cell_start",
+            "chunk_sum",
+            "scattered_idx",
+            "sorted_idx",
+        ],
         cost_hint=5e-4,
     )
 

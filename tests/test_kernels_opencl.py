@@ -87,8 +87,11 @@ def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, chun
     program.scan_chunks(queue, (n_chunks,), None, count, i_cells, i_chunk, cell_start, chunk_sum)
     program.scan_chunk_sums(queue, (1,), None, chunk_sum, i_chunks, cell_start, i_cells)
     program.scan_add_offsets(queue, (n_chunks,), None, cell_start, i_cells, i_chunk, chunk_sum)
-    program.scatter(queue, (max(n, 1),), None, cell_of, rank, cell_start, i_n, sorted_idx)
-    program.sort_cells(queue, (n_cells,), None, cell_start, i_cells, sorted_idx, count)
+    scattered = empty(n)
+    program.scatter(queue, (max(n, 1),), None, cell_of, rank, cell_start, i_n, scattered)
+    program.order_cells(
+        queue, (max(n, 1),), None, cell_of, cell_start, scattered, i_n, sorted_idx, count
+    )
     return cell_start, sorted_idx
 
 

@@ -3,7 +3,7 @@
 Sources (concatenated in this order): common.cl (REAL types, cell coordinate,
 pair and wall forces), grid.cl (uniform grid by counting sort: fill_int,
 count_cells, scan_chunks, scan_chunk_sums, scan_add_offsets, scatter,
-sort_cells; the call sequence is documented at the top of grid.cl) and
+order_cells; the call sequence is documented at the top of grid.cl) and
 small.cl (collide_small, integrate_small, nearest_chunks).
 
 Host-side conventions: REAL2 buffers are contiguous (n, 2) numpy arrays of

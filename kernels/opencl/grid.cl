@@ -1,13 +1,13 @@
 /* Uniform grid build by counting sort (needs common.cl).
  *
  * Sequence, all on one in-order queue, with cell_count zero on entry (fill_int
- * once, before the first build: sort_cells leaves it zero for the next one):
+ * once, before the first build: order_cells leaves it zero for the next one):
  *   count_cells(...)                               global size >= n
  *   scan_chunks(cell_count, ..., chunk, ...)       global size >= n_chunks
  *   scan_chunk_sums(chunk_sum, n_chunks, ...)      global size 1
  *   scan_add_offsets(cell_start, ..., chunk, ...)  global size >= n_chunks
- *   scatter(...)                                   global size >= n
- *   sort_cells(cell_start, n_cells, sorted_idx, cell_count)  global size >= n_cells
+ *   scatter(..., scattered)                        global size >= n
+ *   order_cells(..., scattered, ..., sorted_idx)   global size >= n
  * with n_chunks = ceil(n_cells / chunk). The result (cell_start (n_cells + 1),
  * sorted_idx (n), each cell's members ascending) does not depend on the order
  * in which the atomics ran.
@@ -88,34 +88,34 @@ __kernel void scan_add_offsets(__global int *cell_start, const int n_cells, cons
         cell_start[c] += offset;
 }
 
+/* scattered: each cell's members, in the order the atomics counted them. */
 __kernel void scatter(__global const int *cell_of, __global const int *rank_in_cell,
-                      __global const int *cell_start, const int n, __global int *sorted_idx)
+                      __global const int *cell_start, const int n, __global int *scattered)
 {
     const int gid = get_global_id(0);
     if (gid >= n)
         return;
-    sorted_idx[cell_start[cell_of[gid]] + rank_in_cell[gid]] = gid;
+    scattered[cell_start[cell_of[gid]] + rank_in_cell[gid]] = gid;
 }
 
-/* Insertion sort of each cell's members by index: removes the atomics' order.
- * Cells hold a handful of discs; a collapsed cluster in one cell is slow but correct.
- * Zeroes the cell's count (read by then), so the next build needs no fill. */
-__kernel void sort_cells(__global const int *cell_start, const int n_cells,
-                         __global int *sorted_idx, __global int *cell_count)
+/* Removes the atomics' order: disc i goes to slot cell_start[c] + (how many of its
+ * cell's members have a smaller index), so each cell's members come out ascending.
+ * One work item per disc: cells hold a handful of discs (a collapsed cluster in one
+ * cell is quadratic but correct). Also zeroes the cell's count, read by the scan
+ * already, for the next build: every non-empty cell has a member to do it. */
+__kernel void order_cells(__global const int *cell_of, __global const int *cell_start,
+                          __global const int *scattered, const int n,
+                          __global int *sorted_idx, __global int *cell_count)
 {
-    const int gid = get_global_id(0);
-    if (gid >= n_cells)
+    const int i = get_global_id(0);
+    if (i >= n)
         return;
-    cell_count[gid] = 0;
-    const int begin = cell_start[gid];
-    const int end = cell_start[gid + 1];
-    for (int a = begin + 1; a < end; ++a) {
-        const int value = sorted_idx[a];
-        int b = a - 1;
-        while (b >= begin && sorted_idx[b] > value) {
-            sorted_idx[b + 1] = sorted_idx[b];
-            --b;
-        }
-        sorted_idx[b + 1] = value;
-    }
+    const int cell = cell_of[i];
+    const int begin = cell_start[cell];
+    const int end = cell_start[cell + 1];
+    int rank = 0;
+    for (int p = begin; p < end; ++p)
+        rank += scattered[p] < i;
+    sorted_idx[begin + rank] = i;
+    cell_count[cell] = 0;
 }
