@@ -115,7 +115,7 @@ class SuiteConfig:
     paper_steps: int = 200  #: per run (the first is warm-up)
     paper_repeats: int = 3  #: runs per mode
     reference_steps: int = 20  #: reference steps per block (one block before each run, one after)
-    recording_blocks: int = 4  #: ABBA pairs of (recorded, unrecorded) blocks
+    recording_blocks: int = 8  #: ABBA pairs of (recorded, unrecorded) blocks
     recording_block_steps: int = 40
     overhead_width: int = 100  #: empty tasks a step
     overhead_steps: int = 10
