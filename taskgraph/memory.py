@@ -180,7 +180,7 @@ class MemoryPolicy:
 
     def plan(self, graph: Any, store: DataStore) -> MemoryPlan:
         """The graph that runs under this policy, with its inserted tasks (cached)."""
-        key = (tuple(graph.names), frozenset(store.keys()))
+        key = (tuple(graph.names), tuple(graph.swaps), frozenset(store.keys()))
         cached = self._plans.get(id(graph))
         if cached is not None and cached[0] == key:
             return cached[1]
