@@ -21,7 +21,9 @@ SIZES = {
     "recording_blocks": 1,
     "recording_block_steps": 40,
 }
-MODES = ["shared", "copy"]
+#: ``mapped`` (zero-copy through map commands) exists from the commit that made ``shared``
+#: use fine-grained SVM; older commits skip it.
+MODES = ["shared", "mapped", "copy"]
 
 
 def _device():
@@ -60,9 +62,12 @@ class PaperStep:
     def setup(self, mode):
         try:
             from sim_tasks.scene import load_scene
+            from sim_tasks.simulation import MODES as known
             from sim_tasks.simulation import Simulation
         except ImportError as exc:  # pragma: no cover - a very old commit
             raise NotImplementedError(str(exc)) from exc
+        if mode not in known:
+            raise NotImplementedError(f"this commit has no memory mode {mode!r}")
         self.sim = Simulation(load_scene(SIZES["scene"]), None, _device(), mode)
         self.sim.run(2)  # first-time set-up
 
@@ -79,10 +84,12 @@ class PaperFigures:
 
     def setup_cache(self):
         bs = _benchsuite()
+        from sim_tasks.simulation import MODES as known
+
         config = dataclasses.replace(
             bs.QUICK,
             paper_scene=SIZES["scene"],
-            modes=tuple(MODES),
+            modes=tuple(m for m in MODES if m in known),
             paper_steps=SIZES["steps"],
             paper_repeats=SIZES["repeats"],
             reference_steps=SIZES["reference_steps"],

@@ -396,3 +396,10 @@ def test_asv_conf_points_at_the_benchmarks():
     )
     assert conf["benchmark_dir"] == "benchmarks" and conf["repo"] == "."
     assert (REPO / conf["benchmark_dir"] / "__init__.py").exists()
+
+
+def test_asv_paper_benchmarks_skip_a_mode_the_commit_lacks(asv_modules):
+    bench = asv_modules["bench_paper"]
+    assert "mapped" in bench.MODES
+    with pytest.raises(NotImplementedError, match="no memory mode 'dram'"):
+        bench.PaperStep().setup("dram")
