@@ -43,6 +43,7 @@ def summarise(sim: Simulation, timeline: Timeline, steps: int, warmup: int) -> d
     return {
         "scene": sim.scene.name,
         "mode": sim.mode,
+        "memory": sim.data.policy.name if sim.data.policy is not None else "host",
         "steps": steps,
         "warmup_steps": warmup,
         "steps_measured": stats["steps_measured"],
@@ -167,7 +168,8 @@ def format_summary(summary: dict[str, Any], top: int = 12) -> str:
     s = summary["step_ms"]
     lines = [
         f"scene {summary['scene']}: {p['small']} small + {p['large']} large discs, "
-        f"mode {summary['mode']}, {summary['cpu_workers']} CPU worker(s)",
+        f"mode {summary['mode']} ({summary.get('memory', '?')} memory), "
+        f"{summary['cpu_workers']} CPU worker(s)",
         f"device {summary['device']} (PoCL threads: {summary['pocl_threads']})",
         f"{summary['steps']} steps (dt = {summary['dt_s']:.3g} s), "
         f"{summary['steps_measured']} measured",

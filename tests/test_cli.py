@@ -8,6 +8,10 @@ from sim_tasks.cli import main
 pytestmark = pytest.mark.timeout(300)
 
 
+def tl_memory(out):
+    return Timeline.load(out / "timeline.json").meta["memory"]
+
+
 def test_run_writes_summary_and_timeline(tmp_path, capsys):
     out = tmp_path / "run"
     assert (
@@ -29,6 +33,8 @@ def test_run_writes_summary_and_timeline(tmp_path, capsys):
     ):
         assert key in summary
     assert summary["particles"] == {"small": 120, "large": 4}
+    assert summary["mode"] == "shared" and summary["memory"] == tl_memory(out)
+    assert f"mode shared ({summary['memory']} memory)" in text
     assert set(summary["step_ms"]) == {"median", "p10", "p90"}
     assert summary["steps"] == 20 and summary["steps_measured"] == 19
     tl = Timeline.load(out / "timeline.json")
