@@ -45,7 +45,7 @@ from typing import Any
 import networkx as nx
 
 from .errors import GraphError, ShutdownTimeout, TaskFailed
-from .graph import TaskGraph, bottom_levels
+from .graph import TaskGraph
 from .memory import DataStore
 from .observer import Observer, RunInfo, SpanKind, now_ns
 from .task import Affinity
@@ -120,6 +120,12 @@ class Plan:
         self.dag = dag
         self.reverse_topological = list(reversed(list(nx.topological_sort(dag))))
         self.hints = {t.name: t.cost_hint for t in graph}
+        # What priorities() walks every step, as plain tuples: networkx's views cost
+        # about 20 us a step on an 11-task graph.
+        self._levels = [
+            (name, tuple(dag.successors(name)), self.hints[name])
+            for name in self.reverse_topological
+        ]
         self.swaps = list(graph.swaps)
 
     def end_step(self, data: DataStore) -> None:
@@ -128,8 +134,16 @@ class Plan:
             data.swap(a, b)
 
     def priorities(self, durations: Mapping[str, float]) -> dict[str, float]:
-        """Longest remaining path to the step's end per task (see ``TaskGraph.priorities``)."""
-        return bottom_levels(self.dag, self.reverse_topological, durations, self.hints)
+        """Longest remaining path to the step's end per task (see ``TaskGraph.priorities``;
+        the same numbers as ``graph.bottom_levels`` over the scheduling DAG)."""
+        rank: dict[str, float] = {}
+        for name, successors, hint in self._levels:
+            longest = 0.0
+            for s in successors:
+                if rank[s] > longest:
+                    longest = rank[s]
+            rank[name] = durations.get(name, hint) + longest
+        return rank
 
 
 class StepState:

@@ -322,3 +322,18 @@ def test_swapped_handles_must_match():
         ThreadedExecutor(1).run(counting_graph(), data, steps=1)
     with pytest.raises(GraphError, match="swapped handle 'x_next' is not in the data store"):
         ThreadedExecutor(1).run(counting_graph(), DataStore({"x": np.zeros(3)}), steps=1)
+
+
+def test_plan_priorities_equal_the_graphs_longest_remaining_paths():
+    import random
+
+    from taskgraph.scheduler import Plan
+
+    rng = random.Random(3)
+    g = TaskGraph("random")
+    for i in range(30):
+        reads = [f"h{j}" for j in rng.sample(range(12), 2)]
+        g.add_task(f"t{i}", lambda ctx: None, "cpu", reads=reads, writes=[f"h{i % 12}"])
+    plan = Plan(g)
+    durations = {f"t{i}": rng.uniform(0, 1e-3) for i in range(0, 30, 2)}  # half measured
+    assert plan.priorities(durations) == g.priorities(durations, dag=plan.dag)
