@@ -12,7 +12,8 @@ The step follows the seed's Figure 3 (Figure 2 is the same graph with one worker
 4. second sync: the small-disc integration needs the merged force;
 5. integration on both sides. The small-disc integration writes disc ``perm[q]`` to slot
    ``q``, which applies the sort at the one point where no other task reads the small
-   discs' state.
+   discs' state. It writes the ``_next`` handles, which the executor swaps in between
+   steps (double buffering, ``SMALL_STATE_SWAPS``): no copy kernel.
 
 Only the phases a scene needs are built: no large discs, no large-disc tasks; sorting
 off, no sort tasks; no shear, no shear term compiled.
