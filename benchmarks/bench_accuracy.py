@@ -3,21 +3,13 @@ contact-time errors of the binary impact, the relative energy drift of an elasti
 Deterministic on one machine: a change is a change of the physics or its round-off."""
 
 import math
-import os
+
+from ._common import device
 
 #: Sizes; the tests shrink them.
 SIZES = {"gas_side": 20, "gas_steps": 2000, "gas_samples": 10}
 RESTITUTIONS = [0.3, 0.5, 0.9]
 PRECISIONS = ["float32", "float64"]
-
-
-def _device():
-    try:
-        from taskgraph import confine_pocl, open_device
-    except ImportError as exc:  # pragma: no cover - hetsim not installed
-        raise NotImplementedError(f"hetsim is not importable: {exc}") from exc
-    confine_pocl(os.cpu_count() or 1)
-    return open_device(pocl_threads=None)
 
 
 class BinaryImpact:
@@ -32,7 +24,7 @@ class BinaryImpact:
             from sim_tasks.impact import impact_scene, measure_impact
         except ImportError as exc:  # pragma: no cover - a commit before impacts
             raise NotImplementedError(str(exc)) from exc
-        self.impact = measure_impact(impact_scene(restitution, "disc"), "disc", _device())
+        self.impact = measure_impact(impact_scene(restitution, "disc"), "disc", device())
 
     def track_restitution_error(self, restitution):
         return self.impact.restitution_error
@@ -67,7 +59,7 @@ class ElasticGas:
             gas_samples=SIZES["gas_samples"],
             gas_precisions=(precision,),
         )
-        _, self.figures = bs.bench_accuracy(config, _device())
+        _, self.figures = bs.bench_accuracy(config, device())
         self.key = f"accuracy.gas_{precision}"
 
     def _get(self, name):

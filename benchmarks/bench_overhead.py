@@ -2,21 +2,13 @@
 empty tasks, with the recording on and off, in us per task."""
 
 import math
-import os
+
+from ._common import device
 
 #: Sizes of the overhead benchmark; the tests shrink them.
 SIZES = {"width": 100, "steps": 10, "repeats": 3, "timed_width": 50, "timed_steps": 5}
 CASES = ["cpu-wide", "cpu-chain", "gpu-chain", "ping-pong"]
 RECORDING = ["unrecorded", "recorded"]
-
-
-def _device():
-    try:
-        from taskgraph import confine_pocl, open_device
-    except ImportError as exc:  # pragma: no cover - hetsim not installed
-        raise NotImplementedError(f"hetsim is not importable: {exc}") from exc
-    confine_pocl(os.cpu_count() or 1)
-    return open_device(pocl_threads=None)
 
 
 class SchedulerOverhead:
@@ -31,7 +23,7 @@ class SchedulerOverhead:
             from profiles import overhead
         except ImportError as exc:  # pragma: no cover - a commit before the benchmark
             raise NotImplementedError(str(exc)) from exc
-        _device()  # PoCL's thread cap before the benchmark opens its device
+        device()  # PoCL's thread cap before the benchmark opens its device
         return overhead.measure(SIZES["width"], SIZES["steps"], SIZES["repeats"], 1)
 
     def track_per_task_us(self, figures, graph, recording):

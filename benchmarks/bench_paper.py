@@ -9,7 +9,8 @@ enqueue cost per kernel (us), the scheduler's and the recording's share of the s
 
 import dataclasses
 import math
-import os
+
+from ._common import benchsuite, device
 
 #: Sizes of the runs; the tests shrink them. ``scene`` is a preset or a TOML file.
 SIZES = {
@@ -24,24 +25,6 @@ SIZES = {
 #: ``mapped`` (zero-copy through map commands) exists from the commit that made ``shared``
 #: use fine-grained SVM; older commits skip it.
 MODES = ["shared", "mapped", "copy"]
-
-
-def _device():
-    """PoCL's CPU device gets every core, as in ``hetsim run``; then the best device."""
-    try:
-        from taskgraph import confine_pocl, open_device
-    except ImportError as exc:  # pragma: no cover - hetsim not installed
-        raise NotImplementedError(f"hetsim is not importable: {exc}") from exc
-    confine_pocl(os.cpu_count() or 1)
-    return open_device(pocl_threads=None)
-
-
-def _benchsuite():
-    try:
-        from sim_tasks import benchsuite
-    except ImportError as exc:
-        raise NotImplementedError("this commit has no sim_tasks.benchsuite") from exc
-    return benchsuite
 
 
 def _value(figures, name):
@@ -68,7 +51,7 @@ class PaperStep:
             raise NotImplementedError(str(exc)) from exc
         if mode not in known:
             raise NotImplementedError(f"this commit has no memory mode {mode!r}")
-        self.sim = Simulation(load_scene(SIZES["scene"]), None, _device(), mode)
+        self.sim = Simulation(load_scene(SIZES["scene"]), None, device(), mode)
         self.sim.run(2)  # first-time set-up
 
     def time_steps(self, mode):
@@ -83,7 +66,7 @@ class PaperFigures:
     timeout = 900
 
     def setup_cache(self):
-        bs = _benchsuite()
+        bs = benchsuite()
         from sim_tasks.simulation import MODES as known
 
         config = dataclasses.replace(
@@ -94,7 +77,7 @@ class PaperFigures:
             paper_repeats=SIZES["repeats"],
             reference_steps=SIZES["reference_steps"],
         )
-        _, figures = bs.bench_paper(config, _device())
+        _, figures = bs.bench_paper(config, device())
         return {name: fig["value"] for name, fig in figures.items()}
 
 
@@ -149,14 +132,14 @@ class RecordingFigures:
     timeout = 600
 
     def setup_cache(self):
-        bs = _benchsuite()
+        bs = benchsuite()
         config = dataclasses.replace(
             bs.QUICK,
             paper_scene=SIZES["scene"],
             recording_blocks=SIZES["recording_blocks"],
             recording_block_steps=SIZES["recording_block_steps"],
         )
-        _, figures = bs.bench_recording(config, _device())
+        _, figures = bs.bench_recording(config, device())
         return {name: fig["value"] for name, fig in figures.items()}
 
     def track_recording_fraction(self, figures):

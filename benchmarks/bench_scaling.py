@@ -5,7 +5,8 @@ section)."""
 
 import dataclasses
 import math
-import os
+
+from ._common import benchsuite, device
 
 #: Sizes; the tests shrink them. ``counts`` are the N of the figures' run,
 #: ``timed_counts`` those of the time_* benchmarks.
@@ -17,23 +18,6 @@ SIZES = {
     "timed_counts": [10_000, 100_000, 1_000_000],
     "timed_steps": {10_000: 20, 100_000: 5, 1_000_000: 2},
 }
-
-
-def _device():
-    try:
-        from taskgraph import confine_pocl, open_device
-    except ImportError as exc:  # pragma: no cover - hetsim not installed
-        raise NotImplementedError(f"hetsim is not importable: {exc}") from exc
-    confine_pocl(os.cpu_count() or 1)
-    return open_device(pocl_threads=None)
-
-
-def _benchsuite():
-    try:
-        from sim_tasks import benchsuite
-    except ImportError as exc:
-        raise NotImplementedError("this commit has no sim_tasks.benchsuite") from exc
-    return benchsuite
 
 
 def _steps(n):
@@ -53,7 +37,7 @@ class SmallDiscStep:
     def setup(self, discs):
         from sim_tasks.simulation import Simulation
 
-        self.sim = Simulation(_benchsuite().scaling_scene(discs), None, _device(), "shared")
+        self.sim = Simulation(benchsuite().scaling_scene(discs), None, device(), "shared")
         self.sim.run(2)
 
     def time_steps(self, discs):
@@ -71,7 +55,7 @@ class NumbaReferenceStep:
     timeout = 300
 
     def setup(self, discs):
-        bs = _benchsuite()
+        bs = benchsuite()
         self.reference = bs.Reference(bs.scaling_scene(discs))
 
     def time_steps(self, discs):
@@ -84,7 +68,7 @@ class ScalingFigures:
     timeout = 900
 
     def setup_cache(self):
-        bs = _benchsuite()
+        bs = benchsuite()
         config = dataclasses.replace(
             bs.QUICK,
             scaling_counts=tuple(SIZES["counts"]),
@@ -92,7 +76,7 @@ class ScalingFigures:
             scaling_block_s=SIZES["block_s"],
             scaling_blocks=SIZES["blocks"],
         )
-        _, figures = bs.bench_scaling(config, _device())
+        _, figures = bs.bench_scaling(config, device())
         return {name: fig["value"] for name, fig in figures.items()}
 
     def track_hetsim_exponent(self, figures):
