@@ -15,7 +15,11 @@ $(STAMP): $(BIN)/python pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/hetsim run --scene paper --mode shared --steps 200 --out out/demo
+	$(BIN)/hetsim run --scene paper --mode shared --steps 200 --out out/demo --force
+	@echo
+	@echo "next: draw the run's timeline (open the HTML in a browser):"
+	@echo "  $(BIN)/hetsim report out/demo/timeline.json --out out/demo/report.html"
+	@echo "hetsim is $(BIN)/hetsim; 'source $(BIN)/activate' puts it on PATH as 'hetsim'."
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

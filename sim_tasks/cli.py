@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 from taskgraph import DeviceError, GraphError, TaskFailed
 
 from .benchsuite import add_bench_parser, cmd_bench
+from .outputs import OutputError, atomic_write, describe_files, prepare_out
 from .replay import add_replay_parser, cmd_replay
 from .scene import SceneError, load_scene, preset_names
 
@@ -56,6 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--device", default=None, help="OpenCL device name (substring)")
     run.add_argument("--out", default="out/run", help="output folder")
+    run.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an earlier run's files in --out (other files stay)",
+    )
     run.add_argument("--no-progress", action="store_true", help="never draw a progress bar")
     run.add_argument(
         "--checkpoint-every",
@@ -94,6 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="time axis extent in ms (default: the longest drawn step)",
     )
     fig.add_argument("--out", default="out/figure4")
+    fig.add_argument("--force", action="store_true", help="replace an earlier figure4 in --out")
     fig.add_argument("--no-progress", action="store_true")
     fig.add_argument(
         "--predict",
@@ -160,26 +168,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warn_in_one_line(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"hetsim: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "run":
         args.mode_given = args.mode is not None
         args.mode = args.mode or "shared"
+    previous_showwarning = warnings.showwarning
+    warnings.showwarning = _warn_in_one_line
     try:
         return COMMANDS[args.command](args)
-    except (SceneError, GraphError, DeviceError) as exc:
+    except (SceneError, GraphError, DeviceError, OutputError) as exc:
         print(f"hetsim {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except TaskFailed as exc:
         print(f"hetsim {args.command}: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"hetsim {args.command}: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        warnings.showwarning = previous_showwarning
 
 
 def cmd_run(args) -> int:
+    from .interrupts import StopOnSignal
     from .runner import RunFailed, format_summary, run_scene
 
     if args.checkpoint_every < 0:
         raise SceneError(f"--checkpoint-every must be 0 or more, got {args.checkpoint_every}")
+    out = prepare_out(args.out, force=args.force, resume=args.resume)  # before any compute
+    if args.resume is not None and not Path(args.resume).is_file():
+        raise SceneError(f"--resume {args.resume!r}: no such checkpoint file")
     scene = load_scene(args.scene)
     if scene.accuracy:
         from .sweep import apply_targets
@@ -189,31 +212,38 @@ def cmd_run(args) -> int:
         args.mode = args.mode if args.mode_given else chosen["mode"]
         if args.cpu_workers is None:
             args.cpu_workers = chosen["cpu_workers"]
-    try:
-        result = run_scene(
-            scene,
-            args.steps,
-            cpu_workers=args.cpu_workers,
-            mode=args.mode,
-            out=args.out,
-            pocl_threads=args.pocl_threads,
-            device_name=args.device,
-            progress=False if args.no_progress else None,
-            checkpoint_every=args.checkpoint_every,
-            resume=args.resume,
-        )
-    except RunFailed as exc:
-        print(f"hetsim run: {exc}", file=sys.stderr)
-        if exc.failed_state is not None:
-            print(
-                f"the failing state: {exc.failed_state}; what was recorded: "
-                f"{Path(args.out) / 'timeline.json'}",
-                file=sys.stderr,
+    with StopOnSignal() as interrupt:
+        try:
+            result = run_scene(
+                scene,
+                args.steps,
+                cpu_workers=args.cpu_workers,
+                mode=args.mode,
+                out=out,
+                pocl_threads=args.pocl_threads,
+                device_name=args.device,
+                progress=False if args.no_progress else None,
+                checkpoint_every=args.checkpoint_every,
+                resume=args.resume,
+                interrupt=interrupt,
+                log=lambda line: print(line, file=sys.stderr),
             )
-        return 1
+        except RunFailed as exc:
+            print(f"hetsim run: {exc}", file=sys.stderr)
+            print(f"hetsim run: {out} holds {exc.files}", file=sys.stderr)
+            return 1
     print(format_summary(result.summary))
-    out = Path(args.out)
-    print(f"\nwrote {out / 'timeline.json'}, {out / 'summary.json'} and {out / 'state.npz'}")
+    if result.interrupted:
+        done = result.summary["step_reached"]
+        left = args.steps - result.summary["steps"]
+        print(
+            f"hetsim run: {result.interrupted} after {done} steps; {out} holds "
+            f"{describe_files(out)}; continue with: hetsim run --scene {args.scene} "
+            f"--resume {out / 'state.npz'} --out {out} --steps {left}",
+            file=sys.stderr,
+        )
+        return interrupt.exit_status or 130
+    print(f"\nwrote {describe_files(out)} in {out}")
     return 0
 
 
@@ -227,15 +257,22 @@ def _step_arg(value: str):
 
 
 def cmd_figure4(args) -> int:
+    from .figure4 import MODES as FIGURE4_MODES
     from .figure4 import format_figure4, run_figure4
 
+    _check_extent(args.extent_ms)
+    step = _step_arg(args.step)
+    if isinstance(step, int) and not 0 <= step < args.steps:
+        raise SceneError(f"--step {step}: figure4 runs steps 0 to {args.steps - 1}")
+    for mode in FIGURE4_MODES:  # each mode's run has a folder of its own
+        prepare_out(Path(args.out) / mode, force=args.force)
     summary = run_figure4(
         load_scene(args.scene),
         args.out,
         steps=args.steps,
         cpu_workers=args.cpu_workers,
         pocl_threads=args.pocl_threads,
-        step=_step_arg(args.step),
+        step=step,
         extent_ms=args.extent_ms,
         progress=False if args.no_progress else None,
     )
@@ -243,9 +280,7 @@ def cmd_figure4(args) -> int:
     if args.predict:
         from .replay import figure4_predictions
 
-        predicted = figure4_predictions(
-            args.out, args.predict, step=_step_arg(args.step), extent_ms=args.extent_ms
-        )
+        predicted = figure4_predictions(args.out, args.predict, step=step, extent_ms=args.extent_ms)
         for machine, modes in predicted.items():
             for mode, entry in modes.items():
                 median = entry["step_ms"]["median"]
@@ -290,22 +325,64 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def cmd_report(args) -> int:
-    from profiles import Timeline, write_report
+def _load_timeline(path: str):
+    """A timeline file named on the command line, or a one-line error naming it."""
+    from profiles import Timeline
 
+    if not Path(path).exists():
+        raise SceneError(f"timeline file {path!r} does not exist")
+    if Path(path).is_dir():
+        raise SceneError(f"{path!r} is a folder; give its timeline.json")
+    try:
+        return Timeline.load(path)
+    except UnicodeDecodeError:
+        raise SceneError(f"{path!r} is not a hetsim timeline (not UTF-8 text)") from None
+    except OSError as exc:
+        raise SceneError(f"{path!r} cannot be read: {exc.strerror}") from None
+    except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
+        detail = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+        raise SceneError(
+            f"{path!r} is not a hetsim timeline (an object with lanes, events and steps): "
+            f"{detail[:200]}"
+        ) from None
+
+
+def _check_step(step, path: str, timeline) -> None:
+    """``--step N`` must name a step the timeline holds."""
+    if isinstance(step, int):
+        held = sorted({s for s, _, _ in timeline.steps})
+        if step not in held:
+            span = f"steps {held[0]} to {held[-1]}" if held else "no steps"
+            raise SceneError(f"--step {step}: {path} holds {span}")
+
+
+def _check_extent(extent_ms: float | None) -> None:
+    if extent_ms is not None and not extent_ms > 0:
+        raise SceneError(f"--extent-ms must be a positive number of ms, got {extent_ms}")
+
+
+def cmd_report(args) -> int:
+    from profiles import write_report
+
+    _check_extent(args.extent_ms)
+    step = _step_arg(args.step)
+    if Path(args.out).is_dir():
+        raise OutputError(f"--out {args.out!r} is a folder; name the HTML file to write")
     panels = []
     for path in [args.timeline, *args.vs]:
-        try:
-            tl = Timeline.load(path)
-        except FileNotFoundError:
-            raise SceneError(f"timeline file {path!r} does not exist") from None
-        except (ValueError, KeyError) as exc:
-            raise SceneError(f"{path}: {exc}") from None
+        tl = _load_timeline(path)
+        _check_step(step, path, tl)
         label = " ".join(str(tl.meta.get(k)) for k in ("scene", "mode") if tl.meta.get(k))
         panels.append((label or str(path), tl))
-    out = write_report(
-        panels, args.out, step=_step_arg(args.step), extent_ms=args.extent_ms, title=args.title
-    )
+    try:
+        out = atomic_write(
+            args.out,
+            lambda tmp: write_report(
+                panels, tmp, step=step, extent_ms=args.extent_ms, title=args.title
+            ),
+        )
+    except OSError as exc:
+        raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
     print(f"wrote {out}")
     return 0
 

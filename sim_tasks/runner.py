@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,6 +12,8 @@ from profiles import Recorder, Timeline, step_summary
 from taskgraph import TaskFailed, confine_pocl, open_device
 
 from .guard import GuardError
+from .interrupts import StopOnSignal
+from .outputs import atomic_write, describe_files, prepare_out, write_json
 from .progress import Progress
 from .scene import Scene
 from .simulation import Simulation
@@ -24,6 +26,8 @@ class RunResult:
     simulation: Simulation
     timeline: Timeline
     summary: dict[str, Any]
+    #: the signal that stopped the run early (``"SIGINT"``, ``"SIGTERM"``), else None
+    interrupted: str | None = None
 
 
 def default_pocl_threads() -> int:
@@ -65,6 +69,7 @@ class RunFailed(RuntimeError):
         result: the run's simulation, timeline and summary up to the failure.
         checkpoint: the last good checkpoint file and its step, or None.
         failed_state: the file with the state that failed the check, or None.
+        files: one line naming every file the run left in its folder ("" without one).
     """
 
     def __init__(
@@ -73,8 +78,10 @@ class RunFailed(RuntimeError):
         result: RunResult,
         checkpoint: tuple[Path, int] | None,
         failed_state: Path | None,
+        files: str = "",
     ):
         self.result, self.checkpoint, self.failed_state = result, checkpoint, failed_state
+        self.files = files
         kept = (
             f"last good state: {checkpoint[0]} (after {checkpoint[1]} steps)"
             if checkpoint
@@ -95,29 +102,42 @@ def run_scene(
     warmup: int | None = None,
     checkpoint_every: int = 0,
     resume: str | Path | None = None,
+    force: bool = False,
+    interrupt: StopOnSignal | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Simulate ``scene`` for ``steps`` steps with recording; write outputs under ``out``.
 
     ``warmup`` steps (default: 1 when there are more than 2 steps) are run but left out
     of the summary's timings: the first step pays for first-time kernel set-up. With
     ``out``, the final state goes to ``out/state.npz`` (a checkpoint: ``resume`` takes it)
-    and, every ``checkpoint_every`` steps, the state to ``out/checkpoint.npz``.
+    and, every ``checkpoint_every`` steps, the state to ``out/checkpoint.npz``. ``out`` is
+    checked before anything is computed (:func:`~sim_tasks.outputs.prepare_out`; ``force``
+    replaces an earlier run there). Every file is written atomically.
+
+    With ``interrupt`` (a :class:`~sim_tasks.interrupts.StopOnSignal`), a signal stops the
+    run after the step in flight; the run then writes what a finished run writes, with
+    ``summary["stopped"] = "interrupted"``, and :attr:`RunResult.interrupted` names the
+    signal. ``log`` receives one-line notes (the step a resumed run starts from).
 
     Raises:
         RunFailed: a task or the guard failed; the timeline so far, the summary and the
             state that failed (``out/failed_state.npz``) are written, and the last
             checkpoint is kept.
+        OutputError: ``out`` cannot take the results (raised before any compute).
     """
+    out = prepare_out(out, force=force, resume=resume) if out is not None else None
     confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
     device = open_device(device_name, pocl_threads=None) if scene.n_small else None
     sim = Simulation(scene, cpu_workers=cpu_workers, device=device, mode=mode)
     if resume is not None:
-        sim.load_checkpoint(resume)
+        step = sim.load_checkpoint(resume)
+        if log is not None:
+            log(f"resumed from {resume} after {step} steps")
     warmup = (1 if steps > 2 else 0) if warmup is None else warmup
     recorder = Recorder(meta={"dt_s": sim.dt, "precision": scene.precision})
     bar = Progress(steps, label=f"{scene.name} ({mode})", enabled=progress)
     first = sim.steps_done
-    out = Path(out) if out is not None else None
     last_checkpoint: list[tuple[Path, int]] = []
 
     def on_step_end(step: int) -> None:
@@ -130,36 +150,42 @@ def run_scene(
             last_checkpoint[:] = [(path, sim.steps_done)]
 
     failure: BaseException | None = None
+    stop = interrupt.stop if interrupt is not None else None
     try:
-        sim.run(steps, observer=recorder, on_step_end=on_step_end)
+        sim.run(steps, observer=recorder, on_step_end=on_step_end, stop=stop)
     except (TaskFailed, GuardError) as exc:
         failure = exc
     finally:
         bar.close()
         timeline = recorder.timeline()
         if out is not None:
-            timeline.save(out / "timeline.json")
+            atomic_write(out / "timeline.json", timeline.save)
     done = sim.steps_done - first
     summary = summarise(sim, timeline, done, min(warmup, max(done - 1, 0)))
+    interrupted = None
     if failure is not None:
-        summary["error"] = str(failure)
+        summary["stopped"], summary["error"] = "failed", str(failure)
+    elif done < steps and interrupt is not None and interrupt.signal_name:
+        interrupted = interrupt.signal_name
+        summary["stopped"], summary["signal"] = "interrupted", interrupted
+    else:
+        summary["stopped"] = None
+    summary["steps_requested"], summary["step_reached"] = steps, sim.steps_done
     if out is not None:
         write_json(out / "summary.json", summary)
-    result = RunResult(sim, timeline, summary)
+    result = RunResult(sim, timeline, summary, interrupted)
     if failure is not None:
         failed = sim.save_checkpoint(out / "failed_state.npz") if out is not None else None
         raise RunFailed(
-            failure, result, last_checkpoint[0] if last_checkpoint else None, failed
+            failure,
+            result,
+            last_checkpoint[0] if last_checkpoint else None,
+            failed,
+            describe_files(out) if out is not None else "",
         ) from failure
     if out is not None:
         sim.save_checkpoint(out / "state.npz")
     return result
-
-
-def write_json(path: Path, data: Any) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2) + "\n")
-    return path
 
 
 def format_summary(summary: dict[str, Any], top: int = 12) -> str:

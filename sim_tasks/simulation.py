@@ -24,6 +24,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -237,33 +239,46 @@ class Simulation:
         """Continue from a checkpoint written by :meth:`save_checkpoint`; returns its step.
 
         Raises:
-            SceneError: the file is missing or unreadable, or was written for another
-                configuration (the differing fields are named).
+            SceneError: the file is missing, unreadable or damaged, was written for
+                another configuration (the differing fields are named), or holds a step
+                or arrays this simulation cannot take (the array, its shape and dtype,
+                and the expected ones are named).
         """
+        where = f"checkpoint {str(path)!r}"
         try:
             with np.load(path) as z:
                 stored = json.loads(str(z["fingerprint"]))
                 arrays = {name: z[name] for name in STATE_HANDLES}
-                step = int(z["step"])
+                step_array = z["step"]
         except FileNotFoundError:
-            raise SceneError(f"checkpoint {str(path)!r} does not exist") from None
-        except (OSError, KeyError, ValueError) as exc:
-            raise SceneError(
-                f"checkpoint {str(path)!r} is not a hetsim checkpoint: {exc}"
-            ) from None
+            raise SceneError(f"{where} does not exist") from None
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            reason = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            raise SceneError(f"{where} is not a hetsim checkpoint: {reason}") from None
+        if not isinstance(stored, dict):
+            raise SceneError(f"{where} is not a hetsim checkpoint: its fingerprint is not a table")
         mine = json.loads(json.dumps(self.fingerprint(), sort_keys=True))
         differ = sorted(k for k in set(mine) | set(stored) if mine.get(k) != stored.get(k))
         if differ:
             detail = "; ".join(
                 f"{k}: checkpoint {stored.get(k)!r}, run {mine.get(k)!r}" for k in differ
             )
+            raise SceneError(f"{where} belongs to another configuration ({detail})")
+        if step_array.shape != () or step_array.dtype.kind not in "iu" or int(step_array) < 0:
             raise SceneError(
-                f"checkpoint {str(path)!r} belongs to another configuration ({detail})"
+                f"{where}: step must be a non-negative integer, got {step_array.tolist()!r}"
             )
         for name in STATE_HANDLES:
+            want, got = self.data[name], arrays[name]
+            if got.shape != want.shape or got.dtype != want.dtype:
+                raise SceneError(
+                    f"{where}: {name} is {got.dtype}{list(got.shape)}, this scene needs "
+                    f"{want.dtype}{list(want.shape)}"
+                )
+        for name in STATE_HANDLES:
             self.data.write(name, arrays[name])
-        self.steps_done = step
-        return step
+        self.steps_done = int(step_array)
+        return self.steps_done
 
     # -- running -------------------------------------------------------------------
     def run(
@@ -272,8 +287,12 @@ class Simulation:
         observer: Observer | None = None,
         on_step_end: Callable[[int], None] | None = None,
         serial: bool = False,
+        stop: threading.Event | None = None,
     ) -> None:
-        """Advance ``steps`` steps on the threaded executor (or the serial one)."""
+        """Advance ``steps`` steps on the threaded executor (or the serial one).
+
+        Setting ``stop`` (from a signal handler, say) ends the run after the step in
+        flight; :attr:`steps_done` then says how far it got."""
         meta = {
             "scene": self.scene.name,
             "mode": self.mode,
@@ -302,6 +321,7 @@ class Simulation:
                 on_step_end=count,
                 meta=meta,
                 first_step=self.steps_done,
+                **({"stop": stop} if "stop" in __import__("inspect").signature(executor.run).parameters else {}),  # TODO(merge wt-sched)
             )
             self._scratch_dirty = False
             if steps:

@@ -1,5 +1,11 @@
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
+import numpy as np
 import pytest
 
 from profiles import Timeline
@@ -71,3 +77,177 @@ def test_graph_command_writes_mermaid_and_dot(tmp_path):
     )
     text = dot.read_text()
     assert text.startswith('digraph "step:pile"') and "build_grid -> collide_ss;" in text
+
+
+# -- output folders ---------------------------------------------------------------------
+
+
+def run_pile(out, *extra):
+    return main(
+        ["run", "--scene", "pile", "--steps", "5", "--no-progress", "--out", str(out), *extra]
+    )
+
+
+def test_an_earlier_run_in_out_is_refused_before_any_compute(tmp_path, capsys, monkeypatch):
+    assert run_pile(tmp_path) == 0
+    capsys.readouterr()
+
+    def no_compute(*args, **kwargs):
+        raise AssertionError("the folder must be checked before the scene is loaded")
+
+    monkeypatch.setattr("sim_tasks.cli.load_scene", no_compute)
+    assert run_pile(tmp_path) == 2
+    err = capsys.readouterr().err
+    assert "holds an earlier run (summary.json, timeline.json, state.npz)" in err
+    assert "Traceback" not in err
+
+
+def test_force_replaces_an_earlier_run(tmp_path, capsys):
+    assert main(["run", "--scene", "binary", "--steps", "4", "--out", str(tmp_path)]) == 0
+    (tmp_path / "checkpoint.npz").write_bytes(b"stale")
+    assert run_pile(tmp_path, "--force") == 0
+    assert json.loads((tmp_path / "summary.json").read_text())["scene"] == "pile"
+    assert not (tmp_path / "checkpoint.npz").exists()  # nothing of the other scene is left
+
+
+def test_a_file_as_out_is_refused_at_once(tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("x")
+    assert run_pile(target) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_the_run_names_the_files_it_wrote(tmp_path, capsys):
+    assert run_pile(tmp_path) == 0
+    out = capsys.readouterr().out
+    assert f"wrote summary.json, timeline.json, state.npz (5 steps) in {tmp_path}" in out
+
+
+# -- report -------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("recorded")
+    assert run_pile(out) == 0
+    return out / "timeline.json"
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        (b"[1, 2, 3]", "is not a hetsim timeline"),
+        (b'{"lanes": []}', "is not a hetsim timeline"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00", "is not a hetsim timeline"),
+        (b"{not json", "not valid JSON"),
+    ],
+)
+def test_report_refuses_what_is_not_a_timeline(tmp_path, capsys, content, expected):
+    bad = tmp_path / "t.json"
+    bad.write_bytes(content)
+    assert main(["report", str(bad), "--out", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_report_bad_arguments_are_one_line_each(tmp_path, capsys, recorded):
+    cases = [
+        (["report", str(tmp_path), "--out", str(tmp_path / "r.html")], "is a folder"),
+        (["report", str(recorded), "--out", str(tmp_path)], "--out"),
+        (["report", str(recorded), "--out", "r.html", "--step", "99"], "--step 99: "),
+        (["report", str(recorded), "--out", "r.html", "--extent-ms", "-1"], "--extent-ms"),
+        (["report", str(recorded), "--out", "r.html", "--step", "x"], "--step must be"),
+    ]
+    for argv, expected in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert expected in err and "Traceback" not in err, (argv, err)
+        assert len(err) < 300, err
+    assert main(["report", str(recorded), "--out", "r.html", "--step", "99"]) == 2
+    assert "holds steps 0 to 4" in capsys.readouterr().err
+    assert not (tmp_path / "r.html").exists()
+
+
+def test_report_writes_its_file_atomically(tmp_path, capsys, recorded):
+    out = tmp_path / "r.html"
+    assert main(["report", str(recorded), "--out", str(out), "--step", "3"]) == 0
+    assert out.read_text().startswith("<html") or "<html" in out.read_text()[:200]
+    assert [p.name for p in tmp_path.iterdir()] == ["r.html"]
+
+
+def test_figure4_bad_arguments_are_refused_before_running(tmp_path, capsys):
+    base = ["figure4", "--scene", "pile", "--steps", "5", "--out", str(tmp_path)]
+    assert main([*base, "--extent-ms", "0"]) == 2
+    assert "--extent-ms must be a positive number" in capsys.readouterr().err
+    assert main([*base, "--step", "5"]) == 2
+    assert "--step 5: figure4 runs steps 0 to 4" in capsys.readouterr().err
+
+
+# -- interrupts -----------------------------------------------------------------------------
+
+
+def start_long_run(out):
+    """``hetsim run`` of the pile scene for far longer than any test, in a subprocess;
+    returns once it has written its first checkpoint (it is then stepping)."""
+    env = {**os.environ, "POCL_MAX_PTHREAD_COUNT": "1", "PYTHONUNBUFFERED": "1"}
+    argv = ["run", "--scene", "pile", "--steps", "10000000", "--checkpoint-every", "25"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_tasks.cli", *argv, "--no-progress", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    deadline = time.monotonic() + 150
+    while not (out / "checkpoint.npz").exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError(f"the run did not start stepping: {proc.communicate()}")
+        time.sleep(0.05)
+    return proc
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize(("sig", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_at_a_step_and_writes_everything(tmp_path, sig, status):
+    out = tmp_path / "run"
+    proc = start_long_run(out)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == status, stderr
+    assert "Traceback" not in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    reached = summary["step_reached"]
+    assert summary["stopped"] == "interrupted" and summary["signal"] == sig.name
+    assert summary["steps"] == reached > 0
+    with np.load(out / "state.npz") as z:
+        assert int(z["step"]) == reached
+    assert len(Timeline.load(out / "timeline.json").steps) == reached
+    last = stderr.strip().splitlines()[-1]
+    assert f"{sig.name} after {reached} steps" in last
+    assert f"--resume {out / 'state.npz'} --out {out}" in last
+    assert "step  median" in stdout  # the summary table, as after a finished run
+    # ... and the run goes on from there, into the same folder
+    assert main(["run", "--scene", "pile", "--steps", "3", "--no-progress",
+                 "--resume", str(out / "state.npz"), "--out", str(out)]) == 0  # fmt: skip
+    assert json.loads((out / "summary.json").read_text())["step_reached"] == reached + 3
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_a_second_signal_while_writing_corrupts_nothing(tmp_path):
+    out = tmp_path / "run"
+    proc = start_long_run(out)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    Timeline.load(out / "timeline.json")
+    with np.load(out / "state.npz") as z:
+        assert int(z["step"]) == summary["step_reached"]
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left

@@ -126,3 +126,58 @@ def test_guard_failure_from_the_command_line_is_one_clear_message(tmp_path, caps
     err = capsys.readouterr().err
     assert "last good state:" in err and "checkpoint.npz" in err
     assert "Traceback" not in err
+
+
+# -- resume: every damaged or foreign checkpoint is refused by name ------------------------
+
+
+@pytest.fixture(scope="module")
+def good_checkpoint(tmp_path_factory):
+    out = tmp_path_factory.mktemp("good")
+    run_scene(load_scene("pile"), 4, cpu_workers=1, out=out, progress=False)
+    with np.load(out / "state.npz") as z:
+        return out / "state.npz", {k: z[k] for k in z.files}
+
+
+def rewrite(path, arrays, **changes):
+    np.savez(path, **{**arrays, **changes})
+    return path
+
+
+def resume_error(path):
+    with pytest.raises(SceneError) as info:
+        run_scene(load_scene("pile"), 2, cpu_workers=1, resume=path, progress=False)
+    return str(info.value)
+
+
+def test_a_truncated_checkpoint_is_refused(tmp_path, good_checkpoint):
+    path, _ = good_checkpoint
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    assert "is not a hetsim checkpoint" in resume_error(cut)
+
+
+def test_a_checkpoint_with_a_bad_step_is_refused(tmp_path, good_checkpoint):
+    _, arrays = good_checkpoint
+    for step in (np.int64(-5), np.float64(3.0), np.arange(2)):
+        message = resume_error(rewrite(tmp_path / "s.npz", arrays, step=step))
+        assert "step must be a non-negative integer, got" in message
+
+
+def test_a_checkpoint_with_arrays_of_another_shape_or_dtype_is_refused(tmp_path, good_checkpoint):
+    _, arrays = good_checkpoint
+    wider = arrays["pos_s"].astype(np.float64)
+    message = resume_error(rewrite(tmp_path / "d.npz", arrays, pos_s=wider))
+    assert "pos_s is float64[120, 2], this scene needs float32[120, 2]" in message
+    message = resume_error(rewrite(tmp_path / "n.npz", arrays, vel_L=arrays["vel_L"][:2]))
+    assert "vel_L is float32[2, 2]" in message
+    shorter = {k: v for k, v in arrays.items() if k != "ids_s"}
+    assert "ids_s" in resume_error(rewrite(tmp_path / "m.npz", shorter))
+
+
+def test_resume_says_where_it_starts(tmp_path, capsys, good_checkpoint):
+    path, _ = good_checkpoint
+    argv = ["run", "--scene", "pile", "--steps", "2", "--no-progress", "--resume", str(path)]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    assert f"resumed from {path} after 4 steps" in capsys.readouterr().err
+    assert json.loads((tmp_path / "summary.json").read_text())["step_reached"] == 6

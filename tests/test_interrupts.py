@@ -1,0 +1,31 @@
+"""SIGINT and SIGTERM become a stop request while StopOnSignal is active."""
+
+import os
+import signal
+
+import pytest
+
+from sim_tasks.interrupts import StopOnSignal
+
+pytestmark = pytest.mark.timeout(30)
+
+
+@pytest.mark.parametrize(("sig", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_sets_stop_instead_of_raising(sig, status):
+    before = signal.getsignal(sig)
+    with StopOnSignal(announce=False) as interrupt:
+        assert not interrupt.stop.is_set()
+        os.kill(os.getpid(), sig)
+        assert interrupt.stop.wait(5)
+        os.kill(os.getpid(), signal.SIGINT)  # a second signal changes nothing
+    assert interrupt.signal_name == signal.Signals(sig).name
+    assert interrupt.exit_status == status
+    assert signal.getsignal(sig) is before
+
+
+def test_the_first_signal_is_announced_once(capsys):
+    with StopOnSignal() as interrupt:
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)
+        assert interrupt.stop.wait(5)
+    assert capsys.readouterr().err.count("stopping after the step in flight") == 1
