@@ -13,7 +13,7 @@ from ``x`` hands its result to the next step as ``x`` without a copy kernel.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from typing import Any
 
 import networkx as nx
@@ -119,17 +119,23 @@ class TaskGraph:
         return {(u, v): set(d["hazards"]) for u, v, d in self.dag.edges(data=True)}
 
     # -- validation ---------------------------------------------------------------
-    def validate(self, initial: Iterable[str] = ()) -> None:
+    def validate(self, initial: Iterable[str] = (), held: Collection[str] | None = None) -> None:
         """Raise :class:`GraphError` naming the problem, or return when the graph can run.
 
         Args:
             initial: names of handles that hold a value before the first step.
+            held: names of the handles a data store holds; when given, every handle a
+                task reads or writes must be one of them (an executor runs a graph on
+                a store, and a task touching a handle it lacks would fail, or worse,
+                order nothing, mid-run).
         """
         self._add_explicit()
         if not nx.is_directed_acyclic_graph(self.dag):
             cycle = nx.find_cycle(self.dag)
             names = " -> ".join([u for u, _ in cycle] + [cycle[0][0]])
             raise GraphError(f"graph {self.name!r} has a cycle: {names}")
+        if held is not None:
+            self._check_held(held)
         provided = set(initial)
         written: list = []
         for task in self._tasks.values():
@@ -148,6 +154,20 @@ class TaskGraph:
                         f"and no earlier task writes{hint}"
                     )
             written.extend(task.write_refs)
+
+    def _check_held(self, held: Collection[str]) -> None:
+        held = set(held)
+        for task in self._tasks.values():
+            for verb, names, refs in (
+                ("reads", task.reads, task.read_refs),
+                ("writes", task.writes, task.write_refs),
+            ):
+                for ref, name in zip(refs, names, strict=True):
+                    if ref.base not in held:
+                        raise GraphError(
+                            f"task {task.name!r} {verb} handle {name!r}, which the data "
+                            f"store does not hold (it holds {_listing(held)})"
+                        )
 
     def _add_explicit(self) -> None:
         for task in self._tasks.values():
@@ -220,6 +240,15 @@ def _hazards(earlier: Task, later: Task) -> set[str]:
         if any(r.overlaps(x) for x in later.write_refs):
             found.add(WAR)
     return found
+
+
+def _listing(names: Collection[str], limit: int = 8) -> str:
+    """A short, sorted list of names for an error message."""
+    if not names:
+        return "no handles"
+    shown = sorted(names)
+    more = f", ... ({len(shown)} in all)" if len(shown) > limit else ""
+    return ", ".join(shown[:limit]) + more
 
 
 def bottom_levels(dag, reverse_topological, durations, hints) -> dict[str, float]:

@@ -79,6 +79,29 @@ def test_part_read_needs_covering_writer():
         g.validate()
 
 
+def test_handles_outside_the_store_are_named_with_what_it_holds():
+    g = graph_of(("a", ["x"], ["y"]), ("b", ["y"], ["out[0/2]"]))
+    g.validate(initial=["x"])  # without a store, written handles need not exist
+    with pytest.raises(
+        GraphError,
+        match=r"^task 'a' writes handle 'y', which the data store does not hold "
+        r"\(it holds x\)$",
+    ):
+        g.validate(initial=["x"], held=["x"])
+    with pytest.raises(GraphError, match=r"task 'b' writes handle 'out\[0/2\]'"):
+        g.validate(initial=["x"], held=["x", "y"])
+    g.validate(initial=["x"], held=["x", "y", "out"])
+    many = [f"h{i:02d}" for i in range(20)]
+    with pytest.raises(
+        GraphError,
+        match=r"reads handle 'x'.*\(it holds h00, h01, .*h07, \.\.\. "
+        r"\(20 in all\)\)",
+    ):
+        g.validate(held=many)
+    with pytest.raises(GraphError, match=r"\(it holds no handles\)"):
+        g.validate(held=[])
+
+
 def test_duplicate_name():
     g = graph_of(("a", [], ["x"]))
     with pytest.raises(GraphError, match="duplicate task name 'a'"):
