@@ -43,12 +43,14 @@ class EmptyCpuGraph:
 
     def setup(self):
         try:
+            import numpy as np
+
             from profiles.overhead import cpu_graph
             from taskgraph import DataStore, ThreadedExecutor
         except ImportError as exc:  # pragma: no cover
             raise NotImplementedError(str(exc)) from exc
         self.graph = cpu_graph(SIZES["timed_width"], chain=False)
-        self.data = DataStore()
+        self.data = DataStore({h: np.zeros(1) for h in self.graph.handles()})
         self.executor = ThreadedExecutor(1, None, None)
 
     def time_steps(self):

@@ -95,8 +95,9 @@ def measure(width=200, steps=20, repeats=7, workers=1) -> dict[str, float]:
     device = open_device()
     gpu_data = DataStore({"x": np.zeros(1, np.int32)})
     gpu_data.attach(shared_policy(device))
+    wide = cpu_graph(width, chain=False)
     cases = {
-        "cpu-wide": (cpu_graph(width, chain=False), DataStore(), None),
+        "cpu-wide": (wide, DataStore({h: np.zeros(1) for h in wide.handles()}), None),
         "cpu-chain": (cpu_graph(width, chain=True), DataStore({"x": np.zeros(1)}), None),
         "gpu-chain": (gpu_graph(device, width), gpu_data, device),
         "ping-pong": (ping_pong_graph(device, width), gpu_data, device),

@@ -4,7 +4,14 @@ Nothing here knows about particles. See ``docs/architecture.md``.
 """
 
 from .device import Device, confine_pocl, list_devices, open_device
-from .errors import DeviceError, GraphError, ShutdownTimeout, TaskFailed
+from .errors import (
+    DeviceError,
+    ExecutorError,
+    GraphError,
+    OversubscriptionWarning,
+    ShutdownTimeout,
+    TaskFailed,
+)
 from .graph import EXPLICIT, RAW, WAR, WAW, TaskGraph
 from .memory import (
     CopyPolicy,
@@ -34,6 +41,7 @@ from .scheduler import (
     SerialExecutor,
     TaskContext,
     ThreadedExecutor,
+    available_cores,
     default_cpu_workers,
 )
 from .task import Affinity, Task, part, part_range
@@ -58,9 +66,11 @@ __all__ = [
     "Device",
     "DeviceError",
     "EXPLICIT",
+    "ExecutorError",
     "GPU_LANE_NAME",
     "GraphError",
     "Observer",
+    "OversubscriptionWarning",
     "QUEUE_LANE_NAME",
     "RAW",
     "RunInfo",
@@ -79,6 +89,7 @@ __all__ = [
     "aligned_copy",
     "aligned_empty",
     "confine_pocl",
+    "available_cores",
     "default_cpu_workers",
     "list_devices",
     "now_ns",

@@ -35,3 +35,14 @@ class TaskFailed(RuntimeError):
 
 class ShutdownTimeout(RuntimeError):
     """A worker thread did not stop within the bounded join time after a failure."""
+
+
+class ExecutorError(GraphError):
+    """An executor could not set itself up to run a graph: for example the system refused
+    to start the worker threads it asked for. Nothing is left running when it is raised."""
+
+
+class OversubscriptionWarning(UserWarning):
+    """More CPU workers than cores: the workers will share cores and run slower each.
+
+    A ``UserWarning`` (shown by default), not a ``ResourceWarning`` (hidden by default)."""

@@ -37,14 +37,22 @@ from __future__ import annotations
 
 import heapq
 import os
+import reprlib
 import threading
+import warnings
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import networkx as nx
 
-from .errors import GraphError, ShutdownTimeout, TaskFailed
+from .errors import (
+    ExecutorError,
+    GraphError,
+    OversubscriptionWarning,
+    ShutdownTimeout,
+    TaskFailed,
+)
 from .graph import TaskGraph
 from .memory import DataStore
 from .observer import Observer, RunInfo, SpanKind, now_ns
@@ -58,6 +66,15 @@ def default_cpu_workers() -> int:
     """One worker per core beyond the one the GPU control thread and the device share,
     and at least one."""
     return max(1, (os.cpu_count() or 2) - 1)
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it, else
+    ``os.cpu_count()``)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
 
 
 class TaskContext:
@@ -228,13 +245,73 @@ class StepState:
         return self.done + len(self.inflight) == len(self.plan.names)
 
 
-def _as_events(result: Any) -> list[Any]:
-    """A GPU task's result as a list of events or ``(label, event)`` pairs."""
+_EVENT_TYPE: list[type] = []
+_RESULT_CONTRACT = "an OpenCL event, a list of events or of (label, event) pairs, or None"
+_short_repr = reprlib.Repr()
+_short_repr.maxstring = _short_repr.maxother = 60
+
+
+def _event_type() -> type:
+    if not _EVENT_TYPE:
+        import pyopencl as cl
+
+        _EVENT_TYPE.append(cl.Event)
+    return _EVENT_TYPE[0]
+
+
+def _is_pair(item: Any, event: type) -> bool:
+    return (
+        isinstance(item, tuple)
+        and len(item) == 2
+        and isinstance(item[0], str)
+        and (item[1] is None or isinstance(item[1], event))
+    )
+
+
+def _as_events(result: Any, task: str) -> list[Any]:
+    """A GPU task's result as a list of events or ``(label, event)`` pairs.
+
+    ``None``, and ``None`` items (or pairs with no event) for commands that enqueued
+    nothing, are dropped. Anything else raises ``TypeError`` naming the task and what it
+    returned, so that the failure reads as the task's own, not as an OpenCL cast error
+    at the next wait.
+    """
     if result is None:
         return []
+    event = _event_type()
+    if isinstance(result, event):
+        return [result]
+    if _is_pair(result, event):
+        return [] if result[1] is None else [result]
     if isinstance(result, (list, tuple)):
-        return [e for e in result if e is not None]
-    return [result]
+        events = []
+        for i, item in enumerate(result):
+            if item is None or (_is_pair(item, event) and item[1] is None):
+                continue
+            if not (isinstance(item, event) or _is_pair(item, event)):
+                raise TypeError(
+                    f"GPU task {task!r} returned a {type(result).__name__} whose item {i} is "
+                    f"{type(item).__name__} {_short_repr.repr(item)}; expected {_RESULT_CONTRACT}"
+                )
+            events.append(item)
+        return events
+    raise TypeError(
+        f"GPU task {task!r} returned {type(result).__name__} {_short_repr.repr(result)}; "
+        f"expected {_RESULT_CONTRACT}"
+    )
+
+
+def _completion_events(result: Any, task: str, queue: Any) -> list[Any]:
+    """What tells the host that GPU task ``task`` is complete: its events, or a marker
+    enqueued after it when it returned none. The queue is in order, so the marker
+    completes once everything the task enqueued has, whether the task enqueued nothing
+    or forgot to return its events."""
+    events = _as_events(result, task)
+    if events:
+        return events
+    import pyopencl as cl
+
+    return [cl.enqueue_marker(queue)]
 
 
 def _plain(events: list[Any]) -> list[Any]:
@@ -244,8 +321,9 @@ def _plain(events: list[Any]) -> list[Any]:
 _KIND_BY_COMMAND: dict[int, SpanKind] = {}
 
 
-def _span_kind(event: Any) -> SpanKind:
-    """The span kind of an OpenCL command: kernel, copy or map."""
+def _span_kind(event: Any) -> SpanKind | None:
+    """The span kind of an OpenCL command: kernel, copy or map; None for a marker or
+    barrier, which does no work of its own."""
     if not _KIND_BY_COMMAND:
         import pyopencl as cl
 
@@ -256,6 +334,9 @@ def _span_kind(event: Any) -> SpanKind:
         for name in ("MAP_BUFFER", "MAP_IMAGE", "UNMAP_MEM_OBJECT"):
             if hasattr(ct, name):
                 _KIND_BY_COMMAND[getattr(ct, name)] = SpanKind.MAP
+        for name in ("MARKER", "BARRIER"):
+            if hasattr(ct, name):
+                _KIND_BY_COMMAND[getattr(ct, name)] = None
     return _KIND_BY_COMMAND.get(event.command_type, SpanKind.COPY)
 
 
@@ -283,6 +364,13 @@ def describe_graph(graph: TaskGraph, data: DataStore) -> dict[str, Any]:
     }
 
 
+def _check_run_args(steps: Any, stop: Any) -> None:
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise GraphError(f"steps must be a non-negative integer, got {steps!r}")
+    if stop is not None and not callable(getattr(stop, "is_set", None)):
+        raise GraphError(f"stop must be a threading.Event or None, got {stop!r}")
+
+
 class _Executor:
     """What the threaded and serial executors share: setup, durations, device spans."""
 
@@ -301,7 +389,7 @@ class _Executor:
         raise NotImplementedError
 
     def _prepare(self, graph: TaskGraph, data: DataStore, meta: Mapping[str, Any] | None):
-        graph.validate(initial=data.keys())
+        graph.validate(initial=data.keys(), held=data.keys())
         described = describe_graph(graph, data)
         policy = data.policy
         memory_plan = None
@@ -348,13 +436,15 @@ class _Executor:
             label, ev = item if isinstance(item, tuple) else ("", item)
             try:
                 start, end = ev.profile.start, ev.profile.end
-            except Exception:  # a user event or marker without profiling information
+            except Exception:  # a user event without profiling information
                 continue
             total += end - start
             if observe:
-                self.observer.on_span(
-                    lane, step, name, _span_kind(ev), to_host(start), to_host(end), label
-                )
+                kind = _span_kind(ev)
+                if kind is not None:  # a marker does no work of its own: no span
+                    self.observer.on_span(
+                        lane, step, name, kind, to_host(start), to_host(end), label
+                    )
         return total * 1e-9
 
     def _finish(self, error: BaseException | None) -> None:
@@ -373,6 +463,9 @@ class ThreadedExecutor(_Executor):
         device: a :class:`~taskgraph.device.Device`; needed when the graph has GPU tasks.
         observer: receives every span (see :mod:`taskgraph.observer`).
         join_timeout: seconds to wait for each worker after a failure.
+
+    More workers than :func:`available_cores` is allowed, with an
+    :class:`~taskgraph.errors.OversubscriptionWarning`.
     """
 
     name = "threaded"
@@ -388,6 +481,13 @@ class ThreadedExecutor(_Executor):
         workers = default_cpu_workers() if cpu_workers is None else cpu_workers
         if not isinstance(workers, int) or workers < 1:
             raise GraphError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
+        cores = available_cores()
+        if workers > cores:
+            warnings.warn(
+                f"{workers} CPU workers on {cores} cores: they will share cores",
+                OversubscriptionWarning,
+                stacklevel=2,
+            )
         self.cpu_workers = workers
         self.join_timeout = join_timeout
 
@@ -406,14 +506,21 @@ class ThreadedExecutor(_Executor):
         on_step_end: Callable[[int], None] | None = None,
         meta: Mapping[str, Any] | None = None,
         first_step: int = 0,
-    ) -> None:
-        """Run ``graph`` on ``data`` for ``steps`` steps.
+        stop: threading.Event | None = None,
+    ) -> int:
+        """Run ``graph`` on ``data`` for ``steps`` steps; return how many steps ran.
 
         ``on_step_end(step)`` runs on the calling thread between steps; an exception from
-        it stops the run like a failing task. Raises :class:`TaskFailed`.
+        it stops the run like a failing task. ``stop`` ends the run early and cleanly:
+        once it is set (from any thread, or a signal handler: ``Event.set`` is safe
+        there), the step in flight finishes, ``on_step_end`` runs for it as usual, no
+        further step starts, the workers are joined and the call returns the number of
+        steps completed (fewer than ``steps``). It is read once per step.
+
+        Raises :class:`TaskFailed` when a task fails, :class:`ExecutorError` when the
+        system refuses to start the worker threads (none is left running).
         """
-        if not isinstance(steps, int) or steps < 0:
-            raise GraphError(f"steps must be a non-negative integer, got {steps!r}")
+        _check_run_args(steps, stop)
         plan, lanes = self._prepare(graph, data, meta)
         self._plan = plan
         lock = threading.Lock()
@@ -433,19 +540,35 @@ class ThreadedExecutor(_Executor):
             )
             for i in range(self.cpu_workers)
         ]
-        for w in workers:
-            w.start()
         error: BaseException | None = None
+        started = 0
         try:
-            self._control(plan, data, steps, first_step, on_step_end, len(lanes) - 1)
-        except BaseException as exc:  # KeyboardInterrupt included: stop the workers first
+            for w in workers:
+                w.start()
+                started += 1
+        except RuntimeError as exc:  # "can't start new thread": a thread or memory limit
+            error = ExecutorError(
+                f"started {started} of {self.cpu_workers} CPU worker threads, then the "
+                f"system refused another ({exc}); the started ones were stopped. Ask for "
+                "fewer CPU workers or raise the limit on threads (ulimit -u)"
+            )
+            error.__cause__ = exc
+        except BaseException as exc:  # KeyboardInterrupt while starting
             error = exc
+        completed = 0
+        if error is None:
+            try:
+                completed = self._control(
+                    plan, data, steps, first_step, on_step_end, len(lanes) - 1, stop
+                )
+            except BaseException as exc:  # KeyboardInterrupt included: stop the workers first
+                error = exc
         with self._cond:
             self._closing = True
             self._work.notify_all()
         self._drain_queue()
         stuck = []
-        for w in workers:
+        for w in workers[:started]:
             w.join(self.join_timeout)
             if w.is_alive():
                 stuck.append(w.name)
@@ -459,9 +582,10 @@ class ThreadedExecutor(_Executor):
                 f"workers {', '.join(stuck)} did not stop within {self.join_timeout} s"
             ) from error
         if error is not None:
-            if isinstance(error, TaskFailed):
+            if isinstance(error, (TaskFailed, ExecutorError)):
                 raise error from error.__cause__
             raise error
+        return completed
 
     def _drain_queue(self) -> None:
         if self.device is not None and self._plan.gpu_tasks:
@@ -479,11 +603,16 @@ class ThreadedExecutor(_Executor):
             self._work.notify_all()
 
     # -- the GPU control thread -------------------------------------------------------
-    def _control(self, plan, data, steps, first_step, on_step_end, queue_lane) -> None:
+    def _control(self, plan, data, steps, first_step, on_step_end, queue_lane, stop) -> int:
+        """Run the steps on the calling thread; return how many completed (a failure
+        returns early, recorded in ``self._failure``)."""
         obs = self.observer
         ctx = TaskContext(GPU_LANE_NAME, data, self.device)
         cond = self._cond
+        completed = 0
         for step in range(first_step, first_step + steps):
+            if stop is not None and stop.is_set():
+                break
             priority = plan.priorities(self.durations)
             step_start = now_ns()
             with cond:
@@ -505,7 +634,7 @@ class ThreadedExecutor(_Executor):
                             idle_from = now_ns()
                         cond.wait()
                     if self._failure is not None:
-                        return
+                        return completed
                     if state.ready_gpu:
                         name, taken = state.pop_gpu(), None
                     elif state.inflight:
@@ -528,14 +657,16 @@ class ThreadedExecutor(_Executor):
             if obs is not None:
                 obs.on_step_end(step, step_start, step_end)
             self.steps_done += 1
+            completed += 1
             if on_step_end is not None:
                 on_step_end(step)
+        return completed
 
     def _dispatch(self, state: StepState, ctx: TaskContext, name: str, measured) -> None:
         ctx.task = name
         t0 = now_ns()
         try:
-            events = _as_events(self._plan.fn[name](ctx))
+            events = _completion_events(self._plan.fn[name](ctx), name, ctx.queue)
         except BaseException as exc:
             self._fail(name, GPU_LANE_NAME, exc)
             return
@@ -680,16 +811,20 @@ class SerialExecutor(_Executor):
         on_step_end: Callable[[int], None] | None = None,
         meta: Mapping[str, Any] | None = None,
         first_step: int = 0,
-    ) -> None:
-        """Same contract as :meth:`ThreadedExecutor.run`."""
-        if not isinstance(steps, int) or steps < 0:
-            raise GraphError(f"steps must be a non-negative integer, got {steps!r}")
+        stop: threading.Event | None = None,
+    ) -> int:
+        """Same contract as :meth:`ThreadedExecutor.run` (``stop`` included); returns
+        how many steps ran."""
+        _check_run_args(steps, stop)
         plan, _ = self._prepare(graph, data, meta)
         obs = self.observer
         ctx = TaskContext("serial", data, self.device)
         error: BaseException | None = None
+        completed = 0
         try:
             for step in range(first_step, first_step + steps):
+                if stop is not None and stop.is_set():
+                    break
                 state = StepState(plan, step, plan.priorities(self.durations))
                 ctx.step = step
                 step_start = now_ns()
@@ -698,11 +833,13 @@ class SerialExecutor(_Executor):
                     name = state.pop_gpu() if gpu else state.pop_cpu()
                     ctx.task = name
                     t0 = now_ns()
+                    events = None
                     try:
-                        events = _as_events(plan.fn[name](ctx))
-                        if events:
+                        result = plan.fn[name](ctx)
+                        if gpu:
                             import pyopencl as cl
 
+                            events = _completion_events(result, name, ctx.queue)
                             cl.wait_for_events(_plain(events))
                     except Exception as exc:
                         raise TaskFailed(name, step, "serial", exc) from exc
@@ -721,10 +858,19 @@ class SerialExecutor(_Executor):
                 if obs is not None:
                     obs.on_step_end(step, step_start, now_ns())
                 self.steps_done += 1
+                completed += 1
                 if on_step_end is not None:
                     on_step_end(step)
         except BaseException as exc:
             error = exc
+            if plan.gpu_tasks:
+                # A failed task may have enqueued work that would write the store after
+                # the caller dropped it.
+                try:
+                    self.device.queue.finish()
+                except Exception:  # the failure itself is what the caller hears of
+                    pass
             raise
         finally:
             self._finish(error)
+        return completed

@@ -1,5 +1,6 @@
 import threading
 
+import numpy as np
 import pytest
 
 from profiles import Recorder
@@ -34,7 +35,8 @@ def test_spans_are_recorded_by_the_thread_that_did_the_work():
     for i in range(8):
         g.add_task(f"t{i}", lambda ctx: sum(range(2000)), "cpu", writes=[f"o{i}"])
     spy = Spy()
-    ThreadedExecutor(3, observer=spy).run(g, DataStore(), steps=5)
+    data = DataStore({f"o{i}": np.zeros(1) for i in range(8)})
+    ThreadedExecutor(3, observer=spy).run(g, data, steps=5)
     for lane, threads in owners.items():
         assert len(threads) == 1, (lane, threads)
         if lane > 0:
@@ -45,8 +47,9 @@ def test_a_resumed_run_appends_and_other_lanes_are_refused():
     g = TaskGraph("r")
     g.add_task("a", lambda ctx: None, "cpu", writes=["a"])
     rec = Recorder()
-    ThreadedExecutor(1, observer=rec).run(g, DataStore(), steps=2)
-    ThreadedExecutor(1, observer=rec).run(g, DataStore(), steps=2, first_step=2)
+    data = DataStore({"a": np.zeros(1)})
+    ThreadedExecutor(1, observer=rec).run(g, data, steps=2)
+    ThreadedExecutor(1, observer=rec).run(g, data, steps=2, first_step=2)
     assert [s for s, _, _ in rec.timeline().steps] == [0, 1, 2, 3]
     with pytest.raises(ValueError, match="needs a recorder of its own"):
-        ThreadedExecutor(2, observer=rec).run(g, DataStore(), steps=1)
+        ThreadedExecutor(2, observer=rec).run(g, data, steps=1)

@@ -1,5 +1,6 @@
 """The executors: placement, overlap, priorities, failures, and serial/threaded equality."""
 
+import re
 import threading
 import time
 
@@ -101,6 +102,12 @@ def expected(steps):
     return x, y
 
 
+def handles(*names):
+    """A store holding one small array under each name: for graphs whose tasks only
+    order themselves through their handles."""
+    return DataStore({name: np.zeros(1) for name in names})
+
+
 def worker_threads():
     return [t for t in threading.enumerate() if t.name.startswith("cpu-worker")]
 
@@ -146,7 +153,7 @@ def test_independent_cpu_tasks_overlap_on_two_workers():
     for i in range(2):
         g.add_task(f"s{i}", lambda ctx: time.sleep(0.05), "cpu", writes=[f"out{i}"])
     rec = Recorder()
-    ThreadedExecutor(2, observer=rec).run(g, DataStore(), steps=1)
+    ThreadedExecutor(2, observer=rec).run(g, handles("out0", "out1"), steps=1)
     spans = [e for e in rec.timeline().events if e.kind == "cpu"]
     assert {e.lane for e in spans} == {1, 2}
     (a, b) = spans
@@ -163,7 +170,7 @@ def test_ready_cpu_tasks_are_taken_by_longest_remaining_path():
     g.add_task("short", rec_task("short"), "cpu", writes=["p"], cost_hint=1e-3)
     g.add_task("long", rec_task("long"), "cpu", writes=["q"], cost_hint=1e-3)
     g.add_task("tail", rec_task("tail"), "cpu", reads=["q"], writes=["r"], cost_hint=5e-3)
-    ThreadedExecutor(1).run(g, DataStore(), steps=1)
+    ThreadedExecutor(1).run(g, handles("p", "q", "r"), steps=1)
     assert order[0] == (0, "long")
 
 
@@ -179,7 +186,7 @@ def test_measured_durations_replace_hints():
     )
     g.add_task("fast", lambda ctx: order.append("fast"), "cpu", writes=["b"], cost_hint=1e-3)
     ex = ThreadedExecutor(1)
-    ex.run(g, DataStore(), steps=2)
+    ex.run(g, handles("a", "b"), steps=2)
     assert order[:2] == ["fast", "slow"]  # by hints: fast looks longer
     assert order[2:] == ["slow", "fast"]  # by step 0's measurements
 
@@ -211,8 +218,10 @@ def test_cpu_failure_stops_everything_and_names_task_and_step(device, kernels):
     g = mixed_graph(kernels)
     g.add_task("bad", fail_at(2), "cpu", reads=["x"], writes=["z"])
     rec = Recorder()
+    s = store(device)
+    s.add("z", np.zeros(1))
     with pytest.raises(TaskFailed, match=r"task 'bad' failed at step 2 on cpu-worker-\d") as info:
-        ThreadedExecutor(2, device, rec).run(g, store(device), steps=10)
+        ThreadedExecutor(2, device, rec).run(g, s, steps=10)
     assert isinstance(info.value.__cause__, RuntimeError)
     assert info.value.task == "bad" and info.value.step == 2
     assert not worker_threads()
@@ -235,6 +244,7 @@ def test_gpu_failure_stops_everything(device, kernels):
     assert not worker_threads()
 
 
+@pytest.mark.filterwarnings("ignore::taskgraph.OversubscriptionWarning")
 def test_failure_while_other_workers_are_busy_joins_in_bounded_time():
     g = TaskGraph("busy")
     g.add_task("slow", lambda ctx: time.sleep(0.3), "cpu", writes=["a"])
@@ -242,7 +252,7 @@ def test_failure_while_other_workers_are_busy_joins_in_bounded_time():
     g.add_task("never", lambda ctx: None, "cpu", reads=["a", "b"])
     t0 = time.monotonic()
     with pytest.raises(TaskFailed, match="'boom' failed at step 0") as info:
-        ThreadedExecutor(3).run(g, DataStore(), steps=3)
+        ThreadedExecutor(3).run(g, handles("a", "b"), steps=3)
     assert time.monotonic() - t0 < 5
     assert isinstance(info.value.__cause__, ValueError)
     assert not worker_threads()
@@ -252,7 +262,7 @@ def test_serial_failure_names_task_and_step():
     g = TaskGraph("s")
     g.add_task("bad", fail_at(1), "cpu", writes=["a"])
     with pytest.raises(TaskFailed, match="'bad' failed at step 1 on serial"):
-        SerialExecutor().run(g, DataStore(), steps=3)
+        SerialExecutor().run(g, handles("a"), steps=3)
 
 
 def test_step_hook_failure_stops_the_run():
@@ -264,7 +274,7 @@ def test_step_hook_failure_stops_the_run():
             raise KeyError("hook")
 
     with pytest.raises(KeyError, match="hook"):
-        ThreadedExecutor(2).run(g, DataStore(), steps=4, on_step_end=hook)
+        ThreadedExecutor(2).run(g, handles("a"), steps=4, on_step_end=hook)
     assert not worker_threads()
 
 
@@ -272,7 +282,7 @@ def test_gpu_tasks_need_a_device():
     g = TaskGraph("needs-gpu")
     g.add_task("k", lambda ctx: None, "gpu", writes=["x"])
     with pytest.raises(GraphError, match=r"GPU tasks \(k\) but the executor was given no"):
-        ThreadedExecutor(1).run(g, DataStore())
+        ThreadedExecutor(1).run(g, handles("x"))
 
 
 def test_bad_arguments_are_named():
@@ -320,8 +330,12 @@ def test_swapped_handles_must_match():
     data = DataStore({"x": np.zeros(3), "x_next": np.zeros(4)})
     with pytest.raises(GraphError, match="'x'.*'x_next'.*cannot swap"):
         ThreadedExecutor(1).run(counting_graph(), data, steps=1)
-    with pytest.raises(GraphError, match="swapped handle 'x_next' is not in the data store"):
+    with pytest.raises(GraphError, match="writes handle 'x_next', which the data store does not"):
         ThreadedExecutor(1).run(counting_graph(), DataStore({"x": np.zeros(3)}), steps=1)
+    g = counting_graph()
+    g.swap_after_step("spare", "other")  # no task touches them: only the swap check sees them
+    with pytest.raises(GraphError, match="swapped handle 'spare' is not in the data store"):
+        ThreadedExecutor(1).run(g, DataStore({"x": np.zeros(3), "x_next": np.zeros(3)}), steps=1)
 
 
 def test_plan_priorities_equal_the_graphs_longest_remaining_paths():
@@ -337,3 +351,307 @@ def test_plan_priorities_equal_the_graphs_longest_remaining_paths():
     plan = Plan(g)
     durations = {f"t{i}": rng.uniform(0, 1e-3) for i in range(0, 30, 2)}  # half measured
     assert plan.priorities(durations) == g.priorities(durations, dag=plan.dag)
+
+
+# -- what a GPU task returns --------------------------------------------------------------
+SLOW_SOURCE = """
+__kernel void slow_fill(__global float* a, const int n, const int iters) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    float v = (float)i;
+    for (int k = 0; k < iters; k++) v = sqrt(v * v + 1.0f) * 0.5f;  /* tens of ms */
+    a[i] = v + (float)(i + 1);
+}
+"""
+SLOW_ITERS = 2000
+
+
+@pytest.fixture(scope="module")
+def slow_fill(device):
+    import pyopencl as cl
+
+    return cl.Kernel(cl.Program(device.context, SLOW_SOURCE).build(), "slow_fill")
+
+
+def slow_fill_reference(device, kernel):
+    """What slow_fill writes, computed outside any executor with a blocking wait."""
+    import pyopencl as cl
+
+    out = np.zeros(N, np.float32)
+    buf = cl.Buffer(device.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
+    kernel.set_args(buf, np.int32(N), np.int32(SLOW_ITERS))
+    cl.enqueue_nd_range_kernel(device.queue, kernel, (N,), None).wait()
+    cl.enqueue_copy(device.queue, out, buf).wait()
+    return out
+
+
+def forgetful_graph(kernel, seen, returns):
+    """A GPU task that enqueues a slow kernel and returns ``returns(event)``, then a CPU
+    task that copies what it sees."""
+    import pyopencl as cl
+
+    g = TaskGraph("forgetful")
+
+    def fill(ctx):
+        kernel.set_args(ctx.buffer("y"), np.int32(N), np.int32(SLOW_ITERS))
+        return returns(cl.enqueue_nd_range_kernel(ctx.queue, kernel, (N,), None))
+
+    g.add_task("fill", fill, "gpu", writes=["y"])
+    g.add_task("read", lambda ctx: seen.append(ctx["y"].copy()), "cpu", reads=["y"])
+    return g
+
+
+def zero_copy_store(device):
+    from taskgraph import shared_policy
+
+    s = DataStore({"y": np.zeros(N, np.float32)})
+    s.attach(shared_policy(device))  # on PoCL: SVM, nothing inserted between the tasks
+    return s
+
+
+EXECUTORS = {
+    "threaded": lambda device: ThreadedExecutor(1, device),
+    "serial": lambda device: SerialExecutor(device),
+}
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", EXECUTORS)
+@pytest.mark.parametrize(
+    "returns", [lambda ev: None, lambda ev: [], lambda ev: [None]], ids=["None", "[]", "[None]"]
+)
+def test_a_gpu_task_that_returns_no_event_is_complete_before_its_cpu_reader(
+    device, slow_fill, executor, returns
+):
+    expected_y = slow_fill_reference(device, slow_fill)
+    seen = []
+    EXECUTORS[executor](device).run(
+        forgetful_graph(slow_fill, seen, returns), zero_copy_store(device), steps=2
+    )
+    assert len(seen) == 2
+    for y in seen:
+        assert y.tobytes() == expected_y.tobytes()
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_a_gpu_task_may_return_one_labelled_pair(device, slow_fill, executor):
+    seen = []
+    rec = Recorder()
+    ex = EXECUTORS[executor](device)
+    ex.observer = rec
+    g = forgetful_graph(slow_fill, seen, lambda ev: ("slow_fill", ev))
+    ex.run(g, zero_copy_store(device), steps=1)
+    assert seen[0].tobytes() == slow_fill_reference(device, slow_fill).tobytes()
+    kernels = [e for e in rec.timeline().events if e.kind == "gpu_kernel"]
+    assert [(e.task, e.detail) for e in kernels] == [("fill", "slow_fill")]
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_a_gpu_task_that_enqueues_nothing_runs_and_records_no_device_span(device, executor):
+    rec = Recorder()
+    ex = EXECUTORS[executor](device)
+    ex.observer = rec
+    g = TaskGraph("idle-gpu")
+    g.add_task("nothing", lambda ctx: None, "gpu", writes=["y"])
+    g.add_task("fill", lambda ctx: ctx["y"].fill(ctx.step + 1), "cpu", reads=["y"], writes=["y"])
+    s = zero_copy_store(device)
+    assert ex.run(g, s, steps=3) == 3
+    assert (s["y"] == 3).all()
+    queue_lane = rec.timeline().lanes.index(QUEUE_LANE_NAME)
+    assert not [e for e in rec.timeline().events if e.lane == queue_lane]  # the marker is no work
+
+
+BAD_RETURNS = {
+    "int": (lambda ev: 5, r"returned int 5; expected an OpenCL event"),
+    "str": (lambda ev: "done", r"returned str 'done'; expected an OpenCL event"),
+    "list item": (lambda ev: [ev, 3.5], r"returned a list whose item 1 is float 3\.5"),
+    "pair of str": (lambda ev: [("k", "e")], r"returned a list whose item 0 is tuple \('k', 'e'\)"),
+    "dict": (lambda ev: {"k": ev}, r"returned dict \{'k': <"),
+}
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", EXECUTORS)
+@pytest.mark.parametrize("bad", BAD_RETURNS)
+def test_a_gpu_task_that_returns_something_else_fails_by_name(device, slow_fill, executor, bad):
+    returns, message = BAD_RETURNS[bad]
+    lane = GPU_LANE_NAME if executor == "threaded" else "serial"
+    seen = []
+    with pytest.raises(TaskFailed, match=rf"task 'fill' failed at step 0 on {lane}") as info:
+        EXECUTORS[executor](device).run(
+            forgetful_graph(slow_fill, seen, returns), zero_copy_store(device), steps=3
+        )
+    cause = info.value.__cause__
+    assert isinstance(cause, TypeError)
+    assert re.search(r"GPU task 'fill' " + message, str(cause)), str(cause)
+    assert "pair" in str(cause) and "None" in str(cause)  # what would be accepted
+    assert seen == []  # the reader never ran on unfinished data
+    assert not worker_threads()
+
+
+@pytest.mark.timeout(30)
+def test_a_cpu_task_may_return_anything(device):
+    g = TaskGraph("cpu-returns")
+    g.add_task("a", lambda ctx: 5, "cpu", writes=["y"])
+    g.add_task("b", lambda ctx: object(), "cpu", reads=["y"])
+    for ex in EXECUTORS.values():
+        assert ex(device).run(g, zero_copy_store(device), steps=2) == 2
+
+
+# -- handles the store does not hold ------------------------------------------------------
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", [ThreadedExecutor(1), SerialExecutor()])
+@pytest.mark.parametrize(
+    "reads, writes, message",
+    [
+        ([], ["ghost"], "task 'w' writes handle 'ghost', which the data store does not hold"),
+        (["ghost[1/2]"], [], r"task 'w' reads handle 'ghost\[1/2\]', which the data store"),
+    ],
+)
+def test_a_handle_missing_from_the_store_is_refused_before_any_task_runs(
+    executor, reads, writes, message
+):
+    ran = []
+    g = TaskGraph("ghostly")
+    g.add_task("first", lambda ctx: ran.append("first"), "cpu", writes=["x"])
+    g.add_task("w", lambda ctx: ran.append("w"), "cpu", reads=["x", *reads], writes=writes)
+    with pytest.raises(GraphError, match=message + r".*\(it holds x\)"):
+        executor.run(g, handles("x"), steps=1)
+    assert ran == []
+
+
+# -- worker threads the system refuses ----------------------------------------------------
+@pytest.mark.timeout(30)
+@pytest.mark.filterwarnings("ignore::taskgraph.OversubscriptionWarning")
+@pytest.mark.parametrize("refuse_after", [0, 3])
+def test_workers_that_cannot_start_leave_no_thread_running(monkeypatch, refuse_after):
+    from taskgraph import ExecutorError
+
+    real_start = threading.Thread.start
+    started = []
+
+    def start(thread):
+        if thread.name.startswith("cpu-worker"):
+            if len(started) >= refuse_after:
+                raise RuntimeError("can't start new thread")
+            started.append(thread.name)
+        real_start(thread)
+
+    ran = []
+    g = TaskGraph("many")
+    g.add_task("a", lambda ctx: ran.append(ctx.step), "cpu", writes=["a"])
+    rec = Recorder()
+    monkeypatch.setattr(threading.Thread, "start", start)
+    with pytest.raises(ExecutorError) as info:
+        ThreadedExecutor(8, observer=rec).run(g, handles("a"), steps=2)
+    monkeypatch.undo()
+    assert str(info.value).startswith(
+        f"started {refuse_after} of 8 CPU worker threads, then the system refused another "
+        "(can't start new thread); the started ones were stopped"
+    )
+    assert isinstance(info.value, GraphError)  # the CLI's one-line errors
+    assert isinstance(info.value.__cause__, RuntimeError)
+    assert not worker_threads()
+    assert ran == []
+    assert "error" in rec.timeline().meta
+
+
+def test_more_workers_than_cores_warn_once_in_one_line(monkeypatch):
+    import warnings
+
+    from taskgraph import OversubscriptionWarning, scheduler
+
+    monkeypatch.setattr(scheduler, "available_cores", lambda: 2)
+    with pytest.warns(OversubscriptionWarning) as caught:
+        ex = ThreadedExecutor(5)
+    assert [str(w.message) for w in caught] == ["5 CPU workers on 2 cores: they will share cores"]
+    assert issubclass(OversubscriptionWarning, UserWarning)  # shown by default
+    assert ex.run(counting_graph(), DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ThreadedExecutor(2)
+
+
+def test_available_cores_are_this_process_cores():
+    import os
+
+    from taskgraph import available_cores
+
+    assert available_cores() == len(os.sched_getaffinity(0))
+
+
+# -- stopping at a step boundary ----------------------------------------------------------
+def fresh_run(executor_kind, device, kernels, steps):
+    s = store(device)
+    ex = ThreadedExecutor(2, device) if executor_kind == "threaded" else SerialExecutor(device)
+    assert ex.run(mixed_graph(kernels), s, steps=steps) == steps
+    return s
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("executor_kind", ["threaded", "serial"])
+def test_stop_set_by_the_step_hook_ends_the_run_after_that_step(device, kernels, executor_kind):
+    stop = threading.Event()
+    hooked = []
+
+    def hook(step):
+        hooked.append(step)
+        if step == 2:
+            stop.set()
+
+    s = store(device)
+    ex = ThreadedExecutor(2, device) if executor_kind == "threaded" else SerialExecutor(device)
+    rec = Recorder()
+    ex.observer = rec
+    assert ex.run(mixed_graph(kernels), s, steps=10, on_step_end=hook, stop=stop) == 3
+    assert hooked == [0, 1, 2]
+    assert [step for step, _, _ in rec.timeline().steps] == [0, 1, 2]
+    assert "error" not in rec.timeline().meta
+    assert not worker_threads()
+    reference = fresh_run(executor_kind, device, kernels, 3)
+    for name in ("x", "y"):
+        assert s.read(name).tobytes() == reference.read(name).tobytes()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("executor_kind", ["threaded", "serial"])
+def test_stop_set_from_another_thread_mid_step_finishes_that_step(device, kernels, executor_kind):
+    stop, reached = threading.Event(), threading.Event()
+    g = mixed_graph(kernels)
+
+    def mark(ctx):
+        if ctx.step == 4:
+            reached.set()
+            time.sleep(0.05)  # the stop arrives while this step is in flight
+
+    g.add_task("mark", mark, "cpu", reads=["x"])
+    setter = threading.Thread(target=lambda: reached.wait(30) and stop.set(), name="setter")
+    setter.start()
+    s = store(device)
+    ex = ThreadedExecutor(2, device) if executor_kind == "threaded" else SerialExecutor(device)
+    done = ex.run(g, s, steps=50, stop=stop)
+    setter.join(5)
+    assert stop.is_set() and 5 <= done < 50
+    assert not worker_threads()
+    reference = fresh_run(executor_kind, device, kernels, done)
+    for name in ("x", "y"):
+        assert s.read(name).tobytes() == reference.read(name).tobytes()
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", [ThreadedExecutor(1), SerialExecutor()])
+def test_stop_set_before_the_run_runs_no_step(executor):
+    stop = threading.Event()
+    stop.set()
+    data = DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})
+    assert executor.run(counting_graph(), data, steps=5, stop=stop) == 0
+    assert (data["x"] == 0).all()
+    assert not worker_threads()
+
+
+@pytest.mark.parametrize("executor", [ThreadedExecutor(1), SerialExecutor()])
+def test_stop_must_be_an_event(executor):
+    with pytest.raises(GraphError, match="stop must be a threading.Event or None, got True"):
+        executor.run(counting_graph(), DataStore(), steps=1, stop=True)
