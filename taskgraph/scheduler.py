@@ -550,7 +550,7 @@ class ThreadedExecutor(_Executor):
             error = ExecutorError(
                 f"started {started} of {self.cpu_workers} CPU worker threads, then the "
                 f"system refused another ({exc}); the started ones were stopped. Ask for "
-                "fewer CPU workers or raise the limit on threads (ulimit -u)"
+                "fewer CPU workers or raise the limits on threads and memory (ulimit -u, ulimit -v)"
             )
             error.__cause__ = exc
         except BaseException as exc:  # KeyboardInterrupt while starting
