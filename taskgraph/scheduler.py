@@ -27,6 +27,14 @@ otherwise. CPU workers take the ready CPU task of highest priority: the longest 
 path to the end of the step, using the previous step's measured durations once there are
 some (``Task.cost_hint`` before). Steps are separated by a barrier.
 
+A GPU task returns the events that complete it (an event, a list of events or of
+``(label, event)`` pairs, or None). When it returns none, a marker enqueued after it
+stands for its completion, so the in-order queue tells when everything it enqueued is
+done; any other return value fails the task with a ``TypeError`` naming what it got.
+
+``run(..., stop=event)`` reads the event once per step, before starting one: once set,
+no further step starts and ``run`` returns the number of steps completed.
+
 If a task raises, on either side, the run stops: the failure is recorded once, every
 thread is woken, the device queue is drained, the workers are joined within
 ``join_timeout`` seconds, and :class:`TaskFailed` names the task and the step with the

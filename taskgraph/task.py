@@ -89,7 +89,9 @@ class Task:
         fn: ``fn(ctx) -> None`` for CPU tasks; for GPU tasks ``fn(ctx)`` enqueues work on
             ``ctx.queue`` without blocking and returns the OpenCL event(s) that complete it
             (an event, a list of events or of ``(label, event)`` pairs, the label naming
-            the kernel in the timeline, or None for work that is already complete).
+            the kernel in the timeline, or None, for which the executor enqueues a
+            marker that completes after whatever the task enqueued). The scheduler
+            trusts the events: return at least the last command's.
         affinity: ``gpu`` or ``cpu``.
         reads, writes: handle names (see the module docstring for parts).
         after: names of tasks that must finish first, beyond the inferred dependencies.
