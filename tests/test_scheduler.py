@@ -655,3 +655,34 @@ def test_stop_set_before_the_run_runs_no_step(executor):
 def test_stop_must_be_an_event(executor):
     with pytest.raises(GraphError, match="stop must be a threading.Event or None, got True"):
         executor.run(counting_graph(), DataStore(), steps=1, stop=True)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", [ThreadedExecutor(2), SerialExecutor()])
+def test_stop_set_by_a_signal_handler_ends_the_run_cleanly(executor):
+    import os
+    import signal
+
+    stop, reached = threading.Event(), threading.Event()
+    g = counting_graph()
+
+    def slow(ctx):
+        if ctx.step == 3:
+            reached.set()
+        time.sleep(0.002)
+
+    g.add_task("slow", slow, "cpu", reads=["x"])
+    kill = threading.Thread(
+        target=lambda: reached.wait(20) and os.kill(os.getpid(), signal.SIGINT), name="kill"
+    )
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    try:
+        kill.start()
+        data = DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})
+        done = executor.run(g, data, steps=100_000, stop=stop)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        kill.join(5)
+    assert stop.is_set() and 4 <= done < 100_000
+    assert (data["x"] == done).all()  # every completed step, and only those
+    assert not worker_threads()
