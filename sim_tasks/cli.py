@@ -212,7 +212,7 @@ def cmd_run(args) -> int:
         args.mode = args.mode if args.mode_given else chosen["mode"]
         if args.cpu_workers is None:
             args.cpu_workers = chosen["cpu_workers"]
-    with StopOnSignal() as interrupt:
+    with StopOnSignal(ignore_after=True) as interrupt:
         try:
             result = run_scene(
                 scene,
@@ -232,19 +232,19 @@ def cmd_run(args) -> int:
             print(f"hetsim run: {exc}", file=sys.stderr)
             print(f"hetsim run: {out} holds {exc.files}", file=sys.stderr)
             return 1
-    print(format_summary(result.summary))
-    if result.interrupted:
-        done = result.summary["step_reached"]
-        left = args.steps - result.summary["steps"]
-        print(
-            f"hetsim run: {result.interrupted} after {done} steps; {out} holds "
-            f"{describe_files(out)}; continue with: hetsim run --scene {args.scene} "
-            f"--resume {out / 'state.npz'} --out {out} --steps {left}",
-            file=sys.stderr,
-        )
-        return interrupt.exit_status or 130
-    print(f"\nwrote {describe_files(out)} in {out}")
-    return 0
+        print(format_summary(result.summary))
+        if result.interrupted:
+            done = result.summary["step_reached"]
+            left = args.steps - result.summary["steps"]
+            print(
+                f"hetsim run: {result.interrupted} after {done} steps; {out} holds "
+                f"{describe_files(out)}; continue with: hetsim run --scene {args.scene} "
+                f"--resume {out / 'state.npz'} --out {out} --steps {left}",
+                file=sys.stderr,
+            )
+            return interrupt.exit_status or 130
+        print(f"\nwrote {describe_files(out)} in {out}")
+        return 0
 
 
 def _step_arg(value: str):

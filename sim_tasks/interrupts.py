@@ -21,14 +21,22 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 class StopOnSignal:
     """A context manager that turns SIGINT and SIGTERM into a stop request.
 
+    Args:
+        announce: print one line to standard error when the first signal arrives.
+        ignore_after: once a signal arrived, leave SIGINT and SIGTERM ignored after the
+            block instead of restoring the previous handlers: for a command that is
+            about to exit, so that a late signal cannot kill it between its last write
+            and its exit status.
+
     Attributes:
         stop: set by the first signal; hand it to the executor.
         signal_name: ``"SIGINT"`` or ``"SIGTERM"`` once one arrived, else None.
         exit_status: 128 + the signal's number once one arrived (130, 143), else None.
     """
 
-    def __init__(self, announce: bool = True):
+    def __init__(self, announce: bool = True, ignore_after: bool = False):
         self.stop = threading.Event()
+        self.ignore_after = ignore_after
         self.signal_name: str | None = None
         self.exit_status: int | None = None
         self.announce = announce
@@ -54,5 +62,7 @@ class StopOnSignal:
 
     def __exit__(self, *exc_info) -> None:
         for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
+            signal.signal(
+                sig, signal.SIG_IGN if self.ignore_after and self.signal_name else handler
+            )
         self._previous.clear()

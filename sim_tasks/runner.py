@@ -155,11 +155,17 @@ def run_scene(
         sim.run(steps, observer=recorder, on_step_end=on_step_end, stop=stop)
     except (TaskFailed, GuardError) as exc:
         failure = exc
-    finally:
+    except BaseException:
+        # Refused before stepping (threads the system would not start, say): keep what
+        # was recorded, if anything, and leave the folder free for the next try.
         bar.close()
-        timeline = recorder.timeline()
-        if out is not None:
-            atomic_write(out / "timeline.json", timeline.save)
+        if out is not None and sim.steps_done > first:
+            atomic_write(out / "timeline.json", recorder.timeline().save)
+        raise
+    bar.close()
+    timeline = recorder.timeline()
+    if out is not None:
+        atomic_write(out / "timeline.json", timeline.save)
     done = sim.steps_done - first
     summary = summarise(sim, timeline, done, min(warmup, max(done - 1, 0)))
     interrupted = None

@@ -321,7 +321,7 @@ class Simulation:
                 on_step_end=count,
                 meta=meta,
                 first_step=self.steps_done,
-                **({"stop": stop} if "stop" in __import__("inspect").signature(executor.run).parameters else {}),  # TODO(merge wt-sched)
+                stop=stop,
             )
             self._scratch_dirty = False
             if steps:

@@ -251,3 +251,39 @@ def test_a_second_signal_while_writing_corrupts_nothing(tmp_path):
     with np.load(out / "state.npz") as z:
         assert int(z["step"]) == summary["step_reached"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+# -- CPU workers ------------------------------------------------------------------------------
+
+
+def test_more_workers_than_cores_is_one_warning_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("taskgraph.scheduler.available_cores", lambda: 2)
+    assert run_pile(tmp_path, "--cpu-workers", "5") == 0
+    err = capsys.readouterr().err
+    assert "hetsim: warning: 5 CPU workers on 2 cores: they will share cores" in err
+    assert "warnings.warn" not in err
+
+
+@pytest.mark.timeout(60)
+def test_workers_the_system_refuses_are_one_error_and_leave_no_thread(
+    tmp_path, capsys, monkeypatch
+):
+    import threading
+
+    started = []
+    real_start = threading.Thread.start
+
+    def start(self):
+        if self.name.startswith("cpu-worker") and len(started) >= 3:
+            raise RuntimeError("can't start new thread")
+        started.append(self.name)
+        real_start(self)
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    before = set(threading.enumerate())
+    assert run_pile(tmp_path, "--cpu-workers", "1000") == 2
+    err = capsys.readouterr().err
+    assert "started 3 of 1000 CPU worker threads" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) <= 2  # the oversubscription warning, the error
+    assert set(threading.enumerate()) <= before
+    assert not list(tmp_path.iterdir())  # nothing ran, so nothing is left to mix with

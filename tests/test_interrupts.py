@@ -29,3 +29,18 @@ def test_the_first_signal_is_announced_once(capsys):
         os.kill(os.getpid(), signal.SIGINT)
         assert interrupt.stop.wait(5)
     assert capsys.readouterr().err.count("stopping after the step in flight") == 1
+
+
+def test_ignore_after_keeps_a_late_signal_from_killing_an_exiting_command():
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        with StopOnSignal(announce=False, ignore_after=True) as interrupt:
+            os.kill(os.getpid(), signal.SIGTERM)
+            assert interrupt.stop.wait(5)
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN
+        os.kill(os.getpid(), signal.SIGTERM)  # ignored: the test goes on
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    with StopOnSignal(announce=False, ignore_after=True):
+        pass  # no signal: the handlers are restored as usual
+    assert signal.getsignal(signal.SIGTERM) is before
