@@ -1,7 +1,7 @@
 """``hetsim bench``: the regression-benchmark suite, its comparison with a baseline, and
 the machine facts that go with a result (``docs/benchmarks.md``).
 
-The suite has five sections, each a function of a :class:`SuiteConfig`:
+The suite has six sections, each a function of a :class:`SuiteConfig`:
 
 ``paper``
     the paper scene in each memory mode through :func:`sim_tasks.runner.run_scene`,
@@ -31,7 +31,13 @@ The suite has five sections, each a function of a :class:`SuiteConfig`:
     the restitution and contact-time errors of the binary impact
     (:func:`sim_tasks.impact.measure_impact`) and the relative drift of the total energy
     (kinetic + spring, :func:`sim_tasks.metrics.total_energy`) of an elastic gas (e = 1,
-    no shear, no gravity, away from the walls) over a fixed number of steps.
+    no shear, no gravity, away from the walls) over a fixed number of steps;
+``replay``
+    the what-if replay (:mod:`sim_tasks.replay`) against measured runs: rounds of a
+    shared-memory run on 3 workers (the recording), a copy-memory run on 3 workers and a
+    shared run on 1 worker, interleaved; each round's shared run replayed on
+    ``this-machine`` as copy memory, on 1 worker and as itself, over the round's measured
+    median step (the median of the rounds' ratios).
 
 Every number a comparison looks at is a *figure* in ``results["figures"]``:
 ``{"value", "unit", "kind", "better", "gate"}``. The gate says when a change is a
@@ -65,7 +71,7 @@ from typing import Any
 
 FORMAT = "hetsim-bench"
 VERSION = 1
-SECTIONS = ("paper", "recording", "overhead", "scaling", "accuracy")
+SECTIONS = ("paper", "recording", "overhead", "scaling", "accuracy", "replay")
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # -- gates: when a change is a regression ------------------------------------------------
@@ -94,6 +100,14 @@ EXPONENT_ABS = 0.15
 IMPACT_ABS = 1e-3
 #: Energy drift of the elastic gas (relative): rise of |drift| allowed, per precision.
 ENERGY_ABS = {"float32": 2e-4, "float64": 2e-5}
+
+#: Replay predictions over measured runs (``better = "one"``: judged by max(r, 1/r)):
+#: flagged when the error factor grows by more than this. Paired rounds moved the error
+#: by up to about 10 % between quiet sets here (docs/replay.md).
+REPLAY_FACTOR = 1.2
+#: The replay's validation target: a prediction within this fraction of the measured
+#: median step (reported beside the figures, not a gate).
+REPLAY_TOLERANCE = 0.15
 
 # -- performance targets (issue 6, part 4; 2-core machine) ---------------------------------
 TARGET_STEP_MS = 4.0
@@ -132,6 +146,10 @@ class SuiteConfig:
     gas_steps: int = 2000
     gas_samples: int = 10  #: energy samples over the run (plus the start)
     gas_precisions: tuple[str, ...] = ("float32", "float64")
+    replay_small: int = 20_000  #: small discs of the replay's scene (:func:`replay_scene`)
+    replay_large: int = 200
+    replay_steps: int = 150  #: per recorded run (the first is warm-up)
+    replay_rounds: int = 3  #: rounds of (shared 3 workers, copy 3 workers, shared 1 worker)
 
 
 QUICK = SuiteConfig()
@@ -153,6 +171,8 @@ FULL = SuiteConfig(
     impact_restitutions=(0.3, 0.5, 0.9),
     gas_steps=5000,
     gas_samples=25,
+    replay_steps=200,
+    replay_rounds=5,
 )
 
 
@@ -262,7 +282,9 @@ def figure(
         kind: ``ratio`` (timing over a reference measured in the same run), ``time``
             (absolute; compared only on the same machine), ``fraction`` (of the step),
             ``count``, ``exponent``, ``accuracy``, or ``info`` (never gated).
-        better: ``lower``, ``higher`` or ``zero`` (closer to zero is better: signed errors).
+        better: ``lower``, ``higher``, ``zero`` (closer to zero is better: signed errors)
+            or ``one`` (closer to 1 is better: a prediction over a measurement, judged by
+            its error factor max(r, 1/r)).
         factor: a regression needs the figure worse by more than this factor ...
         abs_tol: ... and (or only, without a factor) worse by more than this amount.
     """
@@ -287,7 +309,8 @@ def gate_verdict(old: dict[str, Any], new: dict[str, Any]) -> tuple[str, str]:
     """``(verdict, change)`` of one figure: verdict ``ok``, ``REGRESSED``, ``improved`` or
     ``info``; change the ratio (``x1.07``) or difference (``+0.0012``) of new to old.
 
-    For a figure whose better direction is ``lower`` (``zero``: compare magnitudes), the
+    For a figure whose better direction is ``lower`` (``zero``: compare magnitudes;
+    ``one``: compare error factors max(r, 1/r)), the
     worsening is ``new / old`` and ``new - old``. A gate with a factor and an absolute
     floor regresses only when both are exceeded; a gate with one of them, when it is.
     """
@@ -297,6 +320,8 @@ def gate_verdict(old: dict[str, Any], new: dict[str, Any]) -> tuple[str, str]:
         return ("info" if gate is None else "ok"), "n/a"
     if new.get("better") == "zero":
         a, b = abs(a), abs(b)
+    elif new.get("better") == "one" and a > 0 and b > 0:
+        a, b = max(a, 1.0 / a), max(b, 1.0 / b)
     sign = -1.0 if new.get("better") == "higher" else 1.0
     worse_by = sign * (b - a)
     ratio = (b / a) if a else math.inf if b else 1.0
@@ -1218,12 +1243,144 @@ def bench_accuracy(config: SuiteConfig, device: Any, progress=None) -> tuple[dic
     return section, figures
 
 
+# -- replay: predictions against measured runs -----------------------------------------------
+def replay_scene(n_small: int = 20_000, n_large: int = 200):
+    """The paper scene scaled to ``n_small`` small and ``n_large`` large discs: the same
+    disc sizes, packing, material and sort in a box of ``n_small / 50,000`` of the area
+    (20,000 + 200: about 2 ms a step on the 2-core machine). On much smaller scenes the
+    step is mostly the scheduler's own overhead and the prediction errs by 15-30 %
+    (docs/replay.md)."""
+    from .scene import scene_from_dict
+
+    f = math.sqrt(n_small / 50_000)
+    return scene_from_dict(
+        {
+            "name": "small-paper",
+            "gravity": [0.0, -9.81],
+            "box": {"width": 0.8 * f, "height": 0.7 * f},
+            "material": {"stiffness": 1000.0, "restitution": 0.5, "density": 1.0},
+            "small": {
+                "radius": 0.001,
+                "count": n_small,
+                "layout": "lattice",
+                "packing": 0.5,
+                "jitter": 0.1,
+                "seed": 2,
+            },
+            "large": {
+                "count": n_large,
+                "radius_min": 0.004,
+                "radius_max": 0.012,
+                "fill_height": 0.85,
+                "seed": 1,
+            },
+            "sort": {"enabled": True, "phases_per_step": 2, "block": 512},
+        }
+    )
+
+
+#: The runs of a replay round: ``(key, memory mode, CPU workers)``; the first is the
+#: recording the others are predicted from.
+REPLAY_RUNS = (("shared3", "shared", 3), ("copy3", "copy", 3), ("shared1", "shared", 1))
+#: What each prediction replays the round's shared recording as (``replay_timeline``
+#: arguments, besides the ``this-machine`` preset and, for another worker count, the scene).
+REPLAY_PREDICTIONS = {
+    "shared3": {},
+    "copy3": {"mode": "copy"},
+    "shared1": {"cpu_workers": 1},
+}
+
+
+def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
+    """The replay's predictions over measured runs, rounds interleaved (module docstring).
+
+    A ratio is taken within a round (its shared recording, predicted, over its run of the
+    target, measured seconds apart), so that a change in the machine's speed between
+    rounds cancels; the figure is the median of the rounds' ratios.
+    """
+    from profiles import step_summary
+
+    from .replay import THIS_MACHINE_LINK, replay_timeline
+    from .runner import run_scene
+
+    scene = replay_scene(config.replay_small, config.replay_large)
+    pocl_threads = device.pocl_threads if device is not None else None
+    rounds = max(1, config.replay_rounds)
+    _log(progress, f"replay: {rounds} rounds of shared 3 workers, copy 3 workers, shared 1")
+
+    def median_ms(tl) -> float:
+        skip = min(s for s, _, _ in tl.steps) + 1 if len(tl.steps) > 2 else 0
+        return step_summary(tl, skip_steps=skip)["step_ms"]["median"]
+
+    measured: dict[str, list[float]] = {key: [] for key, _, _ in REPLAY_RUNS}
+    predicted: dict[str, list[float]] = {key: [] for key in REPLAY_PREDICTIONS}
+    link_source = ""
+    for _ in range(rounds):
+        recording = None
+        for key, mode, workers in REPLAY_RUNS:
+            result = run_scene(
+                scene,
+                config.replay_steps,
+                cpu_workers=workers,
+                mode=mode,
+                pocl_threads=pocl_threads,
+                progress=False,
+            )
+            measured[key].append(median_ms(result.timeline))
+            if recording is None:
+                recording = result.timeline
+        for key, args in REPLAY_PREDICTIONS.items():
+            extra = {"scene": scene} if "cpu_workers" in args else {}
+            tl = replay_timeline(recording, "this-machine", **args, **extra)
+            predicted[key].append(median_ms(tl))
+            if args.get("mode") == "copy":
+                link_source = tl.meta["replay"]["link_source"]
+    section: dict[str, Any] = {
+        "scene": scene.name,
+        "particles": [scene.n_small, scene.n_large],
+        "steps": config.replay_steps,
+        "rounds": rounds,
+        "recording": "shared memory, 3 CPU workers",
+        "machine": "this-machine",
+        "link_source": link_source,
+        "default_link": {
+            "bandwidth_gb_s": THIS_MACHINE_LINK.bandwidth_gb_s,
+            "latency_us": THIS_MACHINE_LINK.latency_us,
+        },
+        "measured_ms": measured,
+        "predicted_ms": predicted,
+        "tolerance": REPLAY_TOLERANCE,
+    }
+    figures: dict[str, Any] = {}
+    for key in REPLAY_PREDICTIONS:
+        ratios = [p / m for p, m in zip(predicted[key], measured[key], strict=True)]
+        ratio = _median(ratios)
+        section[key] = {
+            "ratios": ratios,
+            "predicted_over_measured": ratio,
+            "within_tolerance": bool(abs(ratio - 1.0) <= REPLAY_TOLERANCE),
+        }
+        figures[f"replay.{key}_predicted_over_measured"] = figure(
+            ratio,
+            "1",
+            "ratio",
+            better="one",
+            factor=REPLAY_FACTOR,
+            note="median over rounds of the shared recording's prediction over the round's "
+            "measured median step",
+        )
+        figures[f"replay.{key}_measured_ms"] = figure(_median(measured[key]), "ms", "info")
+        figures[f"replay.{key}_predicted_ms"] = figure(_median(predicted[key]), "ms", "info")
+    return section, figures
+
+
 SECTION_FUNCTIONS = {
     "paper": bench_paper,
     "recording": bench_recording,
     "overhead": bench_overhead,
     "scaling": bench_scaling,
     "accuracy": bench_accuracy,
+    "replay": bench_replay,
 }
 
 
@@ -1368,6 +1525,7 @@ HEADLINE_FIGURES = (
     "scaling.small_step_per_reference",
     "scaling.hetsim_exponent",
     "accuracy.*",
+    "replay.*_predicted_over_measured",
 )
 
 
@@ -1657,6 +1815,25 @@ def format_results(results: dict[str, Any]) -> str:
                 f"{gas['steps']} steps): energy drift {gas['drift']:+.2e}, "
                 f"max deviation {gas['max_deviation']:.2e}"
             )
+    rp = results.get("replay")
+    if rp:
+        lines += [
+            "",
+            f"replay ({rp['particles'][0]} + {rp['particles'][1]} discs, {rp['rounds']} rounds "
+            f"of {rp['steps']} steps): the shared 3-worker recording replayed on this-machine, "
+            "predicted / measured median step (median of the rounds; within "
+            f"{rp['tolerance']:.0%}?):",
+        ]
+        for key in REPLAY_PREDICTIONS:
+            sec = rp[key]
+            lines.append(
+                f"  {key:<8} measured {', '.join(f'{x:.3f}' for x in rp['measured_ms'][key])}"
+                f"  predicted {', '.join(f'{x:.3f}' for x in rp['predicted_ms'][key])} ms"
+                f"  ratio {sec['predicted_over_measured']:.3f} "
+                f"({'within' if sec['within_tolerance'] else 'OUTSIDE'})"
+            )
+        if rp.get("link_source"):
+            lines.append(f"  copy-mode link: {rp['link_source']}")
     load = results.get("load", {})
     if load:
         parts, busy = [], []
