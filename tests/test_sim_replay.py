@@ -1,178 +1,391 @@
-"""Replaying recorded simulation runs: validation against measured runs on this machine,
-the memory plans rebuilt from a timeline, the presets and the ``hetsim replay`` pieces."""
+"""``sim_tasks.replay``: the replay model checked exactly on recordings with known,
+synthetic costs (hand-built timelines, predicted step times computed by hand), and the
+structural facts of a recording made here (metadata, inserted copies, rebuilt plans, the
+presets and the ``hetsim replay`` files).
+
+No test here compares a prediction with a measured run: that validation depends on the
+machine and its load, and is the ``replay`` section of ``hetsim bench``
+(docs/benchmarks.md)."""
 
 import argparse
 import json
-import math
 import os
-import time
 
-import numpy as np
 import pytest
 
-from profiles import Timeline, step_summary
+from profiles import Timeline, fit_costs
+from profiles.timeline import Event
+from sim_tasks.benchsuite import replay_scene
 from sim_tasks.replay import (
     THIS_MACHINE_LINK,
     add_replay_parser,
     cmd_replay,
     figure4_predictions,
+    fit_timeline,
     load_machine,
     predicted_panels,
     preset_names,
     replay_timeline,
 )
 from sim_tasks.runner import run_scene
-from sim_tasks.scene import SceneError, scene_from_dict
+from sim_tasks.scene import SceneError
 from sim_tasks.simulation import Simulation
-from taskgraph import Machine, plan_replay
+from taskgraph import Link, Machine, plan_replay
 
 pytestmark = pytest.mark.timeout(300)
 
-STEPS = 150
-TOLERANCE = 0.15
+US = 1_000  # ns
+#: A timeline's resolution (1 ns) in ms: predicted step times (ms) are compared to the
+#: hand-computed ones within it, since every span's ends are rounded to integer ns.
+NS = 1e-6
 
-
-def small_paper_scene(n_small=20_000, n_large=200):
-    """The paper scene scaled down to two fifths: the same disc sizes, packing, material
-    and sort in a box of two fifths of the area (about 2 ms a step here, against 3-5 ms).
-    On much smaller scenes the step is mostly the scheduler's own overhead and the
-    prediction's error reaches 15-30 % (docs/replay.md)."""
-    f = math.sqrt(n_small / 50_000)
-    return scene_from_dict(
+# -- a synthetic recording with known costs ------------------------------------------------
+#: A step graph shaped like the simulation's: a grid kernel, a CPU task independent of it,
+#: two CPU tasks that need the grid, and an integration kernel that needs all three.
+GRAPH = {
+    "name": "synthetic",
+    "tasks": [
+        {"name": "grid", "affinity": "gpu", "reads": ["pos"], "writes": ["cells"], "after": []},
+        {"name": "keys", "affinity": "cpu", "reads": ["pos"], "writes": ["keys"], "after": []},
         {
-            "name": "small-paper",
-            "gravity": [0.0, -9.81],
-            "box": {"width": 0.8 * f, "height": 0.7 * f},
-            "material": {"stiffness": 1000.0, "restitution": 0.5, "density": 1.0},
-            "small": {
-                "radius": 0.001,
-                "count": n_small,
-                "layout": "lattice",
-                "packing": 0.5,
-                "jitter": 0.1,
-                "seed": 2,
-            },
-            "large": {
-                "count": n_large,
-                "radius_min": 0.004,
-                "radius_max": 0.012,
-                "fill_height": 0.85,
-                "seed": 1,
-            },
-            "sort": {"enabled": True, "phases_per_step": 2, "block": 512},
-        }
+            "name": "collide_a",
+            "affinity": "cpu",
+            "reads": ["cells", "pos"],
+            "writes": ["fa"],
+            "after": [],
+        },
+        {
+            "name": "collide_b",
+            "affinity": "cpu",
+            "reads": ["cells", "pos"],
+            "writes": ["fb"],
+            "after": [],
+        },
+        {
+            "name": "integrate",
+            "affinity": "gpu",
+            "reads": ["fa", "fb", "keys"],
+            "writes": ["vel"],
+            "after": [],
+        },
+    ],
+    # [bytes, rows]: what a copy of each handle moves
+    "handles": {
+        "pos": [800_000, 100_000],
+        "cells": [1_000_000, 1000],
+        "keys": [100_000, 1000],
+        "fa": [200_000, 1000],
+        "fb": [200_000, 1000],
+        "vel": [800_000, 100_000],
+    },
+}
+LANES = ["gpu-control", "cpu-worker-0", "cpu-worker-1", "cpu-worker-2", "opencl-queue"]
+#: The known costs, µs: grid dispatch 100 then 2000 on the device (its command starts as
+#: its dispatch ends: launch 100 after the dispatch's start), collide_a 1000, collide_b
+#: 1500, integrate dispatch 100 then 500 on the device; keys as given per step. Overheads:
+#: a worker released by the wait starts 30 after it, the control thread woken by a CPU
+#: task acts 20 after it; everything else abuts (zero overhead).
+WORKER_WAKE, CONTROL_WAKE = 30, 20
+
+
+def synthetic_step(step, t0, keys_us):
+    """One recorded step on 3 workers in svm (zero-copy, nothing inserted) memory, as the
+    threaded executor records it, from ``t0`` (ns); returns its events and its end (ns).
+
+    control  | grid dispatch 0-100 | wait grid 100-2100 | idle | integrate dispatch | wait |
+    queue    |      grid 100-2100                        |      integrate L+120-L+620  |
+    worker 0 | keys 0-K
+    worker 1 | idle (grid) 0-2130 | collide_a 2130-3130
+    worker 2 | idle (grid) 0-2130 | collide_b 2130-3630
+    where L is the later of keys' and collide_b's ends and the dispatch starts at L + 20.
+    """
+    last = max(3630, keys_us)
+    released_by = "keys" if keys_us > 3630 else "collide_b"
+    end = last + CONTROL_WAKE + 100 + 500
+
+    def ev(lane, task, kind, a, b, detail=""):
+        return Event(step, lane, task, kind, t0 + a * US, t0 + b * US, detail)
+
+    events = [
+        ev(0, "grid", "dispatch", 0, 100),
+        ev(0, "grid", "wait", 100, 2100, "grid"),
+        ev(0, "integrate", "idle", 2100, last + CONTROL_WAKE, released_by),
+        ev(0, "integrate", "dispatch", last + CONTROL_WAKE, last + CONTROL_WAKE + 100),
+        ev(0, "integrate", "wait", last + CONTROL_WAKE + 100, end, "integrate"),
+        ev(4, "grid", "gpu_kernel", 100, 2100),
+        ev(4, "integrate", "gpu_kernel", last + CONTROL_WAKE + 100, end),
+        ev(1, "keys", "cpu", 0, keys_us),
+        ev(1, "", "idle", keys_us, end, "step end"),
+        ev(2, "collide_a", "idle", 0, 2100 + WORKER_WAKE, "grid"),
+        ev(2, "collide_a", "cpu", 2100 + WORKER_WAKE, 3100 + WORKER_WAKE),
+        ev(2, "", "idle", 3100 + WORKER_WAKE, end, "step end"),
+        ev(3, "collide_b", "idle", 0, 2100 + WORKER_WAKE, "grid"),
+        ev(3, "collide_b", "cpu", 2100 + WORKER_WAKE, 3600 + WORKER_WAKE),
+        ev(3, "", "idle", 3600 + WORKER_WAKE, end, "step end"),
+    ]
+    return events, t0 + end * US
+
+
+def synthetic_recording(keys_us=(2500,) * 6, graph=GRAPH, lanes=LANES, step=synthetic_step):
+    """A timeline of ``len(keys_us)`` steps, back to back (step 0 is the fit's warm-up)."""
+    events, steps, t = [], [], 10**12
+    for number, k in enumerate(keys_us):
+        evs, end = step(number, t, k)
+        events += evs
+        steps.append((number, t, end))
+        t = end
+    events.sort(key=lambda e: (e.start_ns, e.lane))
+    roles = ["control", *["worker"] * (len(lanes) - 2), "queue"]
+    meta = {
+        "memory": "svm",
+        "mode": "shared",
+        "device": "a synthetic device",  # not PoCL's: fitted as if every thread had a core
+        "cpu_workers": len(lanes) - 2,
+        "graph": graph,
+        "tasks": {t["name"]: t["affinity"] for t in graph["tasks"]},
+        "inserted": [],
+        "lane_roles": dict(zip(lanes, roles, strict=True)),
+    }
+    return Timeline(lanes, events, steps, graph=graph["name"], executor="threaded", meta=meta)
+
+
+def step_ms(tl):
+    return [(end - start) * 1e-6 for _, start, end in tl.steps]
+
+
+def predicted_ms(recording, machine=None, **replay_args):
+    """Every predicted step (ms) of ``recording`` replayed on ``machine`` (default: a
+    machine that changes nothing); they must all be equal."""
+    tl = replay_timeline(recording, machine or Machine(name="same"), **replay_args)
+    steps = step_ms(tl)
+    assert steps == pytest.approx([steps[0]] * len(steps), abs=1.01 * NS), steps
+    return steps[0], tl
+
+
+def test_the_fit_recovers_the_synthetic_costs():
+    costs = fit_timeline(synthetic_recording())
+    medians = {name: tc.median_us for name, tc in costs.tasks.items()}
+    assert medians == pytest.approx(
+        {"grid": 2000, "keys": 2500, "collide_a": 1000, "collide_b": 1500, "integrate": 500},
+        abs=1e-9,
     )
+    for gpu in ("grid", "integrate"):
+        assert costs.tasks[gpu].dispatch_us[6] == pytest.approx(100, abs=1e-9)
+        assert costs.tasks[gpu].launch_us == pytest.approx(100, abs=1e-9)
+    ov = costs.overheads
+    assert ov.worker_wake_s == pytest.approx(WORKER_WAKE * 1e-6, abs=1e-15)
+    assert ov.control_wake_s == pytest.approx(CONTROL_WAKE * 1e-6, abs=1e-15)
+    others = [
+        ov.control_start_s,
+        ov.control_gap_s,
+        ov.wait_blocked_s,
+        ov.record_per_command_s,
+        ov.command_gap_s,
+        ov.step_gap_s,
+    ]
+    assert others == [0.0] * len(others)
+    assert costs.link is None and "no copies" in costs.link_note
 
 
-def _busy_s() -> float:
-    """Busy core-seconds of the whole machine so far (Linux; 0 elsewhere)."""
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:]]
-    except OSError:
-        return 0.0
-    return (sum(v) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK")
+@pytest.mark.parametrize("workers", [3, 2])
+def test_replayed_as_recorded_it_predicts_the_recorded_step(workers):
+    # collide_b (2130-3630) is the longest path; keys (0-2500) finishes before it on its
+    # own worker; with 2 workers collide_a waits for keys' worker (2500-3500), off the
+    # critical path: 3630 + 20 + 100 + 500 = 4250 us either way
+    rec = synthetic_recording()
+    assert step_ms(rec) == pytest.approx([4.25] * 6, rel=1e-12)
+    ms, tl = predicted_ms(rec, cpu_workers=workers)
+    assert ms == pytest.approx(4.25, abs=NS)
+    assert tl.meta["cpu_workers"] == workers and tl.meta["memory"] == "svm"
+    assert tl.meta["replay"]["unmodelled"] == {} and tl.meta["inserted"] == []
 
 
-def record(scene, mode, workers):
-    """A recorded run and the other processes' load during it (busy cores)."""
-    t, busy, own = time.time(), _busy_s(), sum(os.times()[:2])
-    result = run_scene(scene, STEPS, cpu_workers=workers, mode=mode, progress=False)
-    wall = time.time() - t
-    foreign = max(0.0, (_busy_s() - busy) - (sum(os.times()[:2]) - own)) / wall
-    return result.timeline, foreign
+def test_one_worker_runs_the_cpu_tasks_one_after_another():
+    # keys 0-2500, collide_b 2500-4000, collide_a 4000-5000 (no gap between a worker's
+    # tasks was recorded), control wakes 20 later, integrate's dispatch 100 and kernel 500
+    ms, tl = predicted_ms(synthetic_recording(), cpu_workers=1)
+    assert ms == pytest.approx(5.62, abs=NS)
+    assert tl.lanes == ["gpu-control", "cpu-worker-0", "opencl-queue"]
+    assert tl.meta["replay"]["graph_rebuilt_for_workers"] is False  # not a simulation's
 
 
-def median_step_ms(tl: Timeline) -> float:
-    return step_summary(tl, skip_steps=1)["step_ms"]["median"]
+def test_faster_kernels_shorten_the_grid_and_the_integration():
+    # gpu_speed 2: grid 100-1100, collides 1130-2130 and 1130-2630; keys 0-2500 ends first;
+    # integrate dispatched at 2650-2750, its kernel 250: 3000 us
+    ms, _ = predicted_ms(synthetic_recording(), Machine(name="fast-gpu", gpu_speed=2.0))
+    assert ms == pytest.approx(3.0, abs=NS)
 
 
-#: Rounds of recordings: at least MIN_ROUNDS, more (up to MAX_ROUNDS) while the runs of
-#: one kind disagree by more than SPREAD (max over min of their median steps, less 1):
-#: the 2-core machine's speed drifts with what else runs on it.
-MIN_ROUNDS, MAX_ROUNDS, SPREAD = 3, 6, 0.2
-#: Busy cores of other processes (during a recording) above which a failed timing check
-#: says the machine was too busy to check rather than fail.
-BUSY = 0.5
-KINDS = (("shared3", "shared", 3), ("copy3", "copy", 3), ("shared1", "shared", 1))
+def test_copy_mode_with_a_known_link():
+    rec = synthetic_recording()
+    plan = plan_replay(GRAPH, "copy")
+    assert [(s.name, s.kind, s.handle, s.before) for s in plan.inserted] == [
+        ("d2h:cells", "d2h", "cells", "collide_a"),
+        ("h2d:fa", "h2d", "fa", "integrate"),
+        ("h2d:fb", "h2d", "fb", "integrate"),
+        ("h2d:keys", "h2d", "keys", "integrate"),
+    ]
+    # 1 GB/s + 10 us: cells 1 MB 1010 us, keys 0.1 MB 110 us, fa and fb 0.2 MB 210 us each;
+    # the copies have no recorded dispatch (0). Device: grid 100-2100, d2h:cells
+    # 2100-3110; collides 3140-4140 and 3140-4640; h2d:keys 3110-3220 (dispatched once
+    # the wait returns); h2d:fa 4160-4370 (control woken 20 after collide_a); h2d:fb at
+    # 4660-4870 and integrate dispatched 4660-4760, its kernel after h2d:fb: 4870-5370.
+    ms, tl = predicted_ms(rec, Machine(name="link", link=Link(1.0, 10.0)), mode="copy")
+    assert ms == pytest.approx(5.37, abs=NS)
+    copies = {e.task: e.duration_ns for e in tl.events if e.kind == "copy" and e.step == 2}
+    assert copies == {
+        "d2h:cells": 1_010_000,
+        "h2d:keys": 110_000,
+        "h2d:fa": 210_000,
+        "h2d:fb": 210_000,
+    }
+    assert tl.meta["memory"] == "copy" and tl.meta["replay"]["link_source"] == "machine"
+    assert set(tl.meta["replay"]["unmodelled"]) == {s.name for s in plan.inserted}
 
 
-class Recordings:
-    """Rounds of: shared mode on 3 workers (the recording to replay), and the runs to
-    predict, copy mode on 3 workers and shared mode on 1, interleaved so that a change in
-    the machine's speed hits all three alike."""
+def test_a_discrete_gpu_preset_predicts_copy_mode_over_its_link():
+    # pcie2-x16: no zero-copy (so copy mode), 6 GB/s + 10 us, 4 host cores for at most 4
+    # busy threads (no sharing): d2h:cells 176.667 us (2100-2276.667), collides from
+    # 2306.667; h2d:keys when keys ends (+20: 2520); h2d:fb at 3826.667-3870, integrate
+    # dispatched 3826.667-3926.667, its kernel 3926.667-4426.667
+    ms, tl = predicted_ms(synthetic_recording(), "pcie2-x16")
+    assert tl.meta["memory"] == "copy"
+    copy_ms = (1e6 / 6e9 + 10e-6) * 1e3  # d2h:cells
+    assert ms == pytest.approx(2.1 + copy_ms + 0.03 + 1.5 + 0.02 + 0.6, abs=NS)
 
-    def __init__(self, scene):
-        self.scene = scene
-        self.runs: dict[str, list[Timeline]] = {key: [] for key, _, _ in KINDS}
-        self.loads: list[float] = []
-        for _ in range(MIN_ROUNDS):
-            self.add_round()
 
-    def add_round(self) -> None:
-        for key, mode, workers in KINDS:
-            tl, load = record(self.scene, mode, workers)
-            self.runs[key].append(tl)
-            self.loads.append(load)
+def test_mapped_zero_copy_with_a_known_map_time():
+    plan = plan_replay(GRAPH, "shared")
+    assert [(s.name, s.before) for s in plan.inserted] == [
+        ("unmap:cells", "grid"),
+        ("map:keys", "keys"),
+        ("map:cells", "collide_a"),
+        ("map:fa", "collide_a"),
+        ("map:fb", "collide_b"),
+        ("unmap:fa", "integrate"),
+        ("unmap:fb", "integrate"),
+        ("unmap:keys", "integrate"),
+    ]
+    # 300 us a map command, no dispatch recorded (0); sync tasks go first, by longest
+    # path: device unmap:cells 0-300, map:keys 300-600, map:fb 600-900, map:fa 900-1200,
+    # grid 1200-3200 (dispatched 0-100), map:cells 3200-3500. keys 630-3130 (after the
+    # wait on map:keys), collide_b 3230-4730 (grid), collide_a 3530-4530 (map:cells);
+    # unmap:keys 3500-3800, unmap:fa 4550-4850, unmap:fb 4850-5150; integrate dispatched
+    # 4750-4850, its kernel 5150-5650.
+    ms, tl = predicted_ms(synthetic_recording(), Machine(name="maps", map_us=300.0), mode="shared")
+    assert ms == pytest.approx(5.65, abs=NS)
+    maps = [e for e in tl.events if e.kind == "map" and e.step == 2]
+    assert len(maps) == 8 and {e.duration_ns for e in maps} == {300_000}
+    assert tl.meta["inserted"] == [[s.name, s.kind, s.handle, s.before] for s in plan.inserted]
 
-    def spread(self, key: str) -> float:
-        medians = [median_step_ms(tl) for tl in self.runs[key]]
-        return max(medians) / min(medians) - 1
 
-    def settle(self, *keys: str) -> None:
-        while len(self.runs["shared3"]) < MAX_ROUNDS and max(map(self.spread, keys)) > SPREAD:
-            self.add_round()
+def test_a_machine_without_zero_copy_refuses_shared_mode():
+    with pytest.raises(SceneError, match="'pcie2-x16' has no zero-copy"):
+        replay_timeline(synthetic_recording(), "pcie2-x16", mode="svm")
+
+
+def test_variability_steps_replays_whole_recorded_steps():
+    # keys on the critical path in some steps: a step lasts max(3630, K) + 620 us
+    keys = (9000, 2500, 3000, 4000, 5000, 4400)  # step 0 is the warm-up, left out
+    rec = synthetic_recording(keys)
+    recorded = step_ms(rec)[1:]
+    assert recorded == pytest.approx([4.25, 4.25, 4.62, 5.62, 5.02], rel=1e-12)
+    # median: every task at its median (keys 4000 us)
+    median = replay_timeline(rec, Machine(), steps=5, variability="median")
+    assert step_ms(median) == pytest.approx([4.62] * 5, abs=NS)
+    # steps: each replayed step is one recorded step, drawn reproducibly from the seed
+    drawn = step_ms(replay_timeline(rec, Machine(), steps=40, seed=3))
+    assert all(any(abs(d - r) < 1e-9 for r in recorded) for d in drawn), drawn
+    assert len({round(d, 6) for d in drawn}) == 4  # every distinct recorded step comes up
+    assert drawn == step_ms(replay_timeline(rec, Machine(), steps=40, seed=3))
+    assert drawn != step_ms(replay_timeline(rec, Machine(), steps=40, seed=4))
+
+
+# -- a recording on one shared host core -----------------------------------------------------
+SHARED_GRAPH = {
+    "name": "one-core",
+    "tasks": [
+        {"name": "k", "affinity": "gpu", "reads": [], "writes": ["x"], "after": []},
+        {"name": "c1", "affinity": "cpu", "reads": ["x"], "writes": ["y"], "after": []},
+        {"name": "c2", "affinity": "cpu", "reads": ["x"], "writes": ["z"], "after": []},
+        {"name": "k2", "affinity": "gpu", "reads": ["y", "z"], "writes": ["w"], "after": []},
+    ],
+    "handles": {h: [8_000, 1000] for h in "xyzw"},
+}
+SHARED_LANES = ["gpu-control", "cpu-worker-0", "cpu-worker-1", "opencl-queue"]
+
+
+def one_core_step(step, t0, _):
+    """Recorded with 2 workers on 1 host core, a device that runs on that core: c1 (600
+    us of work) and c2 (1000) run together at half speed from 1100: c1 ends at 2300, c2
+    at 2700 (its last 400 alone)."""
+
+    def ev(lane, task, kind, a, b, detail=""):
+        return Event(step, lane, task, kind, t0 + a * US, t0 + b * US, detail)
+
+    return [
+        ev(0, "k", "dispatch", 0, 100),
+        ev(0, "k", "wait", 100, 1100, "k"),
+        ev(0, "k2", "idle", 1100, 2700, "c2"),
+        ev(0, "k2", "dispatch", 2700, 2800),
+        ev(0, "k2", "wait", 2800, 3300, "k2"),
+        ev(3, "k", "gpu_kernel", 100, 1100),
+        ev(3, "k2", "gpu_kernel", 2800, 3300),
+        ev(1, "c1", "idle", 0, 1100, "k"),
+        ev(1, "c1", "cpu", 1100, 2300),
+        ev(1, "", "idle", 2300, 3300, "step end"),
+        ev(2, "c2", "idle", 0, 1100, "k"),
+        ev(2, "c2", "cpu", 1100, 2700),
+        ev(2, "", "idle", 2700, 3300, "step end"),
+    ], t0 + 3300 * US
+
+
+def test_the_fit_divides_out_the_recorded_sharing_of_the_cores():
+    rec = synthetic_recording((0,) * 5, SHARED_GRAPH, SHARED_LANES, one_core_step)
+    costs = fit_costs(rec, host_cores=1, device_host_threads=1)
+    assert costs.tasks["c1"].median_us == pytest.approx(600, abs=1e-9)
+    assert costs.tasks["c2"].median_us == pytest.approx(1000, abs=1e-9)
+    one_core = Machine(name="1 core", host_cores=1, device_host_threads=1)
+    two_cores = Machine(name="2 cores", host_cores=2, device_host_threads=1)
+    # on its own machine the sharing comes back: the recorded 3.3 ms
+    assert predicted_ms(rec, one_core, costs=costs)[0] == pytest.approx(3.3, abs=NS)
+    # with a core each: c1 1100-1700, c2 1100-2100, k2 dispatched 2100-2200, run to 2700
+    assert predicted_ms(rec, two_cores, costs=costs)[0] == pytest.approx(2.7, abs=NS)
+    # a recording from a device that is not PoCL's is fitted as if every thread had had a
+    # core: c2 keeps its 1600 us span, and the two cores do not help
+    assert fit_timeline(rec).tasks["c2"].median_us == pytest.approx(1600, abs=1e-9)
+    assert predicted_ms(rec, two_cores)[0] == pytest.approx(3.3, abs=NS)
+
+
+# -- a recording made here: what does not depend on timing -----------------------------------
+STEPS = 12
 
 
 @pytest.fixture(scope="module")
 def recordings():
-    return Recordings(small_paper_scene())
+    """Shared and copy memory on 3 workers, a few steps of the replay benchmark's scene."""
+    scene = replay_scene()
+    runs = {
+        mode: run_scene(scene, STEPS, cpu_workers=3, mode=mode, progress=False).timeline
+        for mode in ("shared", "copy")
+    }
+    return scene, runs
 
 
-def check_prediction(recordings, target, attempts=2, **replay_args):
-    """The median over rounds of (prediction from the round's shared run) / (the round's
-    measured run): pairing runs recorded seconds apart cancels the machine's drift. A
-    miss on the first attempt records fresh rounds and judges those alone (the 2-core
-    machine's speed can change between rounds by more than the tolerance)."""
-    recordings.settle("shared3", target)
-    first = 0
-    for attempt in range(attempts):
-        runs = {key: tls[first:] for key, tls in recordings.runs.items()}
-        predicted = [
-            median_step_ms(replay_timeline(tl, "this-machine", **replay_args))
-            for tl in runs["shared3"]
-        ]
-        measured = [median_step_ms(tl) for tl in runs[target]]
-        ratio = float(np.median(np.divide(predicted, measured)))
-        if abs(ratio - 1) <= TOLERANCE:
-            return ratio
-        if attempt + 1 < attempts:
-            first = len(recordings.runs["shared3"])
-            for _ in range(MIN_ROUNDS):
-                recordings.add_round()
-    details = (
-        f"predicted {target} / measured: {ratio:.3f}; predicted {np.round(predicted, 3)} ms "
-        f"from each round's shared run, measured {np.round(measured, 3)} ms; other processes "
-        f"kept up to {max(recordings.loads):.2f} cores busy during the recordings"
-    )
-    if max(recordings.loads) > BUSY:
-        pytest.skip(f"the timing check needs a quiet machine: {details}")
-    raise AssertionError(details)
-
-
-def test_shared_run_replayed_as_copy_mode_predicts_the_copy_run(recordings):
-    # The link: fitted on this machine (a shared run has no copies to fit it from).
-    check_prediction(recordings, "copy3", mode="copy")
-    tl = replay_timeline(recordings.runs["shared3"][0], "this-machine", mode="copy")
+def test_a_shared_run_replayed_as_copy_mode_inserts_the_copies(recordings):
+    _, runs = recordings
+    tl = replay_timeline(runs["shared"], "this-machine", mode="copy")
     assert tl.meta["memory"] == "copy" and tl.meta["predicted"]
+    # a shared run has no copies to fit a link from: the development machine's is taken
     assert str(THIS_MACHINE_LINK.bandwidth_gb_s) in tl.meta["replay"]["link_source"]
     assert [row[1] for row in tl.meta["inserted"]].count("d2h") >= 4
+    assert tl.meta["inserted"] == runs["copy"].meta["inserted"]
+    assert len(tl.steps) == STEPS and all(e > s for _, s, e in tl.steps)
 
 
-def test_shared_run_replayed_on_one_worker_predicts_the_one_worker_run(recordings):
-    scene = recordings.scene
-    check_prediction(recordings, "shared1", cpu_workers=1, scene=scene)
-    tl = replay_timeline(recordings.runs["shared3"][0], "this-machine", cpu_workers=1, scene=scene)
+def test_another_worker_count_rebuilds_the_simulations_graph(recordings):
+    scene, runs = recordings
+    tl = replay_timeline(runs["shared"], "this-machine", cpu_workers=1, scene=scene)
     assert tl.meta["replay"]["graph_rebuilt_for_workers"] is True
     assert tl.lanes == ["gpu-control", "cpu-worker-0", "opencl-queue"]
     assert not any(t.startswith("merge") for t in tl.meta["tasks"])  # one group: no merge
@@ -180,18 +393,18 @@ def test_shared_run_replayed_on_one_worker_predicts_the_one_worker_run(recording
 
 
 def test_another_worker_count_needs_the_recorded_graph(recordings):
-    tl = recordings.runs["shared3"][0]
-    changed = Timeline.from_dict(json.loads(json.dumps(tl.to_dict())))
+    scene, runs = recordings
+    changed = Timeline.from_dict(json.loads(json.dumps(runs["shared"].to_dict())))
     changed.meta["graph"]["tasks"][0]["reads"].append("rad_L")  # a graph this hetsim does not build
     with pytest.raises(SceneError, match="record the run again"):
-        replay_timeline(changed, "this-machine", cpu_workers=1, scene=recordings.scene)
+        replay_timeline(changed, "this-machine", cpu_workers=1, scene=scene)
     replay_timeline(changed, "this-machine", steps=3)  # the same worker count replays
 
 
-def test_plans_rebuilt_from_a_timeline_match_the_recorded_plans(recordings):
-    runs = recordings.runs
-    shared, copy = runs["shared3"][0], runs["copy3"][0]
-    assert shared.meta["memory"] == "svm"  # PoCL's CPU device has fine-grained SVM
+def test_plans_rebuilt_from_a_timeline_match_the_recorded_plans(device, recordings):
+    _, runs = recordings
+    shared, copy = runs["shared"], runs["copy"]
+    assert shared.meta["memory"] == ("svm" if device.fine_grain_svm else "shared")
     for recorded, target in ((shared, copy), (copy, shared), (shared, shared)):
         plan = plan_replay(recorded.meta["graph"], target.meta["memory"])
         assert [[s.name, s.kind, s.handle, s.before] for s in plan.inserted] == target.meta[
@@ -203,9 +416,10 @@ def test_plans_rebuilt_from_a_timeline_match_the_recorded_plans(recordings):
 
 
 def test_a_mapped_plan_rebuilt_from_a_timeline_matches_the_policys(recordings):
-    sim = Simulation(recordings.scene, 3, mode="mapped")
+    scene, runs = recordings
+    sim = Simulation(scene, 3, mode="mapped")
     planned = sim.data.policy.plan(sim.graph, sim.data)
-    rebuilt = plan_replay(recordings.runs["copy3"][0].meta["graph"], "shared")
+    rebuilt = plan_replay(runs["copy"].meta["graph"], "shared")
     assert planned.inserted and rebuilt.inserted == planned.inserted
     assert rebuilt.graph.names == planned.graph.names
 
@@ -241,8 +455,8 @@ def test_presets_load_and_bad_names_and_files_are_named(tmp_path):
 
 
 def test_hetsim_replay_writes_its_files(recordings, tmp_path):
-    runs = recordings.runs
-    path = runs["shared3"][0].save(tmp_path / "run" / "timeline.json")
+    _, runs = recordings
+    path = runs["shared"].save(tmp_path / "run" / "timeline.json")
     parser = argparse.ArgumentParser()
     add_replay_parser(parser.add_subparsers(dest="command"))
     out = tmp_path / "replay"
@@ -262,15 +476,14 @@ def test_hetsim_replay_writes_its_files(recordings, tmp_path):
 
 
 def test_figure4_predictions_add_panels_beside_the_measured_ones(recordings, tmp_path):
-    runs = recordings.runs
-    measured = {"shared": runs["shared3"][0], "copy": runs["copy3"][0]}
-    panels = predicted_panels(measured, "apu")
+    _, runs = recordings
+    panels = predicted_panels(runs, "apu")
     assert [label for label, _ in panels] == [
         "(c) shared memory, predicted on apu",
         "(d) copy memory, predicted on apu",
     ]
-    assert [tl.meta["memory"] for _, tl in predicted_panels(measured, "pcie4-x16")] == ["copy"]
-    for mode, tl in measured.items():
+    assert [tl.meta["memory"] for _, tl in predicted_panels(runs, "pcie4-x16")] == ["copy"]
+    for mode, tl in runs.items():
         tl.save(tmp_path / mode / "timeline.json")
     (tmp_path / "summary.json").write_text(json.dumps({"scene": "small-paper"}))
     entry = figure4_predictions(tmp_path, ["apu", "pcie4-x16"])
