@@ -42,6 +42,10 @@ TINY = dataclasses.replace(
     gas_steps=30,
     gas_samples=3,
     gas_precisions=("float32",),
+    replay_small=2000,
+    replay_large=20,
+    replay_steps=6,
+    replay_rounds=2,
 )
 
 
@@ -73,7 +77,7 @@ def planted(saved, tmp_path, name, change):
 
 
 # -- the results document ----------------------------------------------------------------
-def test_results_carry_machine_versions_commit_and_every_section(results):
+def test_results_carry_machine_versions_commit_and_every_section(results, device):
     assert results["format"] == bs.FORMAT and results["suite"] == "tiny"
     m = results["machine"]
     assert m["cpu_model"] and m["cores"] >= 1 and m["opencl_device"]
@@ -101,8 +105,9 @@ def test_results_carry_machine_versions_commit_and_every_section(results):
         assert figs[f"paper.{mode}.phase.collide_ss_ms"]["value"] > 0
         assert figs[f"paper.{mode}.phase.collide_ss_per_reference"]["value"] > 0
     memory = {mode: results["paper"][mode]["memory"] for mode in ("shared", "mapped", "copy")}
-    assert memory == {"shared": "svm", "mapped": "shared", "copy": "copy"}  # PoCL has SVM
-    assert figs["paper.shared.launches.maps_per_step"]["value"] == 0
+    shared = "svm" if device.fine_grain_svm else "shared"  # PoCL's CPU device has SVM
+    assert memory == {"shared": shared, "mapped": "shared", "copy": "copy"}
+    assert figs["paper.shared.launches.maps_per_step"]["value"] == (0 if shared == "svm" else 16)
     assert figs["paper.mapped.launches.maps_per_step"]["value"] > 0
     assert figs["paper.copy.launches.copies_per_step"]["value"] > 0
     # grid: count, 3 scan kernels, scatter, in-cell sort; collision, guard's minima,
@@ -125,12 +130,23 @@ def test_results_carry_machine_versions_commit_and_every_section(results):
         assert name in figs, name
     assert abs(figs["accuracy.binary_e0.5.restitution_error"]["value"]) < 0.05
     assert abs(figs["accuracy.gas_float32.energy_drift"]["value"]) < 1e-2
+    for key in ("shared3", "copy3", "shared1"):
+        fig = figs[f"replay.{key}_predicted_over_measured"]
+        assert fig["kind"] == "ratio" and fig["better"] == "one"
+        assert fig["gate"] == {"factor": bs.REPLAY_FACTOR, "abs": None}
+        section = results["replay"]
+        pairs = zip(section["predicted_ms"][key], section["measured_ms"][key], strict=True)
+        ratios = [p / m for p, m in pairs]
+        assert len(ratios) == 2 and fig["value"] == pytest.approx(sum(ratios) / 2)  # median
+        assert section[key]["within_tolerance"] == (abs(fig["value"] - 1) <= bs.REPLAY_TOLERANCE)
+    assert "15.8 GB/s" in results["replay"]["link_source"]  # a shared run fits no link
     targets = {t["figure"]: t for t in results["targets"]}
     assert targets["paper.shared.step_ms"]["limit"] == bs.TARGET_STEP_MS
     assert targets["scaling.small_step_per_reference"]["limit"] == bs.TARGET_SMALL_RATIO
     assert targets["paper.shared.overhead.sched_fraction"]["met"] in (True, False)
     text = bs.format_results(results)
     assert "targets" in text and "exponent" in text and "launches/step" in text
+    assert "predicted / measured" in text and "copy3" in text
 
 
 def test_results_survive_json(results, tmp_path):
@@ -215,6 +231,18 @@ def test_gate_verdicts():
     better = bs.figure(0.001, "1", "accuracy", better="zero", abs_tol=1e-3)
     assert bs.gate_verdict(acc, worse)[0] == "REGRESSED"
     assert bs.gate_verdict(acc, better)[0] == "improved"
+    # a prediction over a measurement: an error factor max(r, 1/r) grown by the factor
+    one = bs.figure(1.05, "1", "ratio", better="one", factor=1.2)
+    assert bs.gate_verdict(one, bs.figure(1.2, "1", "ratio", better="one", factor=1.2))[0] == "ok"
+    assert bs.gate_verdict(one, bs.figure(1.3, "1", "ratio", better="one", factor=1.2))[0] == (
+        "REGRESSED"
+    )
+    assert bs.gate_verdict(one, bs.figure(0.75, "1", "ratio", better="one", factor=1.2))[0] == (
+        "REGRESSED"  # 1 / 0.75 = 1.33, x1.27 of 1.05: under-predicting counts alike
+    )
+    assert bs.gate_verdict(bs.figure(0.7, "1", "ratio", better="one", factor=1.2), one)[0] == (
+        "improved"
+    )
     count = bs.figure(12, "count", "count", abs_tol=0)
     assert bs.gate_verdict(count, bs.figure(13, "count", "count", abs_tol=0))[0] == "REGRESSED"
     assert bs.gate_verdict(fig(1.0), bs.figure(5.0, "1", "info"))[0] == "info"
