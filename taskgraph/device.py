@@ -80,6 +80,8 @@ class Device:
         is_pocl_cpu: PoCL's CPU device (confined by ``POCL_MAX_PTHREAD_COUNT``).
         pocl_threads: the thread cap in force for PoCL, or None.
         clock_offset_ns: add to a device timestamp to get host ``now_ns`` time.
+        clock_uncertainty_ns: how far ``clock_offset_ns`` can be off (ns): half the
+            narrowest host bracket of the calibration (wider on a busy machine).
     """
 
     context: Any
@@ -90,6 +92,7 @@ class Device:
     is_pocl_cpu: bool
     pocl_threads: int | None
     clock_offset_ns: int = 0
+    clock_uncertainty_ns: int = 0
     programs: dict[Any, Any] = field(default_factory=dict)
 
     @property
@@ -136,6 +139,7 @@ class Device:
             if best is None or width < best[0]:
                 best = (width, (t0 + t1) // 2 - ev.profile.end)
         self.clock_offset_ns = int(best[1])
+        self.clock_uncertainty_ns = int(best[0]) // 2 + 1  # + 1: the midpoint is floored
         return self.clock_offset_ns
 
     def program(self, key: Any, build: Any) -> Any:

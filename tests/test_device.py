@@ -33,6 +33,9 @@ def test_bad_thread_cap():
 
 
 def test_device_times_land_on_the_host_clock(device):
+    """A command runs between its enqueue and the wait's return; the calibration puts
+    device times on the host clock to within its own stated uncertainty (half its
+    narrowest bracket), whatever the machine's load: no fixed slack."""
     import pyopencl as cl
 
     from taskgraph import now_ns
@@ -41,12 +44,17 @@ def test_device_times_land_on_the_host_clock(device):
     kernel = cl.Kernel(prg.build(), "k")
     buf = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * 65536)
     kernel.set_args(buf)
+    bound = device.clock_uncertainty_ns
+    assert bound > 0
+    previous_end = None
     for _ in range(5):
         t0 = now_ns()
         ev = cl.enqueue_nd_range_kernel(device.queue, kernel, (65536,), None)
         ev.wait()
         t1 = now_ns()
         start, end = device.to_host_ns(ev.profile.start), device.to_host_ns(ev.profile.end)
-        slack = 200_000  # 0.2 ms: the calibration's bracket plus scheduling noise
-        assert t0 - slack <= start <= end <= t1 + slack
+        assert t0 - bound <= start <= end <= t1 + bound
+        assert end - start == ev.profile.end - ev.profile.start  # a shift, nothing stretched
+        assert previous_end is None or start >= previous_end  # one in-order queue
+        previous_end = end
     assert np.isfinite(device.clock_offset_ns)
