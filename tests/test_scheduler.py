@@ -142,9 +142,12 @@ def test_serial_and_threaded_give_identical_results(device, kernels):
 
 
 def test_independent_cpu_tasks_overlap_on_two_workers():
-    g = TaskGraph("sleepers")
+    # Each task waits for the other at a barrier: they can only both finish by running
+    # at the same time (run one after the other, the barrier breaks after 30 s).
+    meet = threading.Barrier(2, timeout=30)
+    g = TaskGraph("meeting")
     for i in range(2):
-        g.add_task(f"s{i}", lambda ctx: time.sleep(0.05), "cpu", writes=[f"out{i}"])
+        g.add_task(f"s{i}", lambda ctx: meet.wait(), "cpu", writes=[f"out{i}"])
     rec = Recorder()
     ThreadedExecutor(2, observer=rec).run(g, DataStore(), steps=1)
     spans = [e for e in rec.timeline().events if e.kind == "cpu"]
@@ -179,9 +182,13 @@ def test_measured_durations_replace_hints():
     )
     g.add_task("fast", lambda ctx: order.append("fast"), "cpu", writes=["b"], cost_hint=1e-3)
     ex = ThreadedExecutor(1)
-    ex.run(g, DataStore(), steps=2)
+    measured = {}
+    ex.run(
+        g, DataStore(), steps=2, on_step_end=lambda s: measured.setdefault(s, dict(ex.durations))
+    )
     assert order[:2] == ["fast", "slow"]  # by hints: fast looks longer
-    assert order[2:] == ["slow", "fast"]  # by step 0's measurements
+    # by step 0's measurements, whatever the machine made of them (slow, usually)
+    assert order[2:] == sorted(order[:2], key=lambda t: -measured[0][t])
 
 
 def test_control_thread_waits_only_where_a_cpu_task_needs_the_gpu(device, kernels):
@@ -235,15 +242,16 @@ def test_gpu_failure_stops_everything(device, kernels):
     assert not worker_threads()
 
 
+@pytest.mark.timeout(30)  # the bound: joining must not hang
 def test_failure_while_other_workers_are_busy_joins_in_bounded_time():
+    started = []
     g = TaskGraph("busy")
-    g.add_task("slow", lambda ctx: time.sleep(0.3), "cpu", writes=["a"])
+    g.add_task("slow", lambda ctx: (started.append(ctx.step), time.sleep(0.3)), "cpu", writes=["a"])
     g.add_task("boom", fail_at(0, ValueError("bad value")), "cpu", writes=["b"])
     g.add_task("never", lambda ctx: None, "cpu", reads=["a", "b"])
-    t0 = time.monotonic()
     with pytest.raises(TaskFailed, match="'boom' failed at step 0") as info:
         ThreadedExecutor(3).run(g, DataStore(), steps=3)
-    assert time.monotonic() - t0 < 5
+    assert started in ([], [0])  # no step after the failure started
     assert isinstance(info.value.__cause__, ValueError)
     assert not worker_threads()
 
