@@ -6,6 +6,16 @@ os.environ.setdefault("POCL_MAX_PTHREAD_COUNT", "2")
 
 import pytest  # noqa: E402
 
+#: The timeout (s) of a test whose module and function name none: any test can hang (a
+#: thread that never wakes, an OpenCL wait), and a hung test must fail, not stall the run.
+DEFAULT_TIMEOUT_S = 120
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
+
 
 @pytest.fixture(scope="session")
 def device():
