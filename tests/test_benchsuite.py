@@ -77,6 +77,7 @@ def planted(saved, tmp_path, name, change):
 
 
 # -- the results document ----------------------------------------------------------------
+@pytest.mark.slow
 def test_results_carry_machine_versions_commit_and_every_section(results, device):
     assert results["format"] == bs.FORMAT and results["suite"] == "tiny"
     m = results["machine"]
@@ -107,7 +108,10 @@ def test_results_carry_machine_versions_commit_and_every_section(results, device
     memory = {mode: results["paper"][mode]["memory"] for mode in ("shared", "mapped", "copy")}
     shared = "svm" if device.fine_grain_svm else "shared"  # PoCL's CPU device has SVM
     assert memory == {"shared": shared, "mapped": "shared", "copy": "copy"}
-    assert figs["paper.shared.launches.maps_per_step"]["value"] == (0 if shared == "svm" else 16)
+    mapped_maps = figs["paper.mapped.launches.maps_per_step"]["value"]
+    assert figs["paper.shared.launches.maps_per_step"]["value"] == (
+        0 if shared == "svm" else mapped_maps
+    )
     assert figs["paper.mapped.launches.maps_per_step"]["value"] > 0
     assert figs["paper.copy.launches.copies_per_step"]["value"] > 0
     # grid: count, 3 scan kernels, scatter, in-cell sort; collision, guard's minima,
@@ -149,6 +153,7 @@ def test_results_carry_machine_versions_commit_and_every_section(results, device
     assert "predicted / measured" in text and "copy3" in text
 
 
+@pytest.mark.slow
 def test_results_survive_json(results, tmp_path):
     path = bs.save_results(results, tmp_path / "r.json")
     loaded = bs.load_results(path)
@@ -156,6 +161,7 @@ def test_results_survive_json(results, tmp_path):
     json.loads(path.read_text())  # strict JSON: no NaN
 
 
+@pytest.mark.slow
 def test_timing_gates_are_in_run_ratios_or_wide_factors(results):
     for name, fig in results["figures"].items():
         gate = fig["gate"]
@@ -169,12 +175,14 @@ def test_timing_gates_are_in_run_ratios_or_wide_factors(results):
 
 
 # -- comparison -----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_baseline_against_itself_passes(saved, capsys):
     code, out = run_cli(["--results", str(saved), "--baseline", str(saved)], capsys)
     assert code == 0, out
     assert "no regression" in out
 
 
+@pytest.mark.slow
 def test_planted_ratio_regression_fails_and_names_the_figure(saved, tmp_path, capsys):
     name = "paper.shared.step_per_reference"
     new = planted(saved, tmp_path, name, lambda v: v * 1.6)
@@ -183,6 +191,7 @@ def test_planted_ratio_regression_fails_and_names_the_figure(saved, tmp_path, ca
     assert "REGRESSED" in out and name in out
 
 
+@pytest.mark.slow
 def test_planted_accuracy_regression_fails(saved, tmp_path, capsys):
     name = "accuracy.binary_e0.5.restitution_error"
     new = planted(saved, tmp_path, name, lambda v: v - 0.01 if v < 0 else v + 0.01)
@@ -190,6 +199,7 @@ def test_planted_accuracy_regression_fails(saved, tmp_path, capsys):
     assert code == 1 and name in out.split("REGRESSED:")[1]
 
 
+@pytest.mark.slow
 def test_absolute_times_use_a_wide_factor_and_only_on_the_same_machine(saved, tmp_path, capsys):
     name = "paper.shared.step_ms"
     slower = planted(saved, tmp_path, name, lambda v: v * 1.8)  # a busy machine, say
@@ -204,6 +214,7 @@ def test_absolute_times_use_a_wide_factor_and_only_on_the_same_machine(saved, tm
     assert code == 0 and "machines differ" in out
 
 
+@pytest.mark.slow
 def test_a_uniformly_slower_machine_keeps_the_ratios(results):
     """Every time doubles (a slower machine): the in-run ratios do not move, so nothing
     gated tightly regresses."""
@@ -249,6 +260,7 @@ def test_gate_verdicts():
     assert bs.figure(math.nan, "ms", "time")["value"] is None
 
 
+@pytest.mark.slow
 def test_bad_files_and_options_exit_2(saved, tmp_path, capsys):
     assert run_cli(["--results", str(saved)], capsys)[0] == 2
     other = tmp_path / "other.json"
@@ -306,6 +318,7 @@ def test_analyse_timeline_on_a_hand_made_step():
 
 
 # -- the paper scene itself, a few steps --------------------------------------------------
+@pytest.mark.slow
 def test_paper_section_on_the_paper_scene(device):
     config = dataclasses.replace(
         bs.QUICK, modes=("shared",), paper_steps=4, paper_repeats=1, reference_steps=2
@@ -383,6 +396,7 @@ def first_params(cls):
     return (params[0],)
 
 
+@pytest.mark.slow
 def test_asv_modules_import_without_asv_and_run_on_tiny_sizes(asv_modules):
     with pytest.raises(ImportError):
         importlib.import_module("asv")

@@ -93,6 +93,7 @@ def test_dt_just_under_the_single_contact_limit_rests_and_just_over_it_does_not(
     assert heights[1.1][1] > 1.05 * R
 
 
+@pytest.mark.slow
 def test_radius_ratio_12_large_disc_finds_every_small_contact(device):
     """A large disc of 12 small radii spans 13 x 13 grid cells; pressed into a bed of
     small discs, the grid-scanning large-small collision matches the brute-force float64

@@ -193,6 +193,7 @@ def test_sort_on_or_off_gives_the_same_physics(device):
     assert np.abs(a["large_pos"] - b["large_pos"]).max() / on.scene.small_radius < 1e-3
 
 
+@pytest.mark.slow
 def test_pile_settles_inside_the_box(device):
     """Discs fall, pile up and come to rest: the kinetic energy peaks during the fall and
     decays to under 2% of the peak (measured 0.7% after 12,000 steps), nobody leaves."""
@@ -213,7 +214,10 @@ def test_pile_settles_inside_the_box(device):
     assert energies[-1] < 0.02 * max(energies)
 
 
-@pytest.mark.parametrize("scene_fn,steps", [(lambda: load_scene("paper"), 3), (dense_scene, 300)])
+@pytest.mark.parametrize(
+    "scene_fn,steps",
+    [pytest.param(lambda: load_scene("paper"), 3, marks=pytest.mark.slow), (dense_scene, 300)],
+)
 def test_shared_mapped_and_copy_modes_give_identical_results(device, scene_fn, steps):
     states = []
     for mode in ("shared", "mapped", "copy"):

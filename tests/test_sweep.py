@@ -31,6 +31,7 @@ def small_sweep(tmp_path_factory):
     return sweep, out
 
 
+@pytest.mark.slow
 def test_sweep_measures_every_setting_and_metric(small_sweep):
     sweep, out = small_sweep
     assert len(sweep["settings"]) == 4
@@ -56,6 +57,7 @@ def test_sweep_measures_every_setting_and_metric(small_sweep):
         assert front, metric
 
 
+@pytest.mark.slow
 def test_choose_setting_picks_the_cheapest_that_meets_every_target(small_sweep):
     sweep, _ = small_sweep
     loose = choose_setting(sweep, {"energy_drift": 1.0})
@@ -71,6 +73,7 @@ def test_choose_setting_picks_the_cheapest_that_meets_every_target(small_sweep):
         choose_setting(sweep, {"energy_drift": 1e-12})
 
 
+@pytest.mark.slow
 def test_run_with_an_accuracy_target_says_which_setting_it_chose(small_sweep, tmp_path, capsys):
     _, out = small_sweep
     scene = tmp_path / "pile.toml"
