@@ -1866,7 +1866,7 @@ def format_results(results: dict[str, Any]) -> str:
 
 # -- command line -------------------------------------------------------------------------------
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true", help="the short suite (30-60 s on 2 cores)")
+    parser.add_argument("--quick", action="store_true", help="the short suite (40-70 s on 2 cores)")
     parser.add_argument("--json", metavar="FILE", help="write the results to FILE")
     parser.add_argument(
         "--baseline",
