@@ -9,7 +9,10 @@ n = r_ij / dist, overlap delta = d - dist, v_ij = v_j - v_i, vn = v_ij . n:
 The normal part is deliberately not clipped at zero, so it may turn slightly
 attractive just before separation; that keeps the analytic restitution exact.
 The damping coefficient c = 2 zeta sqrt(k m*) uses the reduced mass m* of the
-pair (m* = m for a wall). Units are whatever the caller uses consistently
+pair (m* = m for a wall). Walls apply no shear. Both damping terms use the velocities
+at the start of the step, so an explicit step multiplies a pair's tangential relative
+velocity by 1 - k_t dt / m*: it amplifies past k_t dt / m* = 2 (the time step's shear
+bound keeps dt well under that). Units are whatever the caller uses consistently
 (e.g. SI: m, m/s, kg, N/m, N s/m, N).
 
 All helpers work on scalars and return float64 scalars; the kernels call them

@@ -13,6 +13,15 @@ Time step (``docs/accuracy.md``):
   with ``a = omega_0 dt``). In a dense packing the highest mode runs faster: a chain's
   reaches ``2 omega_0``, so the limit is halved (``DENSE_PACKING_FACTOR``), and
   ``time.safety`` of that is allowed;
+* shear stability: the viscous shear force ``k_t v_t`` is taken at the start of the
+  step too, so one pair's tangential relative velocity is multiplied each step by
+  ``1 - k_t dt / m*`` (both discs' velocities change by ``dt k_t v_t / m``): it decays
+  while ``k_t dt / m* < 2`` and grows without bound past it (an oblique impact at 3.2
+  gained energy x1.2e4 in 128 steps). In a packing the fastest tangential mode is
+  faster: a hexagonal patch's largest rate is ``3 k_t / m*`` (``SHEAR_PACKING_FACTOR``),
+  so the bound is ``time.safety * 2 m* / (SHEAR_PACKING_FACTOR k_t)``, for every pair
+  type with shear (small-small, large-small, large-large; walls apply no tangential
+  force, so they add no shear bound);
 * travel: a disc may move at most ``time.travel_fraction`` small radii a step, or contacts
   are found late (tunnelling) and the grid's 3 x 3 search can miss neighbours. The speed
   bound is the fastest initial disc plus free fall across the box plus the speed an
@@ -23,7 +32,7 @@ Time step (``docs/accuracy.md``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +40,15 @@ from .scene import Scene, SceneError
 
 #: How much faster than one contact the highest mode of a dense packing runs.
 DENSE_PACKING_FACTOR = 2.0
+
+#: How much faster than one pair the fastest tangential (shear) mode of a packing decays:
+#: the largest eigenvalue of the shear-damping operator of a hexagonal patch of equal
+#: discs is 6 k_t / m = 3 k_t / m*, against k_t / m* for one pair (a square patch and a
+#: chain reach 2; ``tests/test_model.py`` computes them).
+SHEAR_PACKING_FACTOR = 3.0
+
+#: Pair types that carry the viscous shear force (the walls apply none).
+SHEAR_PAIRS = ("small-small", "large-small", "large-large")
 
 
 def contact_time(stiffness: float, reduced_mass: float, zeta: float) -> float:
@@ -43,6 +61,12 @@ def critical_dt(stiffness: float, reduced_mass: float, zeta: float) -> float:
     """Largest stable dt in s of symplectic Euler for one damped contact."""
     omega0 = math.sqrt(stiffness / reduced_mass)
     return 2.0 * (math.sqrt(1.0 + zeta**2) - zeta) / omega0
+
+
+def shear_critical_dt(shear: float, reduced_mass: float) -> float:
+    """Largest dt in s at which the explicit viscous shear of one pair does not amplify:
+    ``2 m* / k_t`` (``k_t`` in N s/m, ``m*`` in kg); infinite without shear."""
+    return math.inf if shear <= 0.0 else 2.0 * reduced_mass / shear
 
 
 def pair_reduced_masses(scene: Scene) -> dict[str, float]:
@@ -80,16 +104,20 @@ class StepBounds:
         stability: per pair type, ``safety * critical_dt / DENSE_PACKING_FACTOR``.
         travel: ``travel_fraction * r_small / speed_bound``.
         speed_bound: the speed in m/s the travel bound assumes.
+        shear: per pair type with shear, ``safety * shear_critical_dt /
+            SHEAR_PACKING_FACTOR``; empty when ``material.shear`` is 0.
     """
 
     stability: dict[str, float]
     travel: float
     speed_bound: float
+    shear: dict[str, float] = field(default_factory=dict)
 
     @property
     def limit(self) -> tuple[float, str]:
         """The tightest bound and its name."""
         named = {f"stability of {p} contacts": dt for p, dt in self.stability.items()}
+        named.update({f"shear stability of {p} contacts": dt for p, dt in self.shear.items()})
         named[f"travel per step at {self.speed_bound:.3g} m/s"] = self.travel
         name = min(named, key=named.get)
         return named[name], name
@@ -124,9 +152,15 @@ def step_bounds(scene: Scene) -> StepBounds:
         p: opts.safety * critical_dt(k, m, zeta) / DENSE_PACKING_FACTOR
         for p, m in pair_reduced_masses(scene).items()
     }
+    kt = scene.material.shear
+    shear = {
+        p: opts.safety * shear_critical_dt(kt, m) / SHEAR_PACKING_FACTOR
+        for p, m in pair_reduced_masses(scene).items()
+        if kt > 0 and p in SHEAR_PAIRS
+    }
     v = speed_bound(scene)
     travel = opts.travel_fraction * scene.small_radius / v if v > 0 else math.inf
-    return StepBounds(stability, travel, v)
+    return StepBounds(stability, travel, v, shear)
 
 
 def default_dt(scene: Scene) -> float:
@@ -147,9 +181,10 @@ def time_step(scene: Scene) -> float:
         return default_dt(scene)
     limit, name = step_bounds(scene).limit
     if scene.dt > limit and not scene.time.allow_unsafe_dt:
+        shear = f"material.shear = {scene.material.shear:g} N s/m, " if "shear" in name else ""
         raise SceneError(
             f"scene {scene.name!r}: time.dt = {scene.dt:.4g} s is over the bound "
-            f"{limit:.4g} s set by {name} (time.safety = {scene.time.safety:g}, "
+            f"{limit:.4g} s set by {name} ({shear}time.safety = {scene.time.safety:g}, "
             f"time.travel_fraction = {scene.time.travel_fraction:g}); lower time.dt, or set "
             "time.allow_unsafe_dt = true to run it knowingly"
         )
