@@ -39,3 +39,36 @@ def closest_pair(nearest):
         if nearest[i] < best:
             best, where = nearest[i], i
     return where, best
+
+
+@numba.njit(nogil=True, cache=True)
+def mechanical_energy(pos, vel, masses, mass, radii, radius, gx, gy, box_w, box_h):
+    """Kinetic plus gravitational energy of a set of discs, and the one moving fastest.
+
+    pos, vel (n, 2) relative to the box origin (length, length/time); masses (n,) per
+    disc, or empty to use ``mass`` for every disc; radii (n,) or empty for ``radius``;
+    gx, gy gravity (length/time^2); box [0, box_w] x [0, box_h]. The potential of a disc
+    is measured from the lowest place it can rest against the walls (its centre one
+    radius from the wall that gravity points at, on each axis), so it is >= 0 for a disc
+    inside the box whatever the direction of gravity.
+
+    Returns ``(energy, index, kinetic)``: the sum in mass length^2 / time^2 (J in SI),
+    accumulated in float64 in disc order (so repeatable), the index of the disc with the
+    most kinetic energy and that energy; ``(0.0, -1, 0.0)`` for no discs.
+    """
+    total = 0.0
+    best, where = -1.0, -1
+    for i in range(pos.shape[0]):
+        m = masses[i] if masses.shape[0] else mass
+        r = radii[i] if radii.shape[0] else radius
+        # np.float64, not float(): numba's float() keeps a float32 a float32.
+        vx, vy = np.float64(vel[i, 0]), np.float64(vel[i, 1])
+        x, y = np.float64(pos[i, 0]), np.float64(pos[i, 1])
+        kinetic = 0.5 * m * (vx * vx + vy * vy)
+        # Height above the resting place along -g, per axis.
+        hx = (x - r) if gx < 0.0 else (box_w - r - x)
+        hy = (y - r) if gy < 0.0 else (box_h - r - y)
+        total += kinetic + m * (abs(gx) * hx + abs(gy) * hy)
+        if kinetic > best:
+            best, where = kinetic, i
+    return total, where, max(best, 0.0)

@@ -97,6 +97,9 @@ class CheckOptions:
     initial_overlap: float = 0.01  #: largest initial overlap accepted, in small radii
     guard: bool = True  #: check every step for NaN, escapes and deep overlaps
     max_overlap: float = 0.5  #: the guard stops a run past this overlap, in small radii
+    #: the guard stops a run whose kinetic + gravitational energy exceeds the initial total
+    #: by this fraction of (initial total + every disc lifted one small radius)
+    energy_tolerance: float = 0.02
 
 
 #: Accuracy targets a scene may state (``[accuracy]``), and what they bound.
@@ -244,7 +247,11 @@ def scene_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scene:
         allow_unsafe_dt=r.boolean("time.allow_unsafe_dt", time_t.get("allow_unsafe_dt", False)),
     )
     checks_t = data.get("checks", {})
-    r.no_unknown(checks_t, {"allow_overlap", "initial_overlap", "guard", "max_overlap"}, "checks")
+    r.no_unknown(
+        checks_t,
+        {"allow_overlap", "initial_overlap", "guard", "max_overlap", "energy_tolerance"},
+        "checks",
+    )
     check_defaults = CheckOptions()
     checks = CheckOptions(
         allow_overlap=r.boolean("checks.allow_overlap", checks_t.get("allow_overlap", False)),
@@ -255,6 +262,10 @@ def scene_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scene:
         guard=r.boolean("checks.guard", checks_t.get("guard", True)),
         max_overlap=r.positive(
             "checks.max_overlap", checks_t.get("max_overlap", check_defaults.max_overlap)
+        ),
+        energy_tolerance=r.positive(
+            "checks.energy_tolerance",
+            checks_t.get("energy_tolerance", check_defaults.energy_tolerance),
         ),
     )
     acc_t = data.get("accuracy", {})

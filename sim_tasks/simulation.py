@@ -53,7 +53,7 @@ from taskgraph import (
     shared_policy,
 )
 
-from .guard import GuardError
+from .guard import ENERGY_CHECK_EVERY, GuardError, check_energy, energy_budget
 from .model import time_step
 from .scene import Scene, SceneError
 
@@ -125,6 +125,8 @@ class Simulation:
         self.groups = min(workers, max(scene.n_large, 1))
         self.slices = workers
         self.data = self._initial_data()
+        # What the guard's energy check allows, from the initial state (sim_tasks.guard).
+        self.energy_budget = energy_budget(scene) if scene.checks.guard else None
         if device is not None:
             self.data.attach(MODES[mode](device))
         self.graph = build_step_graph(self)
@@ -321,7 +323,7 @@ class Simulation:
             return
         try:
             arrays = {n: self.data.read(n) for n in _guard_reads(self.scene)}
-            guard_check(self, arrays, self.steps_done - 1)
+            guard_check(self, arrays, self.steps_done - 1, energy=True)
         except GuardError as exc:
             self._name_disc(exc)
             raise
@@ -765,11 +767,12 @@ def _add_integrate_large(sim: Simulation, g: TaskGraph) -> None:
     )
 
 
-def guard_check(sim: Simulation, arrays, step: int) -> None:
+def guard_check(sim: Simulation, arrays, step: int, energy: bool = False) -> None:
     """Check the state after ``step`` (``sim_tasks.guard``); raise :class:`GuardError`.
 
     ``arrays`` maps handle names to host arrays: a task context, or ``DataStore.read``
-    through a dict after a run.
+    through a dict after a run. The energy is checked every ``ENERGY_CHECK_EVERY`` steps,
+    or with ``energy``.
     """
     s = sim.scene
     r = s.small_radius
@@ -799,6 +802,8 @@ def guard_check(sim: Simulation, arrays, step: int) -> None:
         deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
         if deepest > limit * r:
             raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
+    if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:
+        check_energy(s, sim.energy_budget, arrays, step)
 
 
 _NO_RADII = np.zeros(0)

@@ -9,8 +9,8 @@ import pytest
 
 from kernels.reference import reference_step
 from sim_tasks import metrics
-from sim_tasks.guard import GuardError
-from sim_tasks.model import critical_dt, step_bounds, time_step
+from sim_tasks.guard import ENERGY_CHECK_EVERY, GuardError
+from sim_tasks.model import critical_dt, shear_critical_dt, step_bounds, time_step
 from sim_tasks.scene import SceneError, scene_from_dict
 from sim_tasks.simulation import Simulation
 from taskgraph import TaskFailed
@@ -30,13 +30,19 @@ def scene(
     precision="float32",
     restitution=0.5,
     sort=None,
+    shear=0.0,
 ):
     data = {
         "name": "hard",
         "gravity": list(gravity),
         "precision": precision,
         "box": {"width": box[0], "height": box[1], "origin": list(origin)},
-        "material": {"stiffness": 1000.0, "restitution": restitution, "density": 1.0},
+        "material": {
+            "stiffness": 1000.0,
+            "restitution": restitution,
+            "density": 1.0,
+            "shear": shear,
+        },
         "small": {"radius": R, **small},
         "time": time or {},
         "checks": checks or {},
@@ -54,7 +60,7 @@ def guard_failure(run):
     return err.__cause__ if isinstance(err, TaskFailed) else err
 
 
-def resting_disc(dt_factor):
+def resting_disc(dt_factor, guard=True):
     """One disc resting on the floor under gravity: a contact that lasts."""
     m = 1.0 * math.pi * R**2
     zeta = scene({"positions": [[0.02, R]]}).material.damping_ratio
@@ -62,6 +68,52 @@ def resting_disc(dt_factor):
     return scene(
         {"positions": [[0.02, R - m * 9.81 / 1000.0]]},
         gravity=(0, -9.81),
+        time={"dt": dt, "allow_unsafe_dt": True},
+        checks={"guard": guard},
+    )
+
+
+def column_critical_dt(n, mass, k, zeta):
+    """The largest stable dt in s of symplectic Euler for a column of ``n`` discs of
+    ``mass`` resting on the floor, linearised about rest: every contact closed (the
+    floor's with c = 2 zeta sqrt(k m), the pairs' with 2 zeta sqrt(k m / 2)); the
+    amplification matrix of (v, x) has spectral radius <= 1 up to it (bisection)."""
+    stiff, damp = np.zeros((n, n)), np.zeros((n, n))
+    stiff[0, 0], damp[0, 0] = k, 2 * zeta * math.sqrt(k * mass)
+    c_pair = 2 * zeta * math.sqrt(k * mass / 2)
+    for i in range(1, n):
+        for a, b, sign in ((i, i, 1), (i - 1, i - 1, 1), (i, i - 1, -1), (i - 1, i, -1)):
+            stiff[a, b] += sign * k
+            damp[a, b] += sign * c_pair
+    stiff, damp, eye = stiff / mass, damp / mass, np.eye(n)
+
+    def radius(dt):
+        kick = eye - dt * damp
+        amp = np.block([[kick, -dt * stiff], [dt * kick, eye - dt * dt * stiff]])
+        return np.abs(np.linalg.eigvals(amp)).max()
+
+    lo, hi = 0.0, 4.0 / math.sqrt(k / mass)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if radius(mid) > 1 + 1e-12 else (mid, hi)
+    return lo
+
+
+def column(dt_factor, n=10, restitution=0.9):
+    """``n`` small discs stacked on the floor at rest (each contact compressed by the
+    weight above it), at ``dt_factor`` times the column's critical step."""
+    m, g = math.pi * R**2, 9.81
+    ys, y = [], R - n * m * g / 1000.0
+    for i in range(n):
+        ys.append(y)
+        y += 2 * R - (n - 1 - i) * m * g / 1000.0
+    probe = scene({"positions": [[0.005, R]]}, restitution=restitution)
+    dt = dt_factor * column_critical_dt(n, m, 1000.0, probe.material.damping_ratio)
+    return scene(
+        {"positions": [[0.005, y] for y in ys]},
+        gravity=(0, -g),
+        box=(0.01, 2 * R * n + 0.01),
+        restitution=restitution,
         time={"dt": dt, "allow_unsafe_dt": True},
     )
 
@@ -76,21 +128,112 @@ def test_dt_over_the_stability_bound_is_refused_naming_the_pair_type():
         time_step(s)
 
 
+def oblique_pair(shear, dt=None, guard=True):
+    """Two small discs meeting at 0.2 m/s with an impact parameter of one radius, the
+    contact about to begin; float64, no gravity."""
+    half = 0.5 * math.sqrt((2.02 * R) ** 2 - R**2)
+    return scene(
+        {
+            "positions": [[0.02 - half, 0.02 - R / 2], [0.02 + half, 0.02 + R / 2]],
+            "velocities": [[0.1, 0.0], [-0.1, 0.0]],
+        },
+        shear=shear,
+        precision="float64",
+        time={"dt": dt, "allow_unsafe_dt": True} if dt else None,
+        checks={"guard": guard},
+    )
+
+
+def test_dt_over_only_the_shear_bound_is_refused_naming_it():
+    """k_t = 2 N s/m between discs of 3.1e-6 kg: dt = 1 us is well inside the normal
+    spring's bound (16 us) and the travel bound, but k_t dt / m* = 1.3 there, over the
+    shear bound safety * 2 m* / (3 k_t) = 0.26 us; the default dt respects it."""
+    pair = {"positions": [[0.01, 0.02], [0.0125, 0.02]]}
+    bounds = step_bounds(scene(pair, shear=2.0))
+    assert min(bounds.stability.values()) > 1e-5 and bounds.travel > 1e-5
+    assert set(bounds.shear) == {"small-small"}  # the walls apply no shear
+    with pytest.raises(
+        SceneError,
+        match=r"time.dt = 1e-06 s is over the bound 2.618e-07 s set by shear stability "
+        r"of small-small contacts \(material.shear = 2 N s/m, time.safety = 0.5",
+    ):
+        time_step(scene(pair, shear=2.0, time={"dt": 1e-6}))
+    s = scene(pair, shear=2.0)
+    m_star = s.small_mass / 2
+    assert time_step(s) == pytest.approx(0.5 * shear_critical_dt(2.0, m_star) / 3.0)
+    assert time_step(scene(pair, shear=2.0, time={"dt": 2.5e-7})) == 2.5e-7
+
+
+@pytest.mark.parametrize("rate,grows", [(1.9, False), (2.2, True)])
+def test_explicit_shear_amplifies_past_its_critical_step(device, rate, grows):
+    """One pair's tangential relative velocity is multiplied by 1 - k_t dt / m* a step:
+    an oblique impact at k_t dt / m* = 1.9 loses energy (the shear velocity flips sign
+    each step but decays); at 2.2 it grows 1.2-fold a step while the contact lasts
+    (measured: x1.05e5 in 156 steps at the old default dt of the k_t = 2 scene, 3.25)."""
+    dt = 2.55e-6
+    m_star = math.pi * R**2 / 2
+    s = oblique_pair(rate * m_star / dt, dt=dt, guard=False)
+    sim = Simulation(s, cpu_workers=1, device=device)
+    before = metrics.kinetic_energy(s, sim.state())
+    sim.run(160)
+    ratio = metrics.kinetic_energy(s, sim.state()) / before
+    assert (ratio > 100) if grows else (ratio < 1)
+    if grows:  # the disc stays far from the walls; the energy check stops it
+        sim = Simulation(oblique_pair(rate * m_star / dt, dt=dt), cpu_workers=1, device=device)
+        assert guard_failure(lambda: sim.run(160)).quantity == "energy"
+
+
 def test_dt_just_under_the_single_contact_limit_rests_and_just_over_it_does_not(device):
     """Symplectic Euler's limit for one damped contact is omega dt < 2 (sqrt(1 + zeta^2) -
     zeta). A disc resting on the floor at 0.9 of it stays at rest (within 1e-3 r; measured
-    3e-8 r); at 1.1 the integrator feeds the contact energy until the disc jumps off the
-    floor (measured 8% of r high). A one-sided contact cannot blow up, since it lets go;
-    a packing at such a dt does blow up, and the guard stops it (``test_runner``)."""
+    3e-8 r), and the guard stays quiet; at 1.1 the integrator feeds the contact energy
+    until the disc jumps off the floor (measured 8% of r high, guard off). A one-sided
+    contact cannot blow up, since it lets go, so no overlap check fires; the guard's
+    energy check stops it (the jump is 8% of the energy of lifting the disc one radius,
+    over the 2% tolerance)."""
     heights = {}
     for factor in (0.9, 1.1):
-        sim = Simulation(resting_disc(factor), cpu_workers=1, device=device)
+        sim = Simulation(resting_disc(factor, guard=factor < 1), cpu_workers=1, device=device)
         ys = []
         sim.run(400, on_step_end=lambda _, sim=sim, ys=ys: ys.append(sim.data.read("pos_s")[0, 1]))
         heights[factor] = (min(ys), max(ys))
     rest = R - math.pi * R**2 * 9.81 / 1000.0
     assert max(abs(y - rest) for y in heights[0.9]) < 1e-3 * R
     assert heights[1.1][1] > 1.05 * R
+    sim = Simulation(resting_disc(1.1), cpu_workers=1, device=device)
+    err = guard_failure(lambda: sim.run(400))
+    assert err.quantity == "energy" and err.value > err.limit
+
+
+@pytest.mark.slow
+def test_a_column_at_its_critical_step_is_not_stopped(device):
+    """Ten discs stacked on the floor (e = 0.9) at 0.95 of the column's critical step
+    stay at rest: no disc moves by 1e-3 r in 8,000 steps (measured: 4e-6 r at 0.9), and
+    the guard, energy check included, stays quiet."""
+    s = column(0.95)
+    sim = Simulation(s, cpu_workers=1, device=device)
+    sim.run(8000)
+    assert np.abs(sim.state()["small_pos"] - s.small_pos).max() < 1e-3 * R
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("factor", [1.05, 1.2])
+def test_a_column_just_over_its_critical_step_is_stopped_by_the_energy_check(device, factor):
+    """Ten discs stacked on the floor (e = 0.9) just over the column's critical step (its
+    highest mode, which runs faster than one contact: 0.965 / sqrt(k / m) here against a
+    single floor contact's 1.61 / sqrt(k / m)). The integrator pumps energy in slowly and
+    the discs bounce, but no contact ever gets deep: without the energy check the guard
+    stayed silent for 20,000 steps at 1.05 (the energy grew by 77%, discs jumped 10 r),
+    and at 1.2 caught a wall depth only after 1,873 steps. The energy check stops both
+    (measured: after step 6,975 at 1.05, 447 at 1.2), naming the step and the bound."""
+    sim = Simulation(column(factor), cpu_workers=1, device=device)
+    err = guard_failure(lambda: sim.run(9000))
+    assert err.quantity == "energy" and err.value > err.limit
+    assert err.limit == pytest.approx(sim.energy_budget.bound)
+    assert f"after step {err.step}: kinetic + gravitational energy" in str(err)
+    assert f"over the bound {err.limit:.4g} J" in str(err)
+    # checked every ENERGY_CHECK_EVERY steps, in the step after the state it checks
+    assert sim.steps_done == err.step + 1 and (err.step + 1) % ENERGY_CHECK_EVERY == 0
 
 
 def test_radius_ratio_12_large_disc_finds_every_small_contact(device):

@@ -86,7 +86,7 @@ def test_guard_stops_a_blow_up_and_keeps_the_last_good_state(tmp_path, capsys):
     err = info.value
     message = str(err)
     assert "small disc" in message and "after step" in message
-    assert any(q in message for q in ("overlap", "wall depth", "not finite"))
+    assert any(q in message for q in ("overlap", "wall depth", "not finite", "energy"))
     path, good_step = err.checkpoint
     saved, step = state(path)
     assert step == good_step and step > 0
