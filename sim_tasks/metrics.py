@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from kernels.grid_cpu import build_grid_cpu, grid_dims
@@ -68,3 +70,74 @@ def momentum_scale(scene: Scene, state: dict[str, np.ndarray]) -> float:
     if scene.n_large:
         s += float((scene.large_masses[:, None] * np.abs(state["large_vel"])).sum())
     return s
+
+
+@dataclass(frozen=True)
+class PhaseSpread:
+    """Relative errors of an impact over contact phases (``sim_tasks.impact.Impact``).
+
+    Attributes:
+        phases: the phases measured, fractions of a step in [0, 1).
+        restitution_errors, contact_time_errors: measured / analytic - 1, per phase.
+    """
+
+    phases: tuple[float, ...]
+    restitution_errors: tuple[float, ...]
+    contact_time_errors: tuple[float, ...]
+
+    @staticmethod
+    def _spread(values: tuple[float, ...]) -> tuple[float, float, float]:
+        return float(np.mean(values)), min(values), max(values)
+
+    @property
+    def restitution(self) -> tuple[float, float, float]:
+        """``(mean, min, max)`` of the restitution error over the phases."""
+        return self._spread(self.restitution_errors)
+
+    @property
+    def contact_time(self) -> tuple[float, float, float]:
+        """``(mean, min, max)`` of the contact-time error over the phases."""
+        return self._spread(self.contact_time_errors)
+
+
+def shift_contact_phase(scene: Scene, phase: float, target: str = "disc") -> Scene:
+    """``scene`` (from ``sim_tasks.impact.impact_scene``) with the contact starting
+    ``phase`` of a step later: the gap widened by ``phase`` times the closing speed times
+    ``dt`` (each disc moved back along its velocity by ``phase * |v| * dt``)."""
+    if not 0.0 <= phase < 1.0:
+        raise ValueError(f"phase must be in [0, 1), got {phase!r}")
+    if scene.dt is None:
+        raise ValueError(f"scene {scene.name!r}: an impact scene needs its dt set")
+    if target not in ("disc", "wall"):
+        raise ValueError(f"target must be 'disc' or 'wall', got {target!r}")
+    pos = scene.small_pos - phase * scene.dt * scene.small_vel
+    return scene.with_(small_pos=pos, name=f"{scene.name}-phase{phase:g}")
+
+
+def impact_errors_over_phases(
+    restitution: float,
+    target: str = "disc",
+    steps_per_contact: float = 50.0,
+    phases: int = 8,
+    precision: str = "float32",
+    device=None,
+) -> PhaseSpread:
+    """Restitution and contact-time errors of the binary (``target="disc"``) or wall
+    impact at ``dt = t_c / steps_per_contact``, for ``phases`` contact phases evenly
+    spaced over one step (where in a step the contact begins changes both errors by
+    about as much as their mean)."""
+    from .impact import impact_scene, measure_impact  # impact imports the simulation
+
+    base = impact_scene(
+        restitution, target, steps_per_contact=steps_per_contact, precision=precision
+    )
+    fractions = tuple(i / phases for i in range(phases))
+    found = [
+        measure_impact(shift_contact_phase(base, f, target), target, device=device)
+        for f in fractions
+    ]
+    return PhaseSpread(
+        fractions,
+        tuple(i.restitution_error for i in found),
+        tuple(i.contact_time_error for i in found),
+    )
