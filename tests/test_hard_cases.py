@@ -221,7 +221,7 @@ def test_a_column_at_its_critical_step_is_not_stopped(device):
 def test_a_column_just_over_its_critical_step_is_stopped_by_the_energy_check(device, factor):
     """Ten discs stacked on the floor (e = 0.9) just over the column's critical step (its
     highest mode, which runs faster than one contact: 0.965 / sqrt(k / m) here against a
-    single floor contact's 1.61 / sqrt(k / m)). The integrator pumps energy in slowly and
+    single floor contact's 1.93 / sqrt(k / m)). The integrator pumps energy in slowly and
     the discs bounce, but no contact ever gets deep: without the energy check the guard
     stayed silent for 20,000 steps at 1.05 (the energy grew by 77%, discs jumped 10 r),
     and at 1.2 caught a wall depth only after 1,873 steps. The energy check stops both
