@@ -32,11 +32,17 @@ Instead of explicit positions, ``[small]`` may give ``count`` and ``layout = "la
 bottom, around the large discs), and ``[large]`` may give ``count``, ``radius_min`` and
 ``radius_max`` (radii uniform in that range, placed at random without overlap in the
 lower ``fill_height`` fraction of the box), with ``seed`` for the generator.
+
+Before anything is allocated, the memory the scene needs (:func:`scene_memory_bytes`, see
+``sim_tasks.footprint``) is compared with the memory available and with a limit the user
+sets (``memory_limit_bytes=``, else the environment variable ``HETSIM_MAX_MEMORY``, e.g.
+``2G``); a scene over it is refused with a :class:`SceneError` naming the field.
 """
 
 from __future__ import annotations
 
 import math
+import stat
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -49,7 +55,15 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from .footprint import LATTICE_CHUNK, SceneSize, default_workers, footprint, human, memory_limit
+
 SCENE_DIR = Path(__file__).resolve().parent / "scenes"
+#: Most cells of ``2 * small.radius`` over the box (cell indices stay far from int32's end).
+MAX_CELLS = 2**28
+#: Densest packing a square lattice of discs allows (pi / 4, rounded down).
+MAX_LATTICE_PACKING = 0.78
+#: Densest packing of equal discs in the plane: no placement can cover more of an area.
+MAX_DISC_PACKING = math.pi / (2 * math.sqrt(3))
 
 
 class SceneError(ValueError):
@@ -159,8 +173,21 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in SCENE_DIR.glob("*.toml"))
 
 
-def load_scene(name_or_path: str | Path) -> Scene:
-    """A preset by name (``paper``, ``binary``, ``wall``, ``pile``, ...) or a TOML file."""
+def load_scene(
+    name_or_path: str | Path,
+    *,
+    memory_limit_bytes: int | None = None,
+    cpu_workers: int | None = None,
+) -> Scene:
+    """A preset by name (``paper``, ``binary``, ``wall``, ``pile``, ...) or a TOML file.
+
+    memory_limit_bytes: refuse a scene needing more (default: ``HETSIM_MAX_MEMORY``, if
+    set); a scene is always refused past the memory available. cpu_workers: the worker
+    threads it will run with, for the estimate (default: cores - 1, at least 1).
+
+    Raises:
+        SceneError: one line naming the file, or the field and its value.
+    """
     path = Path(name_or_path)
     if not path.suffix and not path.exists():
         candidate = SCENE_DIR / f"{name_or_path}.toml"
@@ -170,17 +197,73 @@ def load_scene(name_or_path: str | Path) -> Scene:
                 f"({', '.join(preset_names())})"
             )
         path = candidate
+    limit = memory_limit(memory_limit_bytes)
+    text = _read_scene_text(path, limit)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SceneError(f"scene file {str(path)!r} does not exist") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"scene file {str(path)!r} is not valid TOML: {exc}") from None
-    return scene_from_dict(data, source=str(path))
+    except RecursionError:
+        raise SceneError(f"scene file {str(path)!r} nests arrays or tables too deeply") from None
+    return _build_scene(data, str(path), limit, cpu_workers, len(text.encode()))
 
 
-def scene_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scene:
-    """Validate a parsed scene file into a :class:`Scene`; see the module docstring."""
+def _read_scene_text(path: Path, limit: tuple[int | None, str]) -> str:
+    """The file's text, UTF-8; a SceneError naming the file and what is wrong with it."""
+    where = f"scene file {str(path)!r}"
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise SceneError(f"{where} does not exist") from None
+    except OSError as exc:
+        raise SceneError(f"{where} cannot be read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise SceneError(f"{where} is a directory, not a scene file")
+    if not stat.S_ISREG(info.st_mode):
+        raise SceneError(f"{where} is not a regular file")
+    size = SceneSize(0, 0, (1.0, 1.0), 1.0, 8, text_bytes=info.st_size)
+    needed = footprint(size, 1)["file"]
+    limit_bytes, limit_source = limit
+    if limit_bytes is not None and needed > limit_bytes:
+        raise SceneError(
+            f"{where} is {info.st_size:,} bytes; reading it needs about {human(needed)} "
+            f"({needed:,} bytes), more than the {human(limit_bytes)} ({limit_bytes:,} bytes) "
+            f"{limit_source}"
+        )
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise SceneError(f"{where} cannot be read: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
+        raise SceneError(
+            f"{where} is not UTF-8 text: byte 0x{raw[exc.start]:02x} at offset {exc.start} "
+            f"(line {line}, column {column})"
+        ) from None
+
+
+def scene_from_dict(
+    data: dict[str, Any],
+    source: str = "<dict>",
+    *,
+    memory_limit_bytes: int | None = None,
+    cpu_workers: int | None = None,
+) -> Scene:
+    """Validate a parsed scene file into a :class:`Scene`; see the module docstring and
+    :func:`load_scene` for the keywords."""
+    return _build_scene(data, source, memory_limit(memory_limit_bytes), cpu_workers, 0)
+
+
+def _build_scene(
+    data: dict[str, Any],
+    source: str,
+    limit: tuple[int | None, str],
+    cpu_workers: int | None,
+    text_bytes: int,
+) -> Scene:
     r = _Reader(data, source)
     name = r.string("name", default=Path(source).stem)
     r.where = f"scene {name!r}"
@@ -220,6 +303,13 @@ def scene_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scene:
     large = data.get("large", {})
     if not isinstance(large, dict):
         raise SceneError(f"{r.where}: [large] must be a table, got {large!r}")
+    precision = data.get("precision", "float32")
+    if precision not in ("float32", "float64"):
+        raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
+    # Nothing is allocated before the scene is known to fit.
+    _refuse_too_many_cells(r.where, (width, height), radius)
+    _refuse_lattice_overflow(r, small, (width, height), radius)
+    _refuse_over_memory(r.where, _spec_size(r, data, text_bytes), data, cpu_workers, limit)
     # Positions are relative to the box origin from here until the Scene is built.
     large_radii, large_pos, large_vel = _large_discs(r, large, width, height, origin)
     small_pos, small_vel = _small_discs(
@@ -273,9 +363,6 @@ def scene_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scene:
         phases_per_step=r.integer("sort.phases_per_step", sort_t.get("phases_per_step", 2), 0),
         block=r.integer("sort.block", sort_t.get("block", 512), 1),
     )
-    precision = data.get("precision", "float32")
-    if precision not in ("float32", "float64"):
-        raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
     scene = Scene(
         name=name,
         box_size=(width, height),
@@ -299,6 +386,140 @@ def scene_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scene:
     )
     validate_state(scene)
     return scene
+
+
+# -- memory ----------------------------------------------------------------------------
+def scene_memory_bytes(
+    scene_or_spec: Scene | dict[str, Any], cpu_workers: int | None = None
+) -> dict[str, int]:
+    """Bytes a scene needs to load and to simulate with ``cpu_workers`` workers (default:
+    cores - 1, at least 1), by part; ``total`` is the peak. ``scene_or_spec`` is a
+    :class:`Scene` (nothing left to load: no ``lattice`` or ``file`` part) or a parsed
+    scene file (read only as far as the sizes, so nothing is allocated). The parts are
+    described in ``sim_tasks.footprint``.
+
+    Raises:
+        SceneError: a field the sizes depend on is invalid.
+    """
+    _check_workers(cpu_workers)
+    if isinstance(scene_or_spec, Scene):
+        s = scene_or_spec
+        size = SceneSize(
+            s.n_small,
+            s.n_large,
+            tuple(s.box_size),
+            s.small_radius,
+            4 if s.precision == "float32" else 8,
+        )
+    elif isinstance(scene_or_spec, dict):
+        size = _spec_size(_Reader(scene_or_spec, "<dict>"), scene_or_spec, 0)
+    else:
+        raise SceneError(f"expected a Scene or a scene dict, got {type(scene_or_spec).__name__}")
+    return footprint(size, cpu_workers)
+
+
+def _check_workers(cpu_workers: Any) -> None:
+    if cpu_workers is not None and (
+        isinstance(cpu_workers, bool) or not isinstance(cpu_workers, int) or cpu_workers < 1
+    ):
+        raise SceneError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
+
+
+def _refuse_too_many_cells(where: str, box_size: tuple[float, float], radius: float) -> None:
+    """Refuse more than MAX_CELLS cells of a diameter, computed without overflow."""
+    cell = 2.0 * radius
+    across, up = (side / cell for side in box_size)
+    if (
+        not (across <= MAX_CELLS and up <= MAX_CELLS)
+        or math.ceil(across) * math.ceil(up) > MAX_CELLS
+    ):
+        raise SceneError(
+            f"{where}: box {tuple(box_size)} over cells of 2 small.radius = {cell:g} m gives "
+            f"more than 2^28 cells"
+        )
+
+
+def _spec_size(r: _Reader, data: dict[str, Any], text_bytes: int) -> SceneSize:
+    """The sizes of a parsed scene file, read without building anything."""
+    box = r.table("box")
+    width = r.positive("box.width", box.get("width"))
+    height = r.positive("box.height", box.get("height"))
+    small = r.table("small")
+    radius = r.positive("small.radius", small.get("radius"))
+    large = data.get("large", {})
+    if not isinstance(large, dict):
+        raise SceneError(f"{r.where}: [large] must be a table, got {large!r}")
+    precision = data.get("precision", "float32")
+    if precision not in ("float32", "float64"):
+        raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
+    # Fields of the wrong type count as 0 here; the full reading names them.
+    sites = 0
+    if isinstance(small.get("positions"), list):
+        n_small = len(small["positions"])
+    else:
+        n_small = _count(small.get("count"))
+        packing = small.get("packing", 0.5)
+        if _number(packing) and 0 < packing <= MAX_LATTICE_PACKING:
+            nx, ny, _, _ = _lattice_shape(width, height, radius, packing)
+            sites = nx * ny
+    if "count" in large:
+        n_large = _count(large["count"])
+    else:
+        n_large = len(large["radii"]) if isinstance(large.get("radii"), list) else 0
+    real = 4 if precision == "float32" else 8
+    return SceneSize(n_small, n_large, (width, height), radius, real, sites, text_bytes)
+
+
+def _count(value: Any) -> int:
+    return value if isinstance(value, int) and not isinstance(value, bool) and value > 0 else 0
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _refuse_over_memory(
+    where: str,
+    size: SceneSize,
+    data: dict[str, Any],
+    cpu_workers: int | None,
+    limit: tuple[int | None, str],
+) -> None:
+    """A SceneError naming the field that costs the most, when the scene needs more than
+    the limit."""
+    _check_workers(cpu_workers)
+    limit_bytes, limit_source = limit
+    total = footprint(size, cpu_workers)["total"]
+    if limit_bytes is None or total <= limit_bytes:
+        return
+    small, large = data["small"], data.get("large", {})
+    w, h = size.box_size
+    # Blame the field whose removal saves the most.
+    without = {
+        (
+            f"small.positions ({size.n_small:,} discs)"
+            if "positions" in small
+            else f"small.count = {size.n_small}"
+        ): replace(size, n_small=0, lattice_sites=0),
+        (
+            f"large.count = {size.n_large}"
+            if "count" in large
+            else f"large.radii ({size.n_large:,} discs)"
+        ): replace(size, n_large=0),
+        (
+            f"box.width x box.height = {w:g} x {h:g} m over cells of small.radius = "
+            f"{size.small_radius:g} m ({size.n_cells:,} cells)"
+        ): replace(size, box_size=(size.cell, size.cell)),
+        f"the scene file ({size.text_bytes:,} bytes)": replace(size, text_bytes=0),
+    }
+    blamed = min(without, key=lambda label: footprint(without[label], cpu_workers)["total"])
+    workers = cpu_workers if cpu_workers is not None else default_workers()
+    plural = "s" if workers != 1 else ""
+    raise SceneError(
+        f"{where}: {blamed} needs {human(total)} of memory ({total:,} bytes with {workers} "
+        f"CPU worker{plural}), more than the {human(limit_bytes)} ({limit_bytes:,} bytes) "
+        f"{limit_source}"
+    )
 
 
 def validate_state(scene: Scene) -> None:
@@ -337,11 +558,7 @@ def validate_state(scene: Scene) -> None:
             f"{where}: large.radii[{i}] = {scene.large_radii[i]:g} is smaller than "
             f"small.radius = {scene.small_radius:g}"
         )
-    cell = 2.0 * scene.small_radius
-    if math.ceil(w / cell) * math.ceil(h / cell) > 2**28:
-        raise SceneError(
-            f"{where}: box {scene.box_size} over cells of {cell:g} m gives more than 2^28 cells"
-        )
+    _refuse_too_many_cells(where, scene.box_size, scene.small_radius)
     if not scene.checks.allow_overlap:
         _refuse_initial_overlap(scene, where)
 
@@ -421,9 +638,13 @@ class _Reader:
     def number(self, name: str, value: Any) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(name, "a number", value)
-        if not math.isfinite(value):
+        try:
+            x = float(value)
+        except OverflowError:  # an integer past float64's range
+            raise self.fail(name, "finite", value) from None
+        if not math.isfinite(x):
             raise self.fail(name, "finite", value)
-        return float(value)
+        return x
 
     def positive(self, name: str, value: Any) -> float:
         x = self.number(name, value)
@@ -469,6 +690,8 @@ class _Reader:
             for j, v in enumerate(p):
                 if isinstance(v, bool) or not isinstance(v, (int, float)):
                     raise self.fail(f"{name}[{i}][{j}]", "a number", v)
+                if isinstance(v, int) and not -(2**1023) < v < 2**1023:
+                    raise self.fail(f"{name}[{i}][{j}]", "finite", v)
         return np.asarray(value, dtype=np.float64).reshape(-1, 2)
 
 
@@ -497,9 +720,27 @@ def _large_discs(r: _Reader, large: dict[str, Any], width: float, height: float,
         if rmax < rmin:
             raise SceneError(f"{r.where}: large.radius_max ({rmax}) < large.radius_min ({rmin})")
         fill = r.positive("large.fill_height", large.get("fill_height", 1.0))
+        fill_height = height * min(fill, 1.0)
+        if 2 * rmin > min(width, height):
+            raise SceneError(
+                f"{r.where}: large.radius_min = {rmin:g} does not fit the box "
+                f"{width:g} x {height:g} m"
+            )
+        if count * math.pi * rmin**2 > MAX_DISC_PACKING * width * fill_height:
+            raise SceneError(
+                f"{r.where}: large.count = {count} discs of at least large.radius_min = "
+                f"{rmin:g} m cover more than the densest packing of the {width:g} x "
+                f"{fill_height:g} m they are placed in; lower large.count or the radii"
+            )
         rng = np.random.default_rng(r.integer("large.seed", large.get("seed", 1), 0))
         radii = rng.uniform(rmin, rmax, count)
-        pos = _place_without_overlap(r, radii, width, height * min(fill, 1.0), rng)
+        if count and 2 * radii.max() > min(width, height):
+            i = int(np.argmax(radii))
+            raise SceneError(
+                f"{r.where}: large disc {i} has radius {radii[i]:g} m (large.radius_max = "
+                f"{rmax:g}), too large for the box {width:g} x {height:g} m"
+            )
+        pos = _place_without_overlap(r, radii, width, fill_height, rng)
         return radii, pos, np.zeros_like(pos)
     radii_list = large.get("radii")
     if not isinstance(radii_list, list):
@@ -566,30 +807,95 @@ def _small_discs(r, small, radius, width, height, large_radii, large_pos, origin
     layout = small.get("layout", "lattice")
     if layout != "lattice":
         raise r.fail("small.layout", "'lattice'", layout)
-    packing = r.positive("small.packing", small.get("packing", 0.5))
-    if packing > 0.78:
-        raise r.fail("small.packing", "at most 0.78 for a square lattice", packing)
+    packing = _lattice_packing(r, small)
     jitter = r.non_negative("small.jitter", small.get("jitter", 0.1))
+    if jitter > 0.5:
+        raise r.fail("small.jitter", "at most 0.5 (more can make neighbours overlap)", jitter)
     rng = np.random.default_rng(r.integer("small.seed", small.get("seed", 2), 0))
-    spacing = radius * math.sqrt(math.pi / packing)
-    gap = spacing - 2 * radius
-    nx = int((width - 2 * radius) // spacing) + 1
-    ny = int((height - 2 * radius) // spacing) + 1
-    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny))
-    lattice = np.stack([gx.ravel(), gy.ravel()], axis=1) * spacing + radius + gap / 2
-    lattice += rng.uniform(-jitter, jitter, lattice.shape) * gap
-    keep = (lattice[:, 0] <= width - radius) & (lattice[:, 1] <= height - radius)
-    keep &= (lattice >= radius).all(axis=1)
-    for c, rad in zip(large_pos, large_radii, strict=True):
-        keep &= np.hypot(*(lattice - c).T) > rad + radius * 1.01
-    lattice = lattice[keep]
-    if len(lattice) < count:
-        raise SceneError(
-            f"{r.where}: small.count = {count} discs do not fit the box at packing {packing}"
-            f" around the large discs (room for {len(lattice)})"
-        )
-    pos = lattice[:count]
+    pos = _lattice(r, count, packing, jitter, rng, radius, width, height, large_radii, large_pos)
     speed = r.non_negative("small.speed", small.get("speed", 0.0))
     angle = rng.uniform(0, 2 * math.pi, count)
     vel = speed * np.stack([np.cos(angle), np.sin(angle)], axis=1)
     return pos, vel
+
+
+def _lattice_packing(r: _Reader, small: dict[str, Any]) -> float:
+    packing = r.positive("small.packing", small.get("packing", 0.5))
+    if packing > MAX_LATTICE_PACKING:
+        raise r.fail(
+            "small.packing", f"at most {MAX_LATTICE_PACKING} for a square lattice", packing
+        )
+    return packing
+
+
+def _lattice_shape(
+    width: float, height: float, radius: float, packing: float
+) -> tuple[int, int, float, float]:
+    """``(nx, ny, spacing, gap)`` of the square lattice at ``packing`` in the box: sites
+    across and up, their spacing and the gap between neighbours (m)."""
+    spacing = radius * math.sqrt(math.pi / packing)
+    gap = spacing - 2 * radius
+    nx = max(0, int((width - 2 * radius) // spacing) + 1)
+    ny = max(0, int((height - 2 * radius) // spacing) + 1)
+    return nx, ny, spacing, gap
+
+
+def _refuse_lattice_overflow(r: _Reader, small: dict[str, Any], size: tuple[float, float], radius):
+    """``small.count`` past the lattice's sites cannot fit, whatever the large discs."""
+    if "positions" in small or not isinstance(small.get("count"), int):
+        return
+    count = r.integer("small.count", small["count"], 0)
+    nx, ny, _, _ = _lattice_shape(*size, radius, _lattice_packing(r, small))
+    if count > nx * ny:
+        raise SceneError(
+            f"{r.where}: small.count = {count} discs do not fit the box at packing "
+            f"{small.get('packing', 0.5)} (a lattice of {nx} x {ny} = {nx * ny} sites)"
+        )
+
+
+def _lattice(r, count, packing, jitter, rng, radius, width, height, large_radii, large_pos):
+    """The first ``count`` free sites of the jittered lattice, row by row from the bottom:
+    ``(count, 2)`` positions in m relative to the box origin.
+
+    The sites are made LATTICE_CHUNK at a time until ``count`` are free, so memory follows
+    the discs placed, not the box. The generator is then advanced past the jitter of the
+    sites never made: the draws, and so every position and velocity, are those of jittering
+    the whole lattice at once.
+    """
+    nx, ny, spacing, gap = _lattice_shape(width, height, radius, packing)
+    total = nx * ny
+    clearance = large_radii + radius * 1.01
+    # Rows whose unjittered height is farther than this from a large disc's centre keep
+    # all their sites: the jitter moves a site by at most jitter * gap, and the extra
+    # spacing covers rounding.
+    reach = clearance + jitter * gap + spacing
+    base = radius + gap / 2
+    row_lo = np.ceil((large_pos[:, 1] - reach - base) / spacing)
+    row_hi = np.floor((large_pos[:, 1] + reach - base) / spacing)
+    found: list[np.ndarray] = []
+    n_found = start = 0
+    while n_found < count and start < total:
+        stop = min(total, start + LATTICE_CHUNK)
+        row, col = np.divmod(np.arange(start, stop), nx)
+        sites = np.stack([col, row], axis=1) * spacing + radius + gap / 2
+        sites += rng.uniform(-jitter, jitter, sites.shape) * gap
+        keep = (sites[:, 0] <= width - radius) & (sites[:, 1] <= height - radius)
+        keep &= (sites >= radius).all(axis=1)
+        # Each large disc is tested against the sites of the rows it can reach only.
+        first = np.clip(row_lo, start // nx, (stop - 1) // nx + 1).astype(np.int64) * nx
+        last = np.clip(row_hi + 1, start // nx, (stop - 1) // nx + 1).astype(np.int64) * nx
+        lo, hi = np.maximum(first, start) - start, np.minimum(last, stop) - start
+        for b in np.flatnonzero(lo < hi):
+            a, z = lo[b], hi[b]
+            keep[a:z] &= np.hypot(*(sites[a:z] - large_pos[b]).T) > clearance[b]
+        found.append(sites[keep])
+        n_found += len(found[-1])
+        start = stop
+    # One 64-bit draw per double: skip the jitter of the sites not made.
+    rng.bit_generator.advance(2 * (total - start))
+    if n_found < count:
+        raise SceneError(
+            f"{r.where}: small.count = {count} discs do not fit the box at packing {packing}"
+            f" around the large discs (room for {n_found})"
+        )
+    return np.concatenate(found)[:count] if found else np.zeros((0, 2))

@@ -1,0 +1,215 @@
+"""The memory a scene needs, and the memory there is: scenes are refused before allocating.
+
+All sizes are in bytes. The estimate mirrors, array by array, what loading a scene and
+building its :class:`~sim_tasks.simulation.Simulation` allocate:
+
+* ``per_disc``, ``double_buffers`` (the ``_next`` handles the executor swaps in),
+  ``local_buffers`` (the large-small force buffer of each CPU worker group, when there are
+  several groups), ``per_cell`` (the uniform grid), ``large_discs`` and ``alignment``
+  (each host array is page-aligned): together ``simulation``, the ``DataStore`` built by
+  ``Simulation._initial_data``;
+* ``simulation_build``: what ``_initial_data`` holds while it builds the store (every
+  array once more before the store copies it, plus the Z-order sort's temporaries);
+* ``scene``: the :class:`~sim_tasks.scene.Scene`'s own float64 arrays;
+* ``file``: parsing the TOML text (32 bytes per byte of text bounds numbers, lists,
+  strings and inline tables; thousands of table headers or dotted keys take more);
+* ``lattice``: generating the small discs' lattice, in chunks of at most
+  :data:`LATTICE_CHUNK` sites; ``placement``: placing generated large discs;
+  ``checks``: the initial-state check (a grid of the small discs and temporaries);
+* ``load`` = file + scene + lattice + placement + checks (+ 256 KiB), the peak while loading;
+  ``run`` = scene + simulation + simulation_build, the peak while the simulation is
+  built; ``total`` = the larger of the two.
+
+The simulation's constants are repeated here (importing ``simulation`` would pull in
+OpenCL); ``tests/test_scene_footprint.py`` checks them against their sources and the
+estimate against a real ``Simulation``'s data.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+#: ``taskgraph.memory.HOST_ALIGNMENT``: every host array carries up to this much padding.
+HOST_ALIGNMENT = 4096
+#: ``sim_tasks.simulation.NEAREST_CHUNK``: discs per entry of the guard's reduction.
+NEAREST_CHUNK = 1024
+#: ``kernels.opencl.DEFAULT_SCAN_CHUNK``: cells per entry of the scan's chunk sums.
+SCAN_CHUNK = 256
+#: Arrays in ``Simulation._initial_data`` (each carries ``HOST_ALIGNMENT`` padding).
+SIMULATION_ARRAYS = 29
+#: Sites generated at a time when the small discs fill a lattice.
+LATTICE_CHUNK = 1 << 16
+#: Bytes of Python objects per byte of TOML text, an upper bound for data-like files.
+PARSE_BYTES_PER_BYTE = 32
+#: Python objects of a load besides the arrays (the Scene, the reader, messages).
+LOAD_OVERHEAD = 256 << 10
+#: Environment variable with a memory limit: bytes, or a size such as ``2G`` or ``500M``.
+MEMORY_ENV = "HETSIM_MAX_MEMORY"
+
+_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*([kmgt]?)(?:i?b)?\s*$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class SceneSize:
+    """What the memory of a scene depends on.
+
+    n_small, n_large: disc counts. box_size: (width, height) in m. small_radius: m.
+    real_bytes: 4 (float32) or 8 (float64). lattice_sites: sites of the small discs'
+    lattice when they are generated (``count`` and ``layout``), else 0. text_bytes: the
+    scene file's size when it is read from one, else 0.
+    """
+
+    n_small: int
+    n_large: int
+    box_size: tuple[float, float]
+    small_radius: float
+    real_bytes: int
+    lattice_sites: int = 0
+    text_bytes: int = 0
+
+    @property
+    def cell(self) -> float:
+        """The simulation's grid cell side in m: a hair over the small diameter."""
+        return 2.0 * self.small_radius * (1.0 + 1e-3)
+
+    @property
+    def n_cells(self) -> int:
+        """Cells of the simulation's grid (``kernels.grid_cpu.grid_dims``)."""
+        w, h = self.box_size
+        return max(1, math.ceil(w / self.cell)) * max(1, math.ceil(h / self.cell))
+
+
+def default_workers() -> int:
+    """``taskgraph.default_cpu_workers()``: cores - 1, at least 1."""
+    return max(1, (os.cpu_count() or 2) - 1)
+
+
+def footprint(size: SceneSize, cpu_workers: int | None = None) -> dict[str, int]:
+    """The breakdown described in the module docstring, bytes per entry.
+
+    cpu_workers: the worker threads the simulation will run with (default
+    :func:`default_workers`); with several large-disc groups each has a local force
+    buffer of ``(n_small, 2)`` reals.
+    """
+    workers = default_workers() if cpu_workers is None else cpu_workers
+    n, n_l, c, real = size.n_small, size.n_large, size.n_cells, size.real_bytes
+    groups = min(workers, max(n_l, 1))
+    nearest = -(-n // NEAREST_CHUNK)
+    # pos_s, vel_s, force_ss, force_ls (n, 2) reals; nearest_s (n,); ids_s, perm, zkeys,
+    # cell_of, rank_in_cell, scattered_idx, sorted_idx (n,) 4-byte ints.
+    per_disc = n * (4 * 2 * real + real + 7 * 4) + nearest * (real + 4)
+    double_buffers = n * (2 * 2 * real + 4)  # pos_s_next, vel_s_next, ids_s_next
+    local_buffers = (groups if groups > 1 else 0) * n * 2 * real  # ls_local
+    per_cell = 4 * c + 4 * (c + 1) + 4 * -(-c // SCAN_CHUNK)  # cell_count, cell_start, chunk_sum
+    # pos_L, vel_L, force_LL, force_LS_L (n_l, 2); rad_L, mass_L (n_l,); deepest_*.
+    large_discs = n_l * (4 * 2 * real + 2 * real) + 8 * groups + 8
+    alignment = SIMULATION_ARRAYS * HOST_ALIGNMENT
+    simulation = per_disc + double_buffers + local_buffers + per_cell + large_discs + alignment
+    # The arrays once more before the store copies them; the sort's float64 copies of
+    # positions and velocities, keys, order and gathered copies (per disc).
+    simulation_build = simulation + n * (112 + 2 * real)
+    scene = 32 * n + 40 * n_l
+    file = PARSE_BYTES_PER_BYTE * size.text_bytes
+    lattice = 0
+    if size.lattice_sites:
+        chunk = min(size.lattice_sites, LATTICE_CHUNK)
+        # Temporaries of 1-16 bytes per site of a chunk (measured peak ~60); kept sites,
+        # their concatenation, the velocities and their temporaries per disc.
+        lattice = 96 * chunk + 80 * n
+    placement = 128 * n_l
+    # Positions relative to the origin, finiteness masks, the grid (cell of each disc,
+    # sorted indices; cell_start and its running copy per cell).
+    checks = 96 * n + 8 * (c + 1) + 64 * n_l
+    load = file + scene + lattice + placement + checks + LOAD_OVERHEAD
+    run = scene + simulation + simulation_build
+    return {
+        "per_disc": per_disc,
+        "double_buffers": double_buffers,
+        "local_buffers": local_buffers,
+        "per_cell": per_cell,
+        "large_discs": large_discs,
+        "alignment": alignment,
+        "simulation": simulation,
+        "simulation_build": simulation_build,
+        "scene": scene,
+        "file": file,
+        "lattice": lattice,
+        "placement": placement,
+        "checks": checks,
+        "load": load,
+        "run": run,
+        "total": max(load, run),
+    }
+
+
+def parse_size(text: str, name: str = MEMORY_ENV) -> int:
+    """Bytes from ``"2147483648"``, ``"2G"``, ``"500M"``, ``"1.5GiB"`` (K, M, G, T are
+    powers of 1024); a SceneError naming ``name`` and the value otherwise."""
+    from .scene import SceneError
+
+    match = _SIZE.match(text)
+    if match is None:
+        raise SceneError(f"{name} must be bytes or a size like 2G or 500M, got {text!r}")
+    value = int(float(match.group(1)) * _UNITS[match.group(2).lower()])
+    if value <= 0:
+        raise SceneError(f"{name} must be more than 0 bytes, got {text!r}")
+    return value
+
+
+def available_memory() -> tuple[int | None, str]:
+    """``(bytes, where from)``: MemAvailable from /proc/meminfo, else the free physical
+    pages by ``os.sysconf``; ``(None, ...)`` when neither is known."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024, "available (MemAvailable)"
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        pages = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        if pages > 0:
+            return pages, "available (free physical memory)"
+    except (OSError, ValueError, AttributeError):
+        pass
+    return None, "available (unknown)"
+
+
+def memory_limit(memory_limit_bytes: int | None = None) -> tuple[int | None, str]:
+    """``(bytes, what it is)``: the least of the memory available, ``memory_limit_bytes``
+    and ``HETSIM_MAX_MEMORY`` (the keyword replaces the variable). ``None`` bytes: no
+    limit is known."""
+    from .scene import SceneError
+
+    limit, source = available_memory()
+    user, user_source = None, ""
+    if memory_limit_bytes is not None:
+        if (
+            isinstance(memory_limit_bytes, bool)
+            or not isinstance(memory_limit_bytes, int)
+            or memory_limit_bytes <= 0
+        ):
+            raise SceneError(
+                f"memory_limit_bytes must be a positive integer, got {memory_limit_bytes!r}"
+            )
+        user, user_source = memory_limit_bytes, "allowed by memory_limit_bytes"
+    elif os.environ.get(MEMORY_ENV, "").strip():
+        text = os.environ[MEMORY_ENV]
+        user, user_source = parse_size(text), f"allowed by {MEMORY_ENV}={text.strip()}"
+    if user is not None and (limit is None or user <= limit):
+        return user, user_source
+    return limit, source
+
+
+def human(nbytes: int) -> str:
+    """``7.45 GiB``: bytes in binary units, three significant figures."""
+    value = float(nbytes)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if value < 1024 or unit == "PiB":
+            return f"{value:.3g} {unit}" if unit != "B" else f"{int(value)} B"
+        value /= 1024
+    raise AssertionError("unreachable")
