@@ -47,6 +47,8 @@ LATTICE_CHUNK = 1 << 16
 PARSE_BYTES_PER_BYTE = 32
 #: Python objects of a load besides the arrays (the Scene, the reader, messages).
 LOAD_OVERHEAD = 256 << 10
+#: Where Linux says how much memory is available without swapping.
+MEMINFO = Path("/proc/meminfo")
 #: Environment variable with a memory limit: bytes, or a size such as ``2G`` or ``500M``.
 MEMORY_ENV = "HETSIM_MAX_MEMORY"
 
@@ -165,7 +167,7 @@ def available_memory() -> tuple[int | None, str]:
     """``(bytes, where from)``: MemAvailable from /proc/meminfo, else the free physical
     pages by ``os.sysconf``; ``(None, ...)`` when neither is known."""
     try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
+        for line in MEMINFO.read_text().splitlines():
             if line.startswith("MemAvailable:"):
                 return int(line.split()[1]) * 1024, "available (MemAvailable)"
     except (OSError, ValueError, IndexError):

@@ -507,8 +507,8 @@ def _refuse_over_memory(
             else f"large.radii ({size.n_large:,} discs)"
         ): replace(size, n_large=0),
         (
-            f"box.width x box.height = {w:g} x {h:g} m over cells of small.radius = "
-            f"{size.small_radius:g} m ({size.n_cells:,} cells)"
+            f"box.width x box.height = {w:g} x {h:g} m over grid cells of 2 small.radius "
+            f"= {size.cell:.4g} m ({size.n_cells:,} cells)"
         ): replace(size, box_size=(size.cell, size.cell)),
         f"the scene file ({size.text_bytes:,} bytes)": replace(size, text_bytes=0),
     }
@@ -721,7 +721,7 @@ def _large_discs(r: _Reader, large: dict[str, Any], width: float, height: float,
             raise SceneError(f"{r.where}: large.radius_max ({rmax}) < large.radius_min ({rmin})")
         fill = r.positive("large.fill_height", large.get("fill_height", 1.0))
         fill_height = height * min(fill, 1.0)
-        if 2 * rmin > min(width, height):
+        if rmin > min(width, height) / 2:
             raise SceneError(
                 f"{r.where}: large.radius_min = {rmin:g} does not fit the box "
                 f"{width:g} x {height:g} m"
@@ -734,7 +734,7 @@ def _large_discs(r: _Reader, large: dict[str, Any], width: float, height: float,
             )
         rng = np.random.default_rng(r.integer("large.seed", large.get("seed", 1), 0))
         radii = rng.uniform(rmin, rmax, count)
-        if count and 2 * radii.max() > min(width, height):
+        if count and radii.max() > min(width, height) / 2:
             i = int(np.argmax(radii))
             raise SceneError(
                 f"{r.where}: large disc {i} has radius {radii[i]:g} m (large.radius_max = "

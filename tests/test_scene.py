@@ -1,9 +1,13 @@
 import copy
+import hashlib
+import os
+import tracemalloc
 
 import numpy as np
 import pytest
 
-from sim_tasks.scene import SceneError, load_scene, preset_names, scene_from_dict
+from sim_tasks import scene as scene_module
+from sim_tasks.scene import SCENE_DIR, SceneError, load_scene, preset_names, scene_from_dict
 
 BASE = {
     "name": "t",
@@ -99,3 +103,163 @@ def test_too_many_small_discs_is_refused():
     data = with_("small", {"radius": 0.001, "count": 10**6})
     with pytest.raises(SceneError, match=r"small.count = 1000000 discs do not fit"):
         scene_from_dict(data)
+
+
+# -- generated layouts: the same discs as the whole-box lattice built them -------------------
+#: sha256 of small_pos, small_vel, large_pos, large_vel, large_radii (float64 bytes, in that
+#: order) as the original code (commit a2057f6, the lattice over the whole box) made them.
+GOLDEN = {
+    "paper": "cb7cedee8efee5d915b929ed6406edf4db2400b371560473380061e49bd11806",
+    "pile": "a078e2818e48074ddbe1a189c6e5483017e3e76eb95a5e8340d461d7fb7a952d",
+}
+
+
+def layout_digest(scene):
+    h = hashlib.sha256()
+    for name in ("small_pos", "small_vel", "large_pos", "large_vel", "large_radii"):
+        h.update(np.ascontiguousarray(getattr(scene, name), np.float64).tobytes())
+    return h.hexdigest()
+
+
+@pytest.mark.parametrize("preset", sorted(GOLDEN))
+def test_generated_presets_are_the_original_discs_bit_for_bit(preset):
+    assert layout_digest(load_scene(preset)) == GOLDEN[preset]
+
+
+def test_dense_scene_is_the_original_discs_bit_for_bit():
+    from simscenes import dense_scene
+
+    digest = "a6cb1c80aaca058984347174318cceb9434f585fb4e2c2f8499cd38fe4b05c57"
+    assert layout_digest(dense_scene()) == digest
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 300])
+def test_lattice_chunks_do_not_change_the_discs(monkeypatch, chunk):
+    """Made a few sites at a time, across rows and large discs, the lattice is the same;
+    so are the velocities drawn after it (the generator skips the unmade sites)."""
+    data = with_(
+        "small",
+        {"radius": 0.001, "count": 150, "speed": 0.2, "jitter": 0.4, "seed": 8},
+    )
+    data["box"] = {"width": 0.05, "height": 0.04, "origin": [1.5, -2.0]}
+    data["large"] = {"count": 3, "radius_min": 0.002, "radius_max": 0.004, "seed": 9}
+    whole = scene_from_dict(data)
+    monkeypatch.setattr(scene_module, "LATTICE_CHUNK", chunk)
+    assert layout_digest(scene_from_dict(data)) == layout_digest(whole)
+
+
+def test_large_discs_taking_the_room_are_counted():
+    data = with_("small", {"radius": 0.001, "count": 130, "packing": 0.3})
+    data["box"] = {"width": 0.05, "height": 0.03}
+    assert scene_from_dict(data).n_small == 130  # of 15 x 9 sites
+    data["large"] = {"count": 3, "radius_min": 0.004, "radius_max": 0.005, "seed": 9}
+    with pytest.raises(SceneError, match=r"small.count = 130 discs do not fit .* \(room for \d+\)"):
+        scene_from_dict(data)
+
+
+def test_a_count_past_the_lattice_is_refused_before_building_it():
+    data = with_("small", {"radius": 0.001, "count": 10**12})
+    tracemalloc.start()
+    try:
+        with pytest.raises(SceneError, match=r"\(a lattice of 8 x 4 = 32 sites\)"):
+            scene_from_dict(data)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20
+
+
+def test_too_many_cells_are_refused_before_the_lattice():
+    data = with_("small", {"radius": 1e-5, "count": 100})
+    data["box"] = {"width": 1.0, "height": 1.0}
+    with pytest.raises(SceneError, match=r"gives more than 2\^28 cells"):
+        scene_from_dict(data)
+    data["box"] = {"width": 1e308, "height": 1e308}
+    data["small"]["radius"] = 5e-324
+    with pytest.raises(SceneError, match=r"gives more than 2\^28 cells"):
+        scene_from_dict(data)
+
+
+@pytest.mark.parametrize(
+    "path,value,message",
+    [
+        (
+            "small",
+            {"radius": 0.001, "count": 5, "jitter": 0.6},
+            r"small.jitter must be at most 0.5",
+        ),
+        ("material.stiffness", 10**400, r"material.stiffness must be finite"),
+        ("small.positions", [[10**400, 0.005]], r"small.positions\[0\]\[0\] must be finite"),
+        (
+            "large",
+            {"count": 2, "radius_min": 0.006, "radius_max": 0.007},
+            r"large.radius_min = 0.006 does not fit the box",
+        ),
+        (
+            "large",
+            {"count": 2, "radius_min": 0.004, "radius_max": 1e308},
+            r"large disc \d has radius .* too large for the box",
+        ),
+        (
+            "large",
+            {"count": 200, "radius_min": 0.001, "radius_max": 0.001},
+            r"large.count = 200 discs of at least large.radius_min = 0.001 m cover more",
+        ),
+    ],
+)
+def test_generated_values_that_cannot_work_are_refused(path, value, message):
+    with pytest.raises(SceneError, match=message):
+        scene_from_dict(with_(path, value))
+
+
+# -- scene files that cannot be read ----------------------------------------------------------
+def paper_bytes():
+    return (SCENE_DIR / "paper.toml").read_bytes()
+
+
+@pytest.mark.parametrize(
+    "content,message",
+    [
+        (
+            paper_bytes().replace(b"# The seed", b"# The s\xe9ed"),
+            r"is not UTF-8 text: byte 0xe9 at offset 7 \(line 1, column 8\)$",
+        ),
+        (
+            bytes(range(256)) * 4,
+            r"is not UTF-8 text: byte 0x80 at offset 128 \(line 2, column 118\)",
+        ),
+        ("name = 'caf\u00e9'\n".encode("utf-16"), r"is not UTF-8 text: byte 0xff at offset 0"),
+        (b"name = \n", r"is not valid TOML: Invalid value \(at line 1, column 8\)"),
+        (b"a = " + b"[" * 5000 + b"]" * 5000, r"nests arrays or tables too deeply"),
+    ],
+)
+def test_unreadable_scene_files_name_the_file_and_the_problem(tmp_path, content, message):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content)
+    with pytest.raises(SceneError, match=r"^scene file '.*bad.toml' " + message) as err:
+        load_scene(path)
+    assert "\n" not in str(err.value)
+
+
+def test_a_directory_or_a_device_is_not_a_scene_file(tmp_path):
+    (tmp_path / "dir.toml").mkdir()
+    with pytest.raises(SceneError, match=r"dir.toml' is a directory, not a scene file"):
+        load_scene(tmp_path / "dir.toml")
+    with pytest.raises(SceneError, match=r"'/dev/zero' is not a regular file"):
+        load_scene("/dev/zero")
+    with pytest.raises(SceneError, match=r"missing.toml' does not exist"):
+        load_scene(tmp_path / "missing.toml")
+
+
+def test_an_unreadable_file_is_named(tmp_path, monkeypatch):
+    path = tmp_path / "locked.toml"
+    path.write_bytes(paper_bytes())
+    path.chmod(0)
+    if os.geteuid() == 0:  # root reads any file: refuse it as the kernel would
+
+        def read_bytes(self):
+            raise PermissionError(13, "Permission denied", str(self))
+
+        monkeypatch.setattr(type(path), "read_bytes", read_bytes)
+    with pytest.raises(SceneError, match=r"locked.toml' cannot be read: Permission denied"):
+        load_scene(path)
