@@ -254,6 +254,8 @@ def scene_from_dict(
 ) -> Scene:
     """Validate a parsed scene file into a :class:`Scene`; see the module docstring and
     :func:`load_scene` for the keywords."""
+    if not isinstance(data, dict):
+        raise SceneError(f"a scene must be a table of fields, got {type(data).__name__}")
     return _build_scene(data, source, memory_limit(memory_limit_bytes), cpu_workers, 0)
 
 
@@ -309,7 +311,8 @@ def _build_scene(
     # Nothing is allocated before the scene is known to fit.
     _refuse_too_many_cells(r.where, (width, height), radius)
     _refuse_lattice_overflow(r, small, (width, height), radius)
-    _refuse_over_memory(r.where, _spec_size(r, data, text_bytes), data, cpu_workers, limit)
+    size = _spec_size(r, data, text_bytes)
+    _refuse_over_memory(r.where, size, _field_labels(data, size), cpu_workers, limit)
     # Positions are relative to the box origin from here until the Scene is built.
     large_radii, large_pos, large_vel = _large_discs(r, large, width, height, origin)
     small_pos, small_vel = _small_discs(
@@ -404,6 +407,7 @@ def scene_memory_bytes(
     _check_workers(cpu_workers)
     if isinstance(scene_or_spec, Scene):
         s = scene_or_spec
+        _refuse_too_many_cells(f"scene {s.name!r}", s.box_size, s.small_radius)
         size = SceneSize(
             s.n_small,
             s.n_large,
@@ -452,6 +456,7 @@ def _spec_size(r: _Reader, data: dict[str, Any], text_bytes: int) -> SceneSize:
     precision = data.get("precision", "float32")
     if precision not in ("float32", "float64"):
         raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
+    _refuse_too_many_cells(r.where, (width, height), radius)  # and so keep the sizes finite
     # Fields of the wrong type count as 0 here; the full reading names them.
     sites = 0
     if isinstance(small.get("positions"), list):
@@ -478,34 +483,62 @@ def _number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def check_memory(
+    scene: Scene, cpu_workers: int | None = None, memory_limit_bytes: int | None = None
+) -> dict[str, int]:
+    """Refuse a loaded scene that needs more memory, with ``cpu_workers`` workers, than the
+    limit (see :func:`load_scene`); for a run whose workers are chosen after loading.
+    Returns :func:`scene_memory_bytes` of the scene.
+
+    Raises:
+        SceneError: naming the costliest part, the bytes needed and the bytes allowed.
+    """
+    estimate = scene_memory_bytes(scene, cpu_workers)
+    size = SceneSize(
+        scene.n_small,
+        scene.n_large,
+        tuple(scene.box_size),
+        scene.small_radius,
+        4 if scene.precision == "float32" else 8,
+    )
+    labels = (f"the {scene.n_small:,} small discs", f"the {scene.n_large:,} large discs")
+    where = f"scene {scene.name!r}"
+    _refuse_over_memory(where, size, labels, cpu_workers, memory_limit(memory_limit_bytes))
+    return estimate
+
+
+def _field_labels(data: dict[str, Any], size: SceneSize) -> tuple[str, str]:
+    """How a refusal names the small and the large discs of a scene file."""
+    small, large = data["small"], data.get("large", {})
+    return (
+        f"small.positions ({size.n_small:,} discs)"
+        if "positions" in small
+        else f"small.count = {size.n_small}",
+        f"large.count = {size.n_large}"
+        if "count" in large
+        else f"large.radii ({size.n_large:,} discs)",
+    )
+
+
 def _refuse_over_memory(
     where: str,
     size: SceneSize,
-    data: dict[str, Any],
+    labels: tuple[str, str],
     cpu_workers: int | None,
     limit: tuple[int | None, str],
 ) -> None:
-    """A SceneError naming the field that costs the most, when the scene needs more than
-    the limit."""
+    """A SceneError naming the part that costs the most (``labels``: the small and the
+    large discs), when the scene needs more than the limit."""
     _check_workers(cpu_workers)
     limit_bytes, limit_source = limit
     total = footprint(size, cpu_workers)["total"]
     if limit_bytes is None or total <= limit_bytes:
         return
-    small, large = data["small"], data.get("large", {})
     w, h = size.box_size
     # Blame the field whose removal saves the most.
     without = {
-        (
-            f"small.positions ({size.n_small:,} discs)"
-            if "positions" in small
-            else f"small.count = {size.n_small}"
-        ): replace(size, n_small=0, lattice_sites=0),
-        (
-            f"large.count = {size.n_large}"
-            if "count" in large
-            else f"large.radii ({size.n_large:,} discs)"
-        ): replace(size, n_large=0),
+        labels[0]: replace(size, n_small=0, lattice_sites=0),
+        labels[1]: replace(size, n_large=0),
         (
             f"box.width x box.height = {w:g} x {h:g} m over grid cells of 2 small.radius "
             f"= {size.cell:.4g} m ({size.n_cells:,} cells)"
@@ -516,7 +549,7 @@ def _refuse_over_memory(
     workers = cpu_workers if cpu_workers is not None else default_workers()
     plural = "s" if workers != 1 else ""
     raise SceneError(
-        f"{where}: {blamed} needs {human(total)} of memory ({total:,} bytes with {workers} "
+        f"{where}: {blamed}: needs {human(total)} of memory ({total:,} bytes with {workers} "
         f"CPU worker{plural}), more than the {human(limit_bytes)} ({limit_bytes:,} bytes) "
         f"{limit_source}"
     )

@@ -11,7 +11,14 @@ from simscenes import dense_scene, gas_scene
 
 from sim_tasks import footprint
 from sim_tasks.footprint import SceneSize, available_memory, memory_limit, parse_size
-from sim_tasks.scene import SCENE_DIR, SceneError, load_scene, scene_from_dict, scene_memory_bytes
+from sim_tasks.scene import (
+    SCENE_DIR,
+    SceneError,
+    check_memory,
+    load_scene,
+    scene_from_dict,
+    scene_memory_bytes,
+)
 
 SIMULATION_PARTS = ("per_disc", "double_buffers", "local_buffers", "per_cell", "large_discs")
 
@@ -170,14 +177,14 @@ def test_refusal_names_the_costliest_field_and_the_bytes(changes, blamed):
     assert "\n" not in message
     assert f"{needed:,} bytes with 2 CPU workers" in message
     assert f"more than the 16 MiB ({limit:,} bytes) allowed by memory_limit_bytes" in message
-    assert re.search(blamed + " needs", message), message
+    assert re.search(blamed + ": needs", message), message
 
 
 def test_explicit_positions_are_blamed_by_count():
     pos = (0.002 + 0.0025 * np.stack(np.meshgrid(np.arange(40), np.arange(40)), -1)).reshape(-1, 2)
     data = spec(**{"small.positions": pos.tolist(), "box.width": 0.2, "box.height": 0.2})
     del data["small"]["count"], data["large"]
-    with pytest.raises(SceneError, match=r"small.positions \(1,600 discs\) needs"):
+    with pytest.raises(SceneError, match=r"small.positions \(1,600 discs\): needs"):
         scene_from_dict(data, memory_limit_bytes=200_000)
     assert scene_from_dict(data).n_small == 1600
 
@@ -251,3 +258,18 @@ def test_human():
     assert footprint.human(512) == "512 B"
     assert footprint.human(3 << 29) == "1.5 GiB"
     assert footprint.human(7_640_000_000_000) == "6.95 TiB"
+
+
+def test_check_memory_for_the_workers_chosen_after_loading():
+    scene = scene_from_dict(spec(**{"small.count": 2000, "box.width": 0.2, "box.height": 0.2}))
+    needed = scene_memory_bytes(scene, 3)["total"]
+    assert check_memory(scene, 3, memory_limit_bytes=needed)["total"] == needed
+    # Three large-disc groups need three local buffers: more than one worker does.
+    assert scene_memory_bytes(scene, 1)["total"] < needed
+    with pytest.raises(SceneError, match=r"the 2,000 small discs: needs .* with 3 CPU"):
+        check_memory(scene, 3, memory_limit_bytes=needed - 1)
+
+
+def test_a_scene_must_be_a_table():
+    with pytest.raises(SceneError, match="a scene must be a table of fields, got list"):
+        scene_from_dict([1, 2])

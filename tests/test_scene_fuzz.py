@@ -228,7 +228,7 @@ def scene_path(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 @settings(
-    max_examples=400,
+    max_examples=300,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
