@@ -12,7 +12,9 @@ building its :class:`~sim_tasks.simulation.Simulation` allocate:
   array once more before the store copies it, plus the Z-order sort's temporaries);
 * ``scene``: the :class:`~sim_tasks.scene.Scene`'s own float64 arrays;
 * ``file``: parsing the TOML text (32 bytes per byte of text bounds numbers, lists,
-  strings and inline tables; thousands of table headers or dotted keys take more);
+  strings and inline tables; thousands of table headers or dotted keys take more), plus
+  192 bytes per character of the longest number-like literal (the parser's regular
+  expressions);
 * ``lattice``: generating the small discs' lattice, in chunks of at most
   :data:`LATTICE_CHUNK` sites; ``placement``: placing generated large discs;
   ``checks``: the initial-state check (a grid of the small discs and temporaries);
@@ -45,6 +47,12 @@ SIMULATION_ARRAYS = 29
 LATTICE_CHUNK = 1 << 16
 #: Bytes of Python objects per byte of TOML text, an upper bound for data-like files.
 PARSE_BYTES_PER_BYTE = 32
+#: Bytes the TOML parser's regular expressions take per character of one number literal
+#: (measured 135-166): a 5,000-digit number takes 0.7 MB to refuse.
+PARSE_BYTES_PER_TOKEN_BYTE = 192
+#: Runs of number-like characters this long or longer are counted by length; shorter ones
+#: fit in LOAD_OVERHEAD.
+_LONG_TOKEN = re.compile(rb"[0-9A-Za-z_.+\-:]{256,}")
 #: Python objects of a load besides the arrays (the Scene, the reader, messages).
 LOAD_OVERHEAD = 256 << 10
 #: Where Linux says how much memory is available without swapping.
@@ -63,7 +71,8 @@ class SceneSize:
     n_small, n_large: disc counts. box_size: (width, height) in m. small_radius: m.
     real_bytes: 4 (float32) or 8 (float64). lattice_sites: sites of the small discs'
     lattice when they are generated (``count`` and ``layout``), else 0. text_bytes: the
-    scene file's size when it is read from one, else 0.
+    scene file's size when it is read from one, else 0; longest_token: its longest run
+    of number-like characters (:func:`longest_token`).
     """
 
     n_small: int
@@ -73,6 +82,7 @@ class SceneSize:
     real_bytes: int
     lattice_sites: int = 0
     text_bytes: int = 0
+    longest_token: int = 0
 
     @property
     def cell(self) -> float:
@@ -116,7 +126,7 @@ def footprint(size: SceneSize, cpu_workers: int | None = None) -> dict[str, int]
     # positions and velocities, keys, order and gathered copies (per disc).
     simulation_build = simulation + n * (112 + 2 * real)
     scene = 32 * n + 40 * n_l
-    file = PARSE_BYTES_PER_BYTE * size.text_bytes
+    file = PARSE_BYTES_PER_BYTE * size.text_bytes + PARSE_BYTES_PER_TOKEN_BYTE * size.longest_token
     lattice = 0
     if size.lattice_sites:
         chunk = min(size.lattice_sites, LATTICE_CHUNK)
@@ -147,6 +157,12 @@ def footprint(size: SceneSize, cpu_workers: int | None = None) -> dict[str, int]
         "run": run,
         "total": max(load, run),
     }
+
+
+def longest_token(raw: bytes) -> int:
+    """Length of the longest run of number-like characters in ``raw`` if it is 256 or more,
+    else 0; a scan that allocates one match at a time."""
+    return max((m.end() - m.start() for m in _LONG_TOKEN.finditer(raw)), default=0)
 
 
 def parse_size(text: str, name: str = MEMORY_ENV) -> int:
@@ -208,10 +224,18 @@ def memory_limit(memory_limit_bytes: int | None = None) -> tuple[int | None, str
 
 
 def human(nbytes: int) -> str:
-    """``7.45 GiB``: bytes in binary units, three significant figures."""
+    """``7.45 GiB``: bytes in binary units, three significant figures (``~10^400 B`` past
+    what a float holds)."""
+    if nbytes >= 1 << 1000:
+        return f"~10^{int(nbytes.bit_length() * 0.30103)} B"  # str() stops at 4300 digits
     value = float(nbytes)
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if value < 1024 or unit == "PiB":
             return f"{value:.3g} {unit}" if unit != "B" else f"{int(value)} B"
         value /= 1024
     raise AssertionError("unreachable")
+
+
+def exact(nbytes: int) -> str:
+    """``34,706,143,376 bytes``, or :func:`human` past 10^24 bytes."""
+    return f"{nbytes:,} bytes" if nbytes < 10**24 else human(nbytes)

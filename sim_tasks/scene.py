@@ -55,7 +55,16 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from .footprint import LATTICE_CHUNK, SceneSize, default_workers, footprint, human, memory_limit
+from .footprint import (
+    LATTICE_CHUNK,
+    SceneSize,
+    default_workers,
+    exact,
+    footprint,
+    human,
+    longest_token,
+    memory_limit,
+)
 
 SCENE_DIR = Path(__file__).resolve().parent / "scenes"
 #: Most cells of ``2 * small.radius`` over the box (cell indices stay far from int32's end).
@@ -198,18 +207,19 @@ def load_scene(
             )
         path = candidate
     limit = memory_limit(memory_limit_bytes)
-    text = _read_scene_text(path, limit)
+    text, text_size = _read_scene_text(path, limit)
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer of over 4300 digits
         raise SceneError(f"scene file {str(path)!r} is not valid TOML: {exc}") from None
     except RecursionError:
         raise SceneError(f"scene file {str(path)!r} nests arrays or tables too deeply") from None
-    return _build_scene(data, str(path), limit, cpu_workers, len(text.encode()))
+    return _build_scene(data, str(path), limit, cpu_workers, text_size)
 
 
-def _read_scene_text(path: Path, limit: tuple[int | None, str]) -> str:
-    """The file's text, UTF-8; a SceneError naming the file and what is wrong with it."""
+def _read_scene_text(path: Path, limit: tuple[int | None, str]) -> tuple[str, tuple[int, int]]:
+    """The file's text, UTF-8, and its size and longest number-like token in bytes; a
+    SceneError naming the file and what is wrong with it."""
     where = f"scene file {str(path)!r}"
     try:
         info = path.stat()
@@ -235,7 +245,7 @@ def _read_scene_text(path: Path, limit: tuple[int | None, str]) -> str:
     except OSError as exc:
         raise SceneError(f"{where} cannot be read: {exc.strerror or exc}") from None
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8"), (len(raw), longest_token(raw))
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
         column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
@@ -256,7 +266,7 @@ def scene_from_dict(
     :func:`load_scene` for the keywords."""
     if not isinstance(data, dict):
         raise SceneError(f"a scene must be a table of fields, got {type(data).__name__}")
-    return _build_scene(data, source, memory_limit(memory_limit_bytes), cpu_workers, 0)
+    return _build_scene(data, source, memory_limit(memory_limit_bytes), cpu_workers, (0, 0))
 
 
 def _build_scene(
@@ -264,7 +274,7 @@ def _build_scene(
     source: str,
     limit: tuple[int | None, str],
     cpu_workers: int | None,
-    text_bytes: int,
+    text_size: tuple[int, int],
 ) -> Scene:
     r = _Reader(data, source)
     name = r.string("name", default=Path(source).stem)
@@ -288,6 +298,8 @@ def _build_scene(
     width = r.positive("box.width", box.get("width"))
     height = r.positive("box.height", box.get("height"))
     origin = r.vector("box.origin", box.get("origin", [0.0, 0.0]))
+    if not all(math.isfinite(o + side) for o, side in zip(origin, (width, height), strict=True)):
+        raise SceneError(f"{r.where}: box.origin {origin} + the box size passes float64's range")
     gravity = r.vector("gravity", data.get("gravity", [0.0, -9.81]))
     mat = r.table("material")
     r.no_unknown(mat, {"stiffness", "restitution", "density", "shear"}, "material")
@@ -309,9 +321,9 @@ def _build_scene(
     if precision not in ("float32", "float64"):
         raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
     # Nothing is allocated before the scene is known to fit.
-    _refuse_too_many_cells(r.where, (width, height), radius)
+    _refuse_box_sizes(r.where, (width, height), radius)
     _refuse_lattice_overflow(r, small, (width, height), radius)
-    size = _spec_size(r, data, text_bytes)
+    size = _spec_size(r, data, text_size)
     _refuse_over_memory(r.where, size, _field_labels(data, size), cpu_workers, limit)
     # Positions are relative to the box origin from here until the Scene is built.
     large_radii, large_pos, large_vel = _large_discs(r, large, width, height, origin)
@@ -407,7 +419,7 @@ def scene_memory_bytes(
     _check_workers(cpu_workers)
     if isinstance(scene_or_spec, Scene):
         s = scene_or_spec
-        _refuse_too_many_cells(f"scene {s.name!r}", s.box_size, s.small_radius)
+        _refuse_box_sizes(f"scene {s.name!r}", s.box_size, s.small_radius)
         size = SceneSize(
             s.n_small,
             s.n_large,
@@ -416,7 +428,7 @@ def scene_memory_bytes(
             4 if s.precision == "float32" else 8,
         )
     elif isinstance(scene_or_spec, dict):
-        size = _spec_size(_Reader(scene_or_spec, "<dict>"), scene_or_spec, 0)
+        size = _spec_size(_Reader(scene_or_spec, "<dict>"), scene_or_spec, (0, 0))
     else:
         raise SceneError(f"expected a Scene or a scene dict, got {type(scene_or_spec).__name__}")
     return footprint(size, cpu_workers)
@@ -429,8 +441,14 @@ def _check_workers(cpu_workers: Any) -> None:
         raise SceneError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
 
 
-def _refuse_too_many_cells(where: str, box_size: tuple[float, float], radius: float) -> None:
-    """Refuse more than MAX_CELLS cells of a diameter, computed without overflow."""
+def _refuse_box_sizes(where: str, box_size: tuple[float, float], radius: float) -> None:
+    """Refuse a small disc wider than the box, or more than MAX_CELLS cells of a diameter
+    over it; computed without overflow, so the sizes derived from them stay finite."""
+    if radius > min(box_size) / 2:
+        raise SceneError(
+            f"{where}: small.radius = {radius:g} is more than half the box "
+            f"{box_size[0]:g} x {box_size[1]:g} m"
+        )
     cell = 2.0 * radius
     across, up = (side / cell for side in box_size)
     if (
@@ -443,8 +461,9 @@ def _refuse_too_many_cells(where: str, box_size: tuple[float, float], radius: fl
         )
 
 
-def _spec_size(r: _Reader, data: dict[str, Any], text_bytes: int) -> SceneSize:
-    """The sizes of a parsed scene file, read without building anything."""
+def _spec_size(r: _Reader, data: dict[str, Any], text_size: tuple[int, int]) -> SceneSize:
+    """The sizes of a parsed scene file, read without building anything; ``text_size``:
+    the file's bytes and its longest number-like token (0, 0 for a dict)."""
     box = r.table("box")
     width = r.positive("box.width", box.get("width"))
     height = r.positive("box.height", box.get("height"))
@@ -456,7 +475,7 @@ def _spec_size(r: _Reader, data: dict[str, Any], text_bytes: int) -> SceneSize:
     precision = data.get("precision", "float32")
     if precision not in ("float32", "float64"):
         raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
-    _refuse_too_many_cells(r.where, (width, height), radius)  # and so keep the sizes finite
+    _refuse_box_sizes(r.where, (width, height), radius)  # and so keep the sizes finite
     # Fields of the wrong type count as 0 here; the full reading names them.
     sites = 0
     if isinstance(small.get("positions"), list):
@@ -472,7 +491,7 @@ def _spec_size(r: _Reader, data: dict[str, Any], text_bytes: int) -> SceneSize:
     else:
         n_large = len(large["radii"]) if isinstance(large.get("radii"), list) else 0
     real = 4 if precision == "float32" else 8
-    return SceneSize(n_small, n_large, (width, height), radius, real, sites, text_bytes)
+    return SceneSize(n_small, n_large, (width, height), radius, real, sites, *text_size)
 
 
 def _count(value: Any) -> int:
@@ -513,8 +532,8 @@ def _field_labels(data: dict[str, Any], size: SceneSize) -> tuple[str, str]:
     return (
         f"small.positions ({size.n_small:,} discs)"
         if "positions" in small
-        else f"small.count = {size.n_small}",
-        f"large.count = {size.n_large}"
+        else f"small.count = {_show(size.n_small)}",
+        f"large.count = {_show(size.n_large)}"
         if "count" in large
         else f"large.radii ({size.n_large:,} discs)",
     )
@@ -543,14 +562,14 @@ def _refuse_over_memory(
             f"box.width x box.height = {w:g} x {h:g} m over grid cells of 2 small.radius "
             f"= {size.cell:.4g} m ({size.n_cells:,} cells)"
         ): replace(size, box_size=(size.cell, size.cell)),
-        f"the scene file ({size.text_bytes:,} bytes)": replace(size, text_bytes=0),
+        f"the scene file ({size.text_bytes:,} bytes)": replace(size, text_bytes=0, longest_token=0),
     }
     blamed = min(without, key=lambda label: footprint(without[label], cpu_workers)["total"])
     workers = cpu_workers if cpu_workers is not None else default_workers()
     plural = "s" if workers != 1 else ""
     raise SceneError(
-        f"{where}: {blamed}: needs {human(total)} of memory ({total:,} bytes with {workers} "
-        f"CPU worker{plural}), more than the {human(limit_bytes)} ({limit_bytes:,} bytes) "
+        f"{where}: {blamed}: needs {human(total)} of memory ({exact(total)} with {workers} "
+        f"CPU worker{plural}), more than the {human(limit_bytes)} ({exact(limit_bytes)}) "
         f"{limit_source}"
     )
 
@@ -577,7 +596,7 @@ def validate_state(scene: Scene) -> None:
             | (rel[:, 0] > w)
             | (rel[:, 1] < 0)
             | (rel[:, 1] > h)
-            | (2 * radii > min(w, h))
+            | (radii > min(w, h) / 2)
         )
         if outside.size:
             i = int(outside[0])
@@ -591,7 +610,7 @@ def validate_state(scene: Scene) -> None:
             f"{where}: large.radii[{i}] = {scene.large_radii[i]:g} is smaller than "
             f"small.radius = {scene.small_radius:g}"
         )
-    _refuse_too_many_cells(where, scene.box_size, scene.small_radius)
+    _refuse_box_sizes(where, scene.box_size, scene.small_radius)
     if not scene.checks.allow_overlap:
         _refuse_initial_overlap(scene, where)
 
@@ -636,6 +655,14 @@ def _refuse_initial_overlap(scene: Scene, where: str) -> None:
     )
 
 
+def _show(value: Any) -> str:
+    """``repr(value)``, but an integer past 30 digits by its size (Python refuses to
+    print more than 4300 digits)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**30:
+        return f"{'-' if value < 0 else ''}~10^{int(abs(value).bit_length() * 0.30103)}"
+    return repr(value)
+
+
 class _Reader:
     """Typed field access with errors that name the field and the value."""
 
@@ -644,7 +671,7 @@ class _Reader:
         self.where = f"scene file {source!r}"
 
     def fail(self, field_name: str, what: str, value: Any) -> SceneError:
-        return SceneError(f"{self.where}: {field_name} must be {what}, got {value!r}")
+        return SceneError(f"{self.where}: {field_name} must be {what}, got {_show(value)}")
 
     def table(self, key: str) -> dict[str, Any]:
         value = self.data.get(key)
@@ -759,9 +786,9 @@ def _large_discs(r: _Reader, large: dict[str, Any], width: float, height: float,
                 f"{r.where}: large.radius_min = {rmin:g} does not fit the box "
                 f"{width:g} x {height:g} m"
             )
-        if count * math.pi * rmin**2 > MAX_DISC_PACKING * width * fill_height:
+        if count * math.pi * rmin * rmin > MAX_DISC_PACKING * width * fill_height:
             raise SceneError(
-                f"{r.where}: large.count = {count} discs of at least large.radius_min = "
+                f"{r.where}: large.count = {_show(count)} discs of at least large.radius_min = "
                 f"{rmin:g} m cover more than the densest packing of the {width:g} x "
                 f"{fill_height:g} m they are placed in; lower large.count or the radii"
             )
@@ -881,7 +908,7 @@ def _refuse_lattice_overflow(r: _Reader, small: dict[str, Any], size: tuple[floa
     nx, ny, _, _ = _lattice_shape(*size, radius, _lattice_packing(r, small))
     if count > nx * ny:
         raise SceneError(
-            f"{r.where}: small.count = {count} discs do not fit the box at packing "
+            f"{r.where}: small.count = {_show(count)} discs do not fit the box at packing "
             f"{small.get('packing', 0.5)} (a lattice of {nx} x {ny} = {nx * ny} sites)"
         )
 
@@ -928,7 +955,7 @@ def _lattice(r, count, packing, jitter, rng, radius, width, height, large_radii,
     rng.bit_generator.advance(2 * (total - start))
     if n_found < count:
         raise SceneError(
-            f"{r.where}: small.count = {count} discs do not fit the box at packing {packing}"
+            f"{r.where}: small.count = {_show(count)} discs do not fit the box at packing {packing}"
             f" around the large discs (room for {n_found})"
         )
     return np.concatenate(found)[:count] if found else np.zeros((0, 2))

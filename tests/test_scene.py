@@ -180,6 +180,30 @@ def test_too_many_cells_are_refused_before_the_lattice():
         scene_from_dict(data)
 
 
+def test_extreme_sizes_are_refused_before_they_overflow():
+    """Values near float64's ends would turn the lattice's sizes into inf or NaN."""
+    data = with_("small", {"radius": 1e308, "count": 1})
+    data["box"] = {"width": 1e-300, "height": 1e-300}
+    with pytest.raises(SceneError, match=r"small.radius = 1e\+308 is more than half the box"):
+        scene_from_dict(data)
+    data = with_("box.origin", [1e308, 0.0])
+    data["box"]["width"] = 1.7e308
+    with pytest.raises(SceneError, match=r"box.origin \[1e\+308, 0.0\] \+ the box size passes"):
+        scene_from_dict(data)
+    data = with_("small", {"radius": 1e299, "count": 1})
+    data["box"] = {"width": 1e300, "height": 1e300}
+    data["large"] = {"count": 2, "radius_min": 1e299, "radius_max": 1.5e299}
+    assert scene_from_dict(data).n_large == 2  # the area test does not overflow
+    data = with_("small", {"radius": 0.001, "count": 10**400})
+    with pytest.raises(SceneError, match=r"small.count = ~10\^400 discs do not fit"):
+        scene_from_dict(data)
+    with pytest.raises(SceneError, match=r"material.density must be finite, got ~10\^5000"):
+        scene_from_dict(with_("material.density", 10**5000))
+    data = with_("large", {"count": 10**400, "radius_min": 0.002, "radius_max": 0.003})
+    with pytest.raises(SceneError, match=r"large.count = ~10\^400: needs ~10\^402 B of memory"):
+        scene_from_dict(data)
+
+
 @pytest.mark.parametrize(
     "path,value,message",
     [
@@ -231,6 +255,7 @@ def paper_bytes():
         ("name = 'caf\u00e9'\n".encode("utf-16"), r"is not UTF-8 text: byte 0xff at offset 0"),
         (b"name = \n", r"is not valid TOML: Invalid value \(at line 1, column 8\)"),
         (b"a = " + b"[" * 5000 + b"]" * 5000, r"nests arrays or tables too deeply"),
+        (b"a = " + b"1" * 5000, r"is not valid TOML: Exceeds the limit \(4300 digits\)"),
     ],
 )
 def test_unreadable_scene_files_name_the_file_and_the_problem(tmp_path, content, message):

@@ -273,3 +273,23 @@ def test_check_memory_for_the_workers_chosen_after_loading():
 def test_a_scene_must_be_a_table():
     with pytest.raises(SceneError, match="a scene must be a table of fields, got list"):
         scene_from_dict([1, 2])
+
+
+def test_a_long_number_literal_is_counted_by_its_length(tmp_path):
+    """The TOML parser's regular expressions take ~150 bytes per digit of one number."""
+    assert footprint.longest_token(b"a = 1.5\nb = [1, 2]\n") == 0
+    digits = b"1" + b"0" * 5000
+    assert footprint.longest_token(b"a = " + digits + b"\n") == len(digits)
+    path = tmp_path / "long.toml"
+    path.write_bytes(b"m = " + digits + b"\n")
+    tracemalloc.start()
+    try:
+        with pytest.raises(SceneError, match=r"is not valid TOML: Exceeds the limit"):
+            load_scene(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    size = SceneSize(
+        0, 0, (1.0, 1.0), 1.0, 8, text_bytes=path.stat().st_size, longest_token=len(digits)
+    )
+    assert footprint.LOAD_OVERHEAD < peak <= footprint.footprint(size)["file"]

@@ -9,6 +9,7 @@ numpy's and numba's allocations included, is checked against the estimate.
 import copy
 import json
 import math
+import sys
 import tracemalloc
 import warnings
 
@@ -84,16 +85,16 @@ FIELDS = sorted(
 
 #: Values of the fields that set a scene's size: what must be refused before it allocates.
 SIZES = {
-    "small.count": [0, 1, 150, 2000, 20000, 2**28, 10**12, 10**30],
+    "small.count": [0, 1, 150, 2000, 20000, 2**28, 10**12, 10**30, 10**400],
     "small.radius": [1e-3, 1e-4, 1e-5, 1e-7, 1e-300, 5e-324],
     "box.width": [0.04, 0.3, 1.0, 10.0, 1e3, 1e300],
     "box.height": [0.04, 0.3, 1.0, 10.0, 1e3, 1e300],
-    "large.count": [0, 1, 12, 200, 10**7, 10**12],
+    "large.count": [0, 1, 12, 200, 10**7, 10**12, 10**400],
     "large.radius_min": [1e-3, 2e-3, 1e-5, 1e300],
     "large.radius_max": [2e-3, 5e-3, 1.0, 1e300],
     "small.packing": [0.05, 0.5, 0.78],
 }
-EXTREMES = [0, 1, -1, 2**31, 2**63, 10**12, 10**30, 10**400, -(10**400), 20000, 2**28]
+EXTREMES = [0, 1, -1, 2**31, 2**63, 10**12, 10**30, 10**400, -(10**400), 10**5000, 20000, 2**28]
 FLOATS = [0.0, -0.0, 1e-300, 5e-324, 1e-6, 1e-4, 1e-3, 0.5, 0.78, 0.79, 3.0, 40.0, 1e300]
 numbers = st.one_of(
     st.integers(-10, 300),
@@ -118,7 +119,12 @@ def toml_value(v):
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
-        return str(v)
+        limit = sys.get_int_max_str_digits()
+        sys.set_int_max_str_digits(0)  # write 10**5000; the loader keeps Python's limit
+        try:
+            return str(v)
+        finally:
+            sys.set_int_max_str_digits(limit)
     if isinstance(v, float):
         return (
             "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
@@ -204,10 +210,11 @@ def mutated_scene(draw):
 def load_budget(raw):
     """What loading these bytes may allocate: reading the text, and the estimate of the
     scene it parses to (fixed overhead only when it does not get that far)."""
-    text_part = footprint.PARSE_BYTES_PER_BYTE * len(raw)
+    per_byte, per_token = footprint.PARSE_BYTES_PER_BYTE, footprint.PARSE_BYTES_PER_TOKEN_BYTE
+    text_part = per_byte * len(raw) + per_token * footprint.longest_token(raw)
     try:
         return text_part + scene_memory_bytes(tomllib.loads(raw.decode()), WORKERS)["load"]
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError, SceneError, KeyError, TypeError):
+    except (ValueError, SceneError):  # not UTF-8, not TOML, or sizes it cannot read
         return text_part + footprint.LOAD_OVERHEAD
 
 
