@@ -12,7 +12,8 @@ from taskgraph import DeviceError, GraphError, TaskFailed
 from .benchsuite import add_bench_parser, cmd_bench
 from .outputs import OutputError, atomic_write, describe_files, prepare_out
 from .replay import add_replay_parser, cmd_replay
-from .scene import SceneError, load_scene, preset_names
+from .footprint import parse_size
+from .scene import SceneError, check_memory, load_scene, preset_names
 
 
 def _positive(value: str) -> int:
@@ -62,6 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--force",
         action="store_true",
         help="replace an earlier run's files in --out (other files stay)",
+    )
+    run.add_argument(
+        "--max-memory",
+        default=None,
+        metavar="SIZE",
+        help="refuse a scene that needs more memory than SIZE (bytes, or 500M, 2G; "
+        "default: HETSIM_MAX_MEMORY, and always the memory available)",
     )
     run.add_argument("--no-progress", action="store_true", help="never draw a progress bar")
     run.add_argument(
@@ -203,7 +211,8 @@ def cmd_run(args) -> int:
     out = prepare_out(args.out, force=args.force, resume=args.resume)  # before any compute
     if args.resume is not None and not Path(args.resume).is_file():
         raise SceneError(f"--resume {args.resume!r}: no such checkpoint file")
-    scene = load_scene(args.scene)
+    limit = parse_size(args.max_memory, "--max-memory") if args.max_memory else None
+    scene = load_scene(args.scene, memory_limit_bytes=limit, cpu_workers=args.cpu_workers)
     if scene.accuracy:
         from .sweep import apply_targets
 
@@ -212,6 +221,7 @@ def cmd_run(args) -> int:
         args.mode = args.mode if args.mode_given else chosen["mode"]
         if args.cpu_workers is None:
             args.cpu_workers = chosen["cpu_workers"]
+            check_memory(scene, args.cpu_workers, limit)
     with StopOnSignal(ignore_after=True) as interrupt:
         try:
             result = run_scene(

@@ -287,3 +287,47 @@ def test_workers_the_system_refuses_are_one_error_and_leave_no_thread(
     assert len(err.strip().splitlines()) <= 2  # the oversubscription warning, the error
     assert set(threading.enumerate()) <= before
     assert not list(tmp_path.iterdir())  # nothing ran, so nothing is left to mix with
+
+
+# -- scenes that cannot be read or cannot fit -------------------------------------------------
+
+
+def test_scene_files_that_cannot_be_read_are_one_line(tmp_path, capsys):
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(b'# caf\xe9\nname = "x"\n')
+    garbage = tmp_path / "garbage.toml"
+    garbage.write_bytes(bytes(range(256)) * 4)
+    for scene, expected in [
+        (latin, "not UTF-8"),
+        (garbage, "not UTF-8"),
+        (tmp_path, "is a directory, not a scene file"),
+    ]:
+        assert run_pile_scene(tmp_path / "out", scene) == 2
+        err = capsys.readouterr().err
+        assert expected in err and "Traceback" not in err and len(err.splitlines()) == 1, err
+
+
+def run_pile_scene(out, scene, *extra):
+    argv = ["run", "--scene", str(scene), "--steps", "2", "--no-progress", "--out", str(out)]
+    return main([*argv, *extra])
+
+
+def test_a_scene_too_big_for_memory_is_refused_by_field(tmp_path, capsys):
+    big = tmp_path / "big.toml"
+    big.write_text(
+        "[box]\nwidth = 1.0\nheight = 1.0\n"
+        "[material]\nstiffness = 1000.0\nrestitution = 0.5\ndensity = 1.0\n"
+        "[small]\nradius = 1e-5\ncount = 100\n"
+    )
+    assert run_pile_scene(tmp_path / "out", big) == 2  # int32 cell indices cannot hold it
+    err = capsys.readouterr().err
+    assert "gives more than 2^28 cells" in err and len(err.splitlines()) == 1, err
+    big.write_text(big.read_text().replace("1e-5", "1e-4"))  # 2.5e7 cells: over 100 MiB
+    assert run_pile_scene(tmp_path / "out", big, "--max-memory", "100M") == 2
+    err = capsys.readouterr().err
+    assert "box" in err and "MiB" in err and len(err.splitlines()) == 1, err
+    assert "Traceback" not in err
+    assert run_pile_scene(tmp_path / "out", "pile", "--max-memory", "1K") == 2
+    assert "needs" in capsys.readouterr().err
+    assert run_pile_scene(tmp_path / "out", "pile", "--max-memory", "lots") == 2
+    assert "--max-memory must be bytes or a size like 2G" in capsys.readouterr().err
