@@ -10,9 +10,9 @@ from pathlib import Path
 from taskgraph import DeviceError, GraphError, TaskFailed
 
 from .benchsuite import add_bench_parser, cmd_bench
+from .footprint import parse_size
 from .outputs import OutputError, atomic_write, describe_files, prepare_out
 from .replay import add_replay_parser, cmd_replay
-from .footprint import parse_size
 from .scene import SceneError, check_memory, load_scene, preset_names
 
 

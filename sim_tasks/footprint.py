@@ -214,7 +214,7 @@ def memory_limit(memory_limit_bytes: int | None = None) -> tuple[int | None, str
             raise SceneError(
                 f"memory_limit_bytes must be a positive integer, got {memory_limit_bytes!r}"
             )
-        user, user_source = memory_limit_bytes, "allowed by memory_limit_bytes"
+        user, user_source = memory_limit_bytes, "allowed by the memory limit given (--max-memory)"
     elif os.environ.get(MEMORY_ENV, "").strip():
         text = os.environ[MEMORY_ENV]
         user, user_source = parse_size(text), f"allowed by {MEMORY_ENV}={text.strip()}"
