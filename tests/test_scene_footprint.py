@@ -176,7 +176,7 @@ def test_refusal_names_the_costliest_field_and_the_bytes(changes, blamed):
     message = str(err.value)
     assert "\n" not in message
     assert f"{needed:,} bytes with 2 CPU workers" in message
-    assert f"more than the 16 MiB ({limit:,} bytes) allowed by memory_limit_bytes" in message
+    assert f"more than the 16 MiB ({limit:,} bytes) allowed by the memory limit given (--max-memory)" in message
     assert re.search(blamed + ": needs", message), message
 
 
@@ -251,7 +251,7 @@ def test_available_memory_falls_back_to_sysconf(monkeypatch, tmp_path):
 def test_unknown_available_memory_leaves_only_the_user_limit(monkeypatch):
     monkeypatch.setattr(footprint, "available_memory", lambda: (None, "available (unknown)"))
     assert memory_limit() == (None, "available (unknown)")
-    assert memory_limit(123) == (123, "allowed by memory_limit_bytes")
+    assert memory_limit(123) == (123, "allowed by the memory limit given (--max-memory)")
 
 
 def test_human():
