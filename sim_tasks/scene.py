@@ -106,7 +106,9 @@ class CheckOptions:
 ACCURACY_METRICS = {
     "max_overlap": "largest overlap over the small radius in the scene's run",
     "energy_drift": "relative drift of kinetic plus spring energy on an elastic gas",
-    "restitution_error": "relative error of the measured restitution on the binary case",
+    "restitution_error": "largest relative restitution error of the scene's impact probes",
+    "contact_time_error": "largest relative contact-time error of the scene's impact probes",
+    "resting_error": "relative error of a resting disc's overlap against m g / k",
     "deviation": "largest position deviation from a float64 small-dt run, in small radii",
 }
 

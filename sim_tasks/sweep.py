@@ -4,20 +4,30 @@ Settings: the time step as a fraction of the shortest contact time (``t_c / n``)
 or float64, Z-order sort on or off, memory mode, CPU workers. For each setting:
 
 * cost: the median step in ms on the scene, and ms per simulated second;
-* error (settings that differ only in memory mode or workers compute the same bits, so
-  each error is measured once per time step, precision and sort):
-  - ``restitution_error``: |measured / analytic - 1| of the binary impact at the scene's
-    restitution (``sim_tasks.impact``);
+* error, measured on the scene's own box, material, radii, gravity and speeds, at the
+  setting's time step (settings that differ only in memory mode or workers compute the
+  same bits, so each error is measured once per time step, precision and sort; the probe
+  errors once per time step and precision: a two-disc probe does not sort):
+  - ``restitution_error``, ``contact_time_error``: the largest |measured / analytic - 1|
+    over the scene's impact probes (``sim_tasks.impact.scene_probe_errors``): head-on
+    small-small and large-small impacts near the origin, in the middle and at the far
+    corner of the box, at its settling and slowest-bounce speeds (and its initial
+    speed), each over ``phases`` contact phases; infinite when a probe's discs never
+    met or never parted. The mean and range of each probe are kept in ``probes``;
+  - ``resting_error``: |overlap / (m g / k) - 1| of a small disc resting on the floor at
+    the far side of the box (0 without gravity);
   - ``energy_drift``: the largest |E(t) / E(0) - 1| of kinetic plus spring energy on an
-    elastic gas (e = 1, no gravity, no walls reached) over 20 contact times;
+    elastic gas (the scene's radius and material with e = 1, no gravity) at the far
+    corner of the box, at the settling speed, over 20 contact times;
   - ``max_overlap``: the largest overlap over the small radius in the scene over
     ``horizon`` contact times;
   - ``deviation``: the largest position difference, in small radii, between the setting
     and a float64 run at ``t_c / 200`` of the scene after the same simulated time.
 
 The Pareto front of each error metric against cost is the set of settings that no other
-setting beats on both. ``sweep.json`` keeps everything; ``choose_setting`` picks the
-cheapest setting that meets a scene's accuracy targets.
+setting beats on both. ``sweep.json`` keeps everything (an infinite error is written as
+``null``); ``choose_setting`` picks the cheapest setting that meets a scene's accuracy
+targets.
 """
 
 from __future__ import annotations
@@ -34,9 +44,9 @@ import numpy as np
 from profiles import Recorder, step_summary
 
 from . import metrics
-from .impact import impact_scene, measure_impact
-from .model import contact_times
-from .scene import ACCURACY_METRICS, Scene, SceneError, SortOptions, scene_from_dict
+from .impact import probe_speeds, scene_probe_errors
+from .model import contact_times, time_step
+from .scene import ACCURACY_METRICS, Scene, SceneError, SortOptions, validate_state
 from .simulation import Simulation
 
 REFERENCE_STEPS_PER_CONTACT = 200
@@ -53,36 +63,62 @@ def with_setting(scene: Scene, steps_per_contact: float, precision: str, sort: b
     )
 
 
-def elastic_gas(precision: str, n_side: int = 16, seed: int = 11) -> Scene:
-    """A square of small discs moving at random in the middle of a big box, e = 1."""
+def gas_speed(scene: Scene) -> float:
+    """The rms speed in m/s of the scene's elastic gas: the settling speed, or the fastest
+    initial disc's speed in a scene without gravity (``sim_tasks.impact.probe_speeds``)."""
+    speeds = probe_speeds(scene)
+    return speeds["settling"] if "settling" in speeds else speeds["initial"] / 2
+
+
+def elastic_gas(scene: Scene, precision: str, n_side: int = 16, seed: int = 11) -> Scene:
+    """A square of up to ``n_side`` x ``n_side`` small discs (fewer where the box is
+    smaller) at the far corner of the scene's box, three small radii from the walls, with
+    the scene's radius, stiffness and density, e = 1, no shear, no gravity, moving at
+    random with rms speed :func:`gas_speed`."""
     rng = np.random.default_rng(seed)
-    spacing = 2.15e-3
+    r = scene.small_radius
+    spacing = 2.15 * r
+    room = min(scene.box_size) - 6 * r
+    n_side = min(n_side, int(room // spacing) + 1)
+    if n_side < 2:
+        raise SceneError(
+            f"scene {scene.name!r}: box {scene.box_size} is too small for an elastic gas "
+            f"of discs of radius {r:g}"
+        )
     grid = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side)), -1).reshape(-1, 2)
-    pos = 0.1 - (n_side - 1) * spacing / 2 + grid * spacing
-    pos = pos + rng.uniform(-5e-5, 5e-5, pos.shape)
-    vel = rng.normal(0, 0.3, pos.shape)
-    return scene_from_dict(
-        {
-            "name": "elastic-gas",
-            "gravity": [0.0, 0.0],
-            "precision": precision,
-            "box": {"width": 0.2, "height": 0.2},
-            "material": {"stiffness": 1000.0, "restitution": 1.0, "density": 1.0},
-            "small": {"radius": 0.001, "positions": pos.tolist(), "velocities": vel.tolist()},
-            "sort": {"enabled": False},
-        }
+    far = np.asarray(scene.box_size) - 3 * r - (n_side - 1) * spacing
+    pos = np.asarray(scene.box_origin) + far + grid * spacing
+    pos = pos + rng.uniform(-0.05 * r, 0.05 * r, pos.shape)
+    vel = rng.normal(0, gas_speed(scene) / math.sqrt(2), pos.shape)
+    gas = scene.with_(
+        name=f"{scene.name}-elastic-gas",
+        gravity=(0.0, 0.0),
+        material=replace(scene.material, restitution=1.0, shear=0.0),
+        small_pos=pos,
+        small_vel=vel,
+        large_radii=np.zeros(0),
+        large_pos=np.zeros((0, 2)),
+        large_vel=np.zeros((0, 2)),
+        precision=precision,
+        sort=SortOptions(enabled=False),
+        accuracy={},
+        accuracy_sweep=None,
     )
+    validate_state(gas)
+    return gas
 
 
 def energy_drift(
-    steps_per_contact: float, precision: str, device=None, contact_times_run: int = 20
+    scene: Scene, dt: float, precision: str, device=None, contact_times_run: int = 20
 ) -> float:
-    """Largest relative drift of kinetic plus spring energy on :func:`elastic_gas`."""
-    gas = elastic_gas(precision)
-    gas = with_setting(gas, steps_per_contact, precision, False)
+    """Largest relative drift of kinetic plus spring energy on the scene's
+    :func:`elastic_gas` at time step ``dt`` (s) over ``contact_times_run`` of its contact
+    times, sampled about ten times a contact."""
+    gas = elastic_gas(scene, precision).with_(dt=dt)
     sim = Simulation(gas, cpu_workers=1, device=device)
     e0 = metrics.total_energy(gas, sim.state())
     worst = [0.0]
+    steps_per_contact = contact_times(gas)["small-small"] / dt
     every = max(1, int(steps_per_contact // 10))
 
     def sample(step: int) -> None:
@@ -143,6 +179,7 @@ def run_sweep(
     horizon: float = 4.0,
     warmup: float = 100.0,
     cost_steps: int = 60,
+    phases: int = 8,
     device=None,
     log=print,
 ) -> dict[str, Any]:
@@ -154,8 +191,10 @@ def run_sweep(
             and ``deviation`` are measured.
         warmup: contact times the scene runs first (at its own setting) so that every
             setting starts from a state with contacts; 0 starts from the scene's state.
+        phases: contact phases per impact probe (evenly spaced over one step).
     """
     t_c = min(contact_times(scene).values())
+    probe_scene = scene  # the probes take the box, material and speeds, not the state
     if warmup > 0:
         steps = int(round(warmup * scene.time.steps_per_contact))
         log(f"warm-up: {steps} steps at the scene's own setting")
@@ -173,6 +212,13 @@ def run_sweep(
     log(f"reference: float64, dt = t_c/{REFERENCE_STEPS_PER_CONTACT}, {ref_steps} steps")
     ref_sim, _ = _scene_run(ref_scene, ref_steps, device, ref_steps + 1)
     reference = ref_sim.state()
+    probes: dict[tuple, dict[str, Any]] = {}
+    for n, precision in itertools.product(steps_per_contact, precisions):
+        dt = time_step(with_setting(probe_scene, n, precision, False))
+        found = scene_probe_errors(probe_scene, dt, precision, phases, device)
+        found["energy_drift"] = energy_drift(probe_scene, dt, precision, device)
+        probes[(n, precision)] = found
+        log(f"dt = t_c/{n:g} {precision} probes: " + format_probe_line(found))
     errors: dict[tuple, dict[str, float]] = {}
     for n, precision, sort in itertools.product(steps_per_contact, precisions, sorts):
         s = with_setting(scene, n, precision, sort)
@@ -186,13 +232,12 @@ def run_sweep(
             )
             / scene.small_radius
         )
-        impact = measure_impact(
-            impact_scene(scene.material.restitution, steps_per_contact=n, precision=precision),
-            device=device,
-        )
+        found = probes[(n, precision)]
         errors[(n, precision, sort)] = {
-            "restitution_error": abs(impact.restitution_error),
-            "energy_drift": energy_drift(n, precision, device),
+            "restitution_error": found["restitution_error"],
+            "contact_time_error": found["contact_time_error"],
+            "resting_error": found["resting_error"],
+            "energy_drift": found["energy_drift"],
             "max_overlap": overlap,
             "deviation": deviation,
         }
@@ -223,6 +268,7 @@ def run_sweep(
         metric: pareto_front([(x["ms_per_sim_s"], x[metric]) for x in settings])
         for metric in ERROR_METRICS
     }
+    speeds = probe_speeds(probe_scene)
     return {
         "scene": scene.name,
         "t_c_s": t_c,
@@ -230,9 +276,61 @@ def run_sweep(
         "warmup_contact_times": warmup,
         "reference": {"precision": "float64", "steps_per_contact": REFERENCE_STEPS_PER_CONTACT},
         "cost_steps": cost_steps,
+        "phases": phases,
+        "probe_speeds": speeds,
+        "gas_speed": gas_speed(probe_scene),
         "settings": settings,
+        "probes": [
+            {"steps_per_contact": n, "precision": precision, **found}
+            for (n, precision), found in probes.items()
+        ],
         "pareto": fronts,
     }
+
+
+def _range(errors: dict[str, float]) -> str:
+    if not math.isfinite(errors["max"]):
+        return "missed"
+    return (
+        f"{100 * errors['mean']:+.2f}% ({100 * errors['min']:+.2f} .. {100 * errors['max']:+.2f})"
+    )
+
+
+def format_probe_line(found: dict[str, Any]) -> str:
+    """One line: the worst restitution and contact-time probes and the resting error."""
+    parts = []
+    for key in ("restitution", "contact_time"):
+        if not found["impacts"]:
+            continue
+        worst = max(found["impacts"], key=lambda i: max(-i[key]["min"], i[key]["max"]))
+        parts.append(
+            f"{key.replace('_', ' ')} worst {worst['pair']} {worst['place']} "
+            f"{worst['speed_name']} ({worst['speed']:.3g} m/s): {_range(worst[key])}"
+        )
+    if found["resting"] is not None:
+        parts.append(f"resting overlap {100 * found['resting']['error']:+.3g}%")
+    return "; ".join(parts)
+
+
+def format_probes(sweep: dict[str, Any]) -> str:
+    """Every probe's restitution and contact-time error, mean and range over the contact
+    phases, per time step and precision."""
+    lines = [f"Impact probes (errors over {sweep['phases']} contact phases: mean (min .. max)):"]
+    for entry in sweep["probes"]:
+        lines.append(f"  t_c/{entry['steps_per_contact']:g} {entry['precision']}:")
+        for i in entry["impacts"]:
+            lines.append(
+                f"    {i['pair']:<11} {i['place']:<10} {i['speed_name']:<14} "
+                f"{i['speed']:8.3g} m/s  restitution {_range(i['restitution']):<28} "
+                f"contact time {_range(i['contact_time'])}"
+            )
+        if entry["resting"] is not None:
+            lines.append(
+                f"    resting on the floor: overlap {entry['resting']['overlap_m']:.4g} m "
+                f"against m g / k = {entry['resting']['expected_overlap_m']:.4g} m "
+                f"({100 * entry['resting']['error']:+.3g}%)"
+            )
+    return "\n".join(lines)
 
 
 def label(s: dict[str, Any]) -> str:
@@ -243,9 +341,12 @@ def label(s: dict[str, Any]) -> str:
 
 
 def format_fronts(sweep: dict[str, Any]) -> str:
+    """Each metric's front, then every probe (:func:`format_probes`)."""
     lines = []
     for metric, front in sweep["pareto"].items():
         lines.append(f"Pareto front, {metric} against cost:")
+        if not front:
+            lines.append("  (none: every setting missed a probe contact, the error is unbounded)")
         for i in front:
             s = sweep["settings"][i]
             lines.append(
@@ -253,16 +354,35 @@ def format_fronts(sweep: dict[str, Any]) -> str:
                 f"{s['ms_per_sim_s'] / 1000:10.1f} s per simulated s  "
                 f"{metric} {s[metric]:.3g}"
             )
+    if sweep.get("probes"):
+        lines.append(format_probes(sweep))
     return "\n".join(lines)
 
 
+def _finite_or_none(value: Any) -> Any:
+    """``value`` with every infinite or NaN float replaced by None (JSON's null)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
 def write_sweep(sweep: dict[str, Any], out: str | Path) -> tuple[Path, Path]:
-    """``out/sweep.json`` and ``out/speed_vs_error.html``."""
+    """``out/sweep.json`` (an unbounded error, from a missed probe contact, as ``null``)
+    and ``out/speed_vs_error.html``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "sweep.json"
-    path.write_text(json.dumps(sweep, indent=2) + "\n")
+    path.write_text(json.dumps(_finite_or_none(sweep), indent=2, allow_nan=False) + "\n")
     return path, write_plot(sweep, out / "speed_vs_error.html")
+
+
+def _plotted(error: float) -> float | None:
+    """An error on a log axis: zero lifted to 1e-18, an unbounded one left out."""
+    return max(error, 1e-18) if math.isfinite(error) else None
 
 
 def write_plot(sweep: dict[str, Any], path: Path) -> Path:
@@ -284,7 +404,7 @@ def write_plot(sweep: dict[str, Any], path: Path) -> Path:
             fig.add_trace(
                 go.Scatter(
                     x=[s["ms_per_sim_s"] / 1000 for s in pts],
-                    y=[max(s[metric], 1e-18) for s in pts],
+                    y=[_plotted(s[metric]) for s in pts],
                     mode="markers",
                     marker={
                         "color": colour,
@@ -306,7 +426,7 @@ def write_plot(sweep: dict[str, Any], path: Path) -> Path:
         fig.add_trace(
             go.Scatter(
                 x=[s["ms_per_sim_s"] / 1000 for s in front],
-                y=[max(s[metric], 1e-18) for s in front],
+                y=[_plotted(s[metric]) for s in front],
                 mode="lines",
                 line={"color": "black", "dash": "dot"},
                 name="Pareto front",
@@ -340,12 +460,24 @@ def choose_setting(sweep: dict[str, Any], targets: dict[str, float]) -> dict[str
         raise SceneError(
             f"accuracy targets {unknown} are not metrics of the sweep ({', '.join(ERROR_METRICS)})"
         )
+    absent = sorted(m for m in targets if any(m not in s for s in sweep["settings"]))
+    if absent:
+        raise SceneError(
+            f"the sweep of scene {sweep['scene']!r} does not measure {absent} (an older "
+            "sweep): run 'hetsim sweep' again"
+        )
     ok = [s for s in sweep["settings"] if all(s[m] <= v for m, v in targets.items())]
     if not ok:
         best = {m: min(s[m] for s in sweep["settings"]) for m in targets}
+
+        def said(m: str) -> str:
+            if math.isfinite(best[m]):
+                return f"best measured {best[m]:.3g}"
+            return "every setting missed a probe contact"
+
         raise SceneError(
             "no measured setting meets the accuracy targets "
-            + ", ".join(f"{m} <= {v:g} (best measured {best[m]:.3g})" for m, v in targets.items())
+            + ", ".join(f"{m} <= {v:g} ({said(m)})" for m, v in targets.items())
             + f" in the sweep of scene {sweep['scene']!r}; widen the sweep or the targets"
         )
     return min(ok, key=lambda s: (s["ms_per_sim_s"], s["steps_per_contact"]))
@@ -362,6 +494,10 @@ def load_sweep(path: str | Path) -> dict[str, Any]:
         raise SceneError(f"{path}: not valid JSON ({exc})") from None
     if "settings" not in data or "scene" not in data:
         raise SceneError(f"{path}: not a hetsim sweep (no 'settings')")
+    for s in data["settings"]:
+        for metric in ERROR_METRICS:
+            if metric in s and s[metric] is None:  # written for an unbounded error
+                s[metric] = math.inf
     return data
 
 
