@@ -74,21 +74,47 @@ def test_momentum_is_conserved_without_walls_and_gravity(device, precision, boun
     assert np.abs(p1 - p0).max() / scale < bound
 
 
-# Tolerances at dt = t_c / 50 (symplectic Euler). The errors are of first order in
-# omega dt: the damping term lags by half a step (about zeta omega dt / 2 in zeta, which
-# the restitution amplifies most at low e, where d ln e / d zeta = -pi / (1 - zeta^2)^1.5),
-# and the contact starts and ends between steps. Measured on binary impacts: e = 0.1
-# -4.2%, 0.5 -1.5%, 0.9 +0.4%, 1.0 +0.005%; contact time -1.1% .. -0.01%.
-RESTITUTION_TOL = {0.1: 0.06, 0.5: 0.025, 0.9: 0.01, 1.0: 0.001}
-CONTACT_TIME_TOL = 0.015
+# Normal impacts over contact phases at t_c / 20 and t_c / 100 (tests/test_metrics.py
+# covers t_c / 50). The errors are of first order in omega dt: the damping term lags by
+# half a step (about zeta omega dt / 2 in zeta, which the restitution amplifies most at
+# low e, where d ln e / d zeta = -pi / (1 - zeta^2)^1.5), and where in a step the contact
+# begins and ends moves the error between two levels. Measured, float32, 8 phases, disc
+# and wall (%, mean and range over the phases, the wider of disc and wall):
+#   t_c/20:  e = 0.1 -19.6 (-32.5 .. -11.5); 0.5 -1.06 (-4.03 .. +3.71);
+#            0.9 -0.09 .. +0.04 (-0.18 .. +0.96); 1.0 +0.013 (-0.026 .. +0.039);
+#            contact time -3.0 .. -0.09
+#   t_c/100: e = 0.1 -4.3 (-6.6 .. -1.9); 0.5 -0.19 (-0.77 .. +0.74);
+#            0.9 -0.016 (-0.15 .. +0.20); 1.0 -0.014 (-0.071 .. +0.070, float32
+#            rounding: it does not shrink with dt); contact time -0.64 .. +0.012
+# Tolerances: (bound on |mean|, bound on every phase's |error|), 1.3 times the measured
+# extreme, 3 times for means near zero (e = 0.9, 1.0) so that a shifted level fails.
+PHASE_TOL = {
+    (20, 0.1): (0.26, 0.43),
+    (20, 0.5): (0.014, 0.053),
+    (20, 0.9): (0.003, 0.0125),
+    (20, 1.0): (4e-4, 6e-4),
+    (100, 0.1): (0.056, 0.087),
+    (100, 0.5): (0.0026, 0.010),
+    (100, 0.9): (5e-4, 0.0026),
+    (100, 1.0): (4.5e-4, 0.001),
+}
+CONTACT_TIME_TOL = {20: 0.04, 100: 0.0085}
 
 
+@pytest.mark.parametrize("steps_per_contact", [20, 100])
 @pytest.mark.parametrize("target", ["disc", "wall"])
 @pytest.mark.parametrize("e", [0.1, 0.5, 0.9, 1.0])
-def test_normal_impact_matches_the_analytic_restitution_and_contact_time(device, target, e):
-    impact = measure_impact(impact_scene(e, target), target, device=device)
-    assert abs(impact.restitution_error) < RESTITUTION_TOL[e], impact
-    assert abs(impact.contact_time_error) < CONTACT_TIME_TOL, impact
+def test_normal_impact_over_contact_phases_matches_the_analytic_values(
+    device, steps_per_contact, target, e
+):
+    spread = metrics.impact_errors_over_phases(
+        e, target, steps_per_contact=steps_per_contact, phases=8, device=device
+    )
+    mean, low, high = spread.restitution
+    mean_tol, every_tol = PHASE_TOL[steps_per_contact, e]
+    assert abs(mean) < mean_tol, spread
+    assert max(-low, high) < every_tol, spread
+    assert max(abs(x) for x in spread.contact_time_errors) < CONTACT_TIME_TOL[steps_per_contact]
 
 
 def test_impact_error_shrinks_with_dt(device):

@@ -1,10 +1,19 @@
 import json
+import math
 
 import pytest
 
 from sim_tasks.cli import main
 from sim_tasks.scene import SceneError, load_scene
-from sim_tasks.sweep import choose_setting, pareto_front, run_sweep, write_sweep
+from sim_tasks.sweep import (
+    ERROR_METRICS,
+    choose_setting,
+    elastic_gas,
+    load_sweep,
+    pareto_front,
+    run_sweep,
+    write_sweep,
+)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -24,6 +33,7 @@ def small_sweep(tmp_path_factory):
         horizon=20,
         warmup=20,
         cost_steps=10,
+        phases=2,
         log=lambda *_: None,
     )
     out = tmp_path_factory.mktemp("sweep")
@@ -36,21 +46,28 @@ def test_sweep_measures_every_setting_and_metric(small_sweep):
     sweep, out = small_sweep
     assert len(sweep["settings"]) == 4
     for s in sweep["settings"]:
-        for key in (
-            "step_ms",
-            "ms_per_sim_s",
-            "restitution_error",
-            "energy_drift",
-            "max_overlap",
-            "deviation",
-        ):
-            assert s[key] >= 0, key
+        for key in ("step_ms", "ms_per_sim_s", *ERROR_METRICS):
+            assert math.isfinite(s[key]) and s[key] >= 0, key
     by_dt = {(s["steps_per_contact"], s["sort"]): s for s in sweep["settings"]}
     # a smaller step is closer to the float64 small-dt reference and drifts less
     for sort in (True, False):
         assert by_dt[50, sort]["deviation"] < by_dt[10, sort]["deviation"]
         assert by_dt[50, sort]["energy_drift"] < by_dt[10, sort]["energy_drift"]
-    assert json.loads((out / "sweep.json").read_text())["scene"] == "pile"
+    written = json.loads((out / "sweep.json").read_text())
+    assert written["scene"] == "pile"
+    # the probes: every pair, place and speed of the pile, at each time step measured
+    assert {(p["steps_per_contact"], p["precision"]) for p in written["probes"]} == {
+        (10, "float32"),
+        (50, "float32"),
+    }
+    for p in written["probes"]:
+        assert len(p["impacts"]) == 2 * 3 * 2  # pairs x places x (settling, slowest bounce)
+        worst = max(max(-i["restitution"]["min"], i["restitution"]["max"]) for i in p["impacts"])
+        setting = next(
+            s for s in sweep["settings"] if s["steps_per_contact"] == p["steps_per_contact"]
+        )
+        assert setting["restitution_error"] == worst
+        assert setting["resting_error"] == abs(p["resting"]["error"])
     html = (out / "speed_vs_error.html").read_text()
     assert "Pareto front" in html and "energy_drift" in html
     for metric, front in sweep["pareto"].items():
@@ -93,6 +110,7 @@ def test_accuracy_target_without_a_sweep_is_a_clear_error(tmp_path, capsys):
     assert "names no sweep" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sweep_command(tmp_path, capsys):
     assert (
         main(
@@ -118,6 +136,75 @@ def test_sweep_command(tmp_path, capsys):
         )
         == 0
     )
-    assert "Pareto front, restitution_error against cost" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "Pareto front, restitution_error against cost" in said
+    assert "Impact probes (errors over 8 contact phases" in said
     assert (tmp_path / "sweep.json").exists()
+
+
+def test_sweep_command_refuses_a_bad_option(tmp_path, capsys):
     assert main(["sweep", "--sort", "sideways", "--out", str(tmp_path)]) == 2
+    assert "sideways" in capsys.readouterr().err
+
+
+def test_the_elastic_gas_takes_the_scene_box_material_and_settling_speed():
+    pile = load_scene("pile")
+    gas = elastic_gas(pile, "float64")
+    assert gas.box_size == pile.box_size and gas.box_origin == pile.box_origin
+    assert gas.material.stiffness == pile.material.stiffness
+    assert gas.material.restitution == 1.0 and gas.gravity == (0.0, 0.0)
+    assert gas.n_small == 16 * 16
+    # at the far corner, three radii off the walls
+    assert gas.small_pos.max() <= 0.04 - 3e-3 + 1e-4
+    assert gas.small_pos.min() >= 3e-3 - 1e-4
+    rms = math.sqrt((gas.small_vel**2).sum(axis=1).mean())
+    assert rms == pytest.approx(math.sqrt(9.81 * 1e-3), rel=0.15)
+    assert elastic_gas(load_scene("binary"), "float32").n_small == 4  # what fits 2 x 1 cm
+
+
+def _setting(n, cost, **errors):
+    base = {m: 0.01 for m in ERROR_METRICS}
+    return {
+        "steps_per_contact": n,
+        "precision": "float32",
+        "sort": False,
+        "mode": "shared",
+        "cpu_workers": 1,
+        "step_ms": cost,
+        "ms_per_sim_s": cost * 1e3,
+        **base,
+        **errors,
+    }
+
+
+def test_a_missed_probe_contact_is_an_unbounded_error_on_file_and_in_the_choice(tmp_path):
+    """A setting that missed a contact has an infinite restitution error: written as
+    null, read back as infinite, never on a front, never chosen for a target."""
+    sweep = {
+        "scene": "s",
+        "settings": [
+            _setting(10, 1.0, restitution_error=math.inf),
+            _setting(50, 5.0, restitution_error=0.015),
+        ],
+        "probes": [],
+        "pareto": {"restitution_error": pareto_front([(1e3, math.inf), (5e3, 0.015)])},
+    }
+    assert sweep["pareto"]["restitution_error"] == [1]
+    write_sweep(sweep, tmp_path)
+    text = (tmp_path / "sweep.json").read_text()
+    assert '"restitution_error": null' in text and "Infinity" not in text
+    loaded = load_sweep(tmp_path / "sweep.json")
+    assert loaded["settings"][0]["restitution_error"] == math.inf
+    assert choose_setting(loaded, {"restitution_error": 1.0})["steps_per_contact"] == 50
+    loaded["settings"][1]["restitution_error"] = math.inf
+    with pytest.raises(SceneError, match="restitution_error <= 1 \\(every setting missed a probe"):
+        choose_setting(loaded, {"restitution_error": 1.0})
+
+
+def test_a_target_an_older_sweep_did_not_measure_is_a_clear_error():
+    old = {"scene": "s", "settings": [_setting(10, 1.0)]}
+    del old["settings"][0]["resting_error"]
+    with pytest.raises(
+        SceneError, match=r"does not measure \['resting_error'\] \(an older sweep\)"
+    ):
+        choose_setting(old, {"resting_error": 0.01})
