@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from .errors import DeviceError
 from .observer import now_ns
@@ -63,7 +63,8 @@ def list_devices() -> list[tuple[str, str, str]]:
     import pyopencl as cl
 
     return [
-        (p.name, d.name, cl.device_type.to_string(d.type))
+        # pyopencl's stub reads to_string as an enum member
+        (p.name, d.name, cl.device_type.to_string(d.type))  # type: ignore[operator]
         for p in _platforms()
         for d in p.get_devices()
     ]
@@ -138,6 +139,7 @@ class Device:
             width = t1 - t0
             if best is None or width < best[0]:
                 best = (width, (t0 + t1) // 2 - ev.profile.end)
+        assert best is not None, "calibrate_clock needs samples >= 1"
         self.clock_offset_ns = int(best[1])
         self.clock_uncertainty_ns = int(best[0]) // 2 + 1  # + 1: the midpoint is floored
         return self.clock_offset_ns
@@ -149,7 +151,9 @@ class Device:
         return self.programs[key]
 
 
-def open_device(name: str | None = None, pocl_threads: int | str | None = "auto") -> Device:
+def open_device(
+    name: str | None = None, pocl_threads: int | Literal["auto"] | None = "auto"
+) -> Device:
     """Open the best OpenCL device, or the first whose platform or device name has ``name``.
 
     "Best" is a GPU when there is one, else any other device (PoCL's CPU device here).

@@ -23,7 +23,7 @@ tasks differ.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -247,7 +247,8 @@ class SharedPolicy(MemoryPolicy):
         array = store[name]
         if array.nbytes == 0:
             return None
-        flags = cl.map_flags.READ | (cl.map_flags.WRITE if writable else 0)
+        # pyopencl types the flags as an IntEnum; their union is a plain int.
+        flags = cast("cl.map_flags", cl.map_flags.READ | (cl.map_flags.WRITE if writable else 0))
         mapped, event = cl.enqueue_map_buffer(
             queue, store.buffer(name), flags, 0, array.shape, array.dtype, is_blocking=blocking
         )
@@ -344,13 +345,16 @@ class SVMPolicy(MemoryPolicy):
     def adopt(self, array: np.ndarray) -> tuple[np.ndarray, Any]:
         import pyopencl as cl
 
-        flags = cl.svm_mem_flags.READ_WRITE | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
+        # pyopencl types the flags as an IntEnum; their union is a plain int.
+        flags = cast(
+            "cl.svm_mem_flags", cl.svm_mem_flags.READ_WRITE | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
+        )
         # A zero-sized allocation is not allowed; empty handles get one spare byte.
         raw = cl.svm_empty(
             self.device.context,
             flags,
             (max(array.nbytes, 1),),
-            np.uint8,
+            np.dtype(np.uint8),
             alignment=self.device.svm_alignment,
         )
         host = raw[: array.nbytes].view(array.dtype).reshape(array.shape)

@@ -63,12 +63,13 @@ import heapq
 import json
 import math
 import re
+import sys
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeGuard, cast, runtime_checkable
 
 from .errors import GraphError
 from .graph import TaskGraph
@@ -193,9 +194,9 @@ class Machine:
             except json.JSONDecodeError as exc:
                 raise MachineError(f"{path}: not valid JSON ({exc})") from None
         elif path.suffix == ".toml":
-            try:
+            if sys.version_info >= (3, 11):
                 import tomllib
-            except ModuleNotFoundError:  # Python 3.10
+            else:  # Python 3.10
                 import tomli as tomllib
             try:
                 data = tomllib.loads(text)
@@ -210,7 +211,7 @@ def _check_field(where: str, key: str, value: Any) -> Any:
     def fail(expected: str) -> MachineError:
         return MachineError(f"{where}: field {key!r} must be {expected}, got {value!r}")
 
-    def number(v: Any, minimum: float, strict: bool) -> bool:
+    def number(v: Any, minimum: float, strict: bool) -> TypeGuard[float]:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             return False
         return v > minimum if strict else v >= minimum
@@ -388,7 +389,7 @@ class FixedCosts:
             return None
         if isinstance(d, (int, float)):
             return [("", "map" if kind in ("map", "unmap") else "gpu_kernel", float(d))]
-        return [tuple(c) for c in d]
+        return [cast(Command, tuple(c)) for c in d]  # JSON gives lists
 
     def launch_s(self, task: str) -> float | None:
         return self.launch.get(task)
@@ -1024,7 +1025,7 @@ class ReplayExecutor:
             end = bounds[last_step][1]
             if end > last_end:
                 self._emit(lane, last_step, "", SpanKind.IDLE, last_end, end, "step end")
-        first = bounds and min(bounds)
+        first = min(bounds, default=0)  # the loop below runs only when bounds has steps
         for step in sorted(bounds):
             done = last_step is not None and step <= last_step
             if done or (next_step is not None and step >= next_step) or step < first:

@@ -326,7 +326,7 @@ def _plain(events: list[Any]) -> list[Any]:
     return [e[1] if isinstance(e, tuple) else e for e in events]
 
 
-_KIND_BY_COMMAND: dict[int, SpanKind] = {}
+_KIND_BY_COMMAND: dict[int, SpanKind | None] = {}
 
 
 def _span_kind(event: Any) -> SpanKind | None:
@@ -432,6 +432,7 @@ class _Executor:
             self.observer.on_run_start(RunInfo(graph.name, lanes, self.name, info))
         self.durations = {}
         if memory_plan is not None:
+            assert policy is not None  # a memory plan comes only from a policy
             policy.enter(memory_plan, data)
         return plan, lanes
 
@@ -450,6 +451,7 @@ class _Executor:
             if observe:
                 kind = _span_kind(ev)
                 if kind is not None:  # a marker does no work of its own: no span
+                    assert self.observer is not None  # observe implies an observer
                     self.observer.on_span(
                         lane, step, name, kind, to_host(start), to_host(end), label
                     )
@@ -718,13 +720,14 @@ class ThreadedExecutor(_Executor):
         """Record a worker's idle time from its last task of ``last_step`` to that step's
         end, and every whole step it had no task in, up to ``next_step`` (None: the run's
         end). Step bounds are written by the control thread before the next step starts."""
+        assert self.observer is not None  # called only when recording
         with self._cond:
             bounds = dict(self._step_bounds)
         if last_step is not None and last_step in bounds:
             end = bounds[last_step][1]
             if end > last_end:
                 self.observer.on_span(lane, last_step, "", SpanKind.IDLE, last_end, end, "step end")
-        first = bounds and min(bounds)
+        first = min(bounds, default=0)  # the loop below runs only when bounds has steps
         for step in sorted(bounds):
             done = last_step is not None and step <= last_step
             if done or (next_step is not None and step >= next_step) or step < first:
@@ -753,12 +756,14 @@ class ThreadedExecutor(_Executor):
                         idle_from = now_ns()
                     self._work.wait()
                 if not closing:
+                    assert state is not None  # the wait ended on a ready task
                     name = state.pop_cpu()
                     step_start = self._step_start
             if closing:
                 if obs is not None and self._failure is None:
                     self._idle_until(lane, last_step, last_end, None)
                 return
+            assert state is not None  # not closing (see above)
             t0 = now_ns()
             if obs is not None:
                 if state.step != last_step:

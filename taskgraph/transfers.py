@@ -106,7 +106,8 @@ class Segments:
         self._merge()
 
     def _merge(self) -> None:
-        cuts, values = [self.cuts[0]], []
+        cuts: list[Fraction] = [self.cuts[0]]
+        values: list[Any] = []
         for i, v in enumerate(self.values):
             if values and values[-1] == v:
                 cuts[-1] = self.cuts[i + 1]
