@@ -35,7 +35,7 @@ from collections import Counter, defaultdict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -399,7 +399,8 @@ def _mean_cost(costs: list[TaskCost]) -> TaskCost:
     dispatch = None
     if all(c.dispatch_us for c in costs):
         dispatch = [
-            float(np.mean([c.dispatch_us[i] for c in costs])) for i in range(len(QUANTILES))
+            float(np.mean([cast(list[float], c.dispatch_us)[i] for c in costs]))  # all set
+            for i in range(len(QUANTILES))
         ]
     commands = []
     if all(len(c.commands) == len(first.commands) for c in costs):
@@ -409,7 +410,10 @@ def _mean_cost(costs: list[TaskCost]) -> TaskCost:
     by_step: list[float | None] = []
     if all(len(c.work_by_step_us) == len(first.work_by_step_us) for c in costs):
         for i in range(len(first.work_by_step_us)):
-            values = [c.work_by_step_us[i] for c in costs if c.work_by_step_us[i] is not None]
+            values = cast(
+                list[float],
+                [c.work_by_step_us[i] for c in costs if c.work_by_step_us[i] is not None],
+            )
             by_step.append(float(np.mean(values)) if values else None)
     return TaskCost(
         kind=first.kind,
@@ -574,8 +578,8 @@ def fit_costs(
         demands += [(s, e, 1) for key, s, e, _ in found if key not in _DEVICE_OVERHEADS]
         sharing = _Sharing(demands, host_cores)
         own = _OverheadSamples()
-        for key, s, e, count in found:
-            own.add(key, sharing.work(s, e, 0 if key in _DEVICE_OVERHEADS else 1), count, e - s)
+        for key, a, b, count in found:
+            own.add(key, sharing.work(a, b, 0 if key in _DEVICE_OVERHEADS else 1), count, b - a)
         per_step.append(own)
         per_work: dict[str, float] = defaultdict(float)
         per_dispatch: dict[str, float] = defaultdict(float)
@@ -632,10 +636,10 @@ def fit_costs(
             everything.values["step_gap"].append((next_start - prev_end) * 1e-9)
     overheads = Overheads(**everything.fields(Overheads()))
     overheads_by_step = [own.fields(overheads) for own in per_step]
-    for own in overheads_by_step:
-        own.pop("step_gap_s", None)
+    for fields_of_step in overheads_by_step:
+        fields_of_step.pop("step_gap_s", None)
 
-    def by_step(values: dict[int, float]) -> list[float | None]:
+    def by_step_us(values: dict[int, float]) -> list[float | None]:
         return [None if i not in values else values[i] * 1e6 for i in range(len(steps))]
 
     tasks: dict[str, TaskCost] = {}
@@ -653,8 +657,8 @@ def fit_costs(
             commands=_median_commands(commands.get(name, [])),
             launch_us=_median(launch[name]) * 1e6 if launch.get(name) else None,
             steps=max(len(work.get(name, [])), len(dispatch.get(name, []))),
-            work_by_step_us=by_step(work_by_step.get(name, {})),
-            dispatch_by_step_us=by_step(dispatch_by_step.get(name, {}))
+            work_by_step_us=by_step_us(work_by_step.get(name, {})),
+            dispatch_by_step_us=by_step_us(dispatch_by_step.get(name, {}))
             if dispatch.get(name)
             else [],
         )

@@ -22,6 +22,7 @@ import argparse
 import json
 import statistics
 import time
+from typing import Any
 
 import numpy as np
 
@@ -81,17 +82,18 @@ def per_task_us(graph, data, device, workers, steps, recording, repeats) -> floa
         ends: list[float] = []
         observer = Recorder() if recording else None
         ex = ThreadedExecutor(workers, device, observer)
-        ex.run(
-            graph,
-            data,
-            steps=steps + 1,
-            on_step_end=lambda _, ends=ends: ends.append(time.perf_counter()),
-        )
+
+        def mark_end(_step: int, ends: list[float] = ends) -> None:
+            ends.append(time.perf_counter())
+
+        ex.run(graph, data, steps=steps + 1, on_step_end=mark_end)
         samples.append((ends[-1] - ends[0]) / (steps * len(graph)) * 1e6)
     return statistics.median(samples)
 
 
-def measure(width=200, steps=20, repeats=7, workers=1) -> dict[str, float]:
+def measure(width=200, steps=20, repeats=7, workers=1) -> dict[str, Any]:
+    """us per task under ``"<case>/recorded"`` and ``"<case>/unrecorded"`` (floats), and
+    the device's name under ``"device"``."""
     device = open_device()
     gpu_data = DataStore({"x": np.zeros(1, np.int32)})
     gpu_data.attach(shared_policy(device))
@@ -102,7 +104,7 @@ def measure(width=200, steps=20, repeats=7, workers=1) -> dict[str, float]:
         "gpu-chain": (gpu_graph(device, width), gpu_data, device),
         "ping-pong": (ping_pong_graph(device, width), gpu_data, device),
     }
-    out = {}
+    out: dict[str, Any] = {}
     for name, (graph, data, dev) in cases.items():
         for recording in (False, True):
             key = f"{name}/{'recorded' if recording else 'unrecorded'}"

@@ -8,6 +8,7 @@ Durations are in ms unless a name says otherwise.
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import TypedDict
 
 import numpy as np
 
@@ -17,6 +18,33 @@ from .timeline import Event, Timeline
 
 #: Kinds that count as a task's own work (not waiting, not idling).
 WORK_KINDS = ("cpu", "gpu_kernel", "copy", "map")
+
+
+class StepSummary(TypedDict):
+    """What :func:`step_summary` returns (times in ms)."""
+
+    step_ms: dict[str, float]
+    phases_ms: dict[str, float]
+    steps_measured: int
+
+
+class TaskStats(TypedDict):
+    """One task's entry in :func:`task_stats` (times in ms)."""
+
+    median_ms: float
+    p90_ms: float
+    steps: int
+    lanes: list[str]
+
+
+class PathEntry(TypedDict):
+    """One task on :func:`critical_path` (times in ms from the step's start)."""
+
+    task: str
+    lane: str
+    start_ms: float
+    end_ms: float
+    gap_ms: float
 
 
 def percentiles(values, qs=(10, 50, 90)) -> dict[str, float]:
@@ -43,7 +71,7 @@ def task_durations_ms(timeline: Timeline, skip_steps: int = 0) -> dict[str, list
     return dict(out)
 
 
-def step_summary(timeline: Timeline, skip_steps: int = 0) -> dict[str, object]:
+def step_summary(timeline: Timeline, skip_steps: int = 0) -> StepSummary:
     """``step_ms`` percentiles and ``phases_ms`` (median per task) of a timeline."""
     steps = [(end - start) * 1e-6 for s, start, end in timeline.steps if s >= skip_steps]
     phases = {
@@ -255,7 +283,7 @@ def _task_spans(events, kinds=WORK_KINDS) -> dict[str, list[Event]]:
     return dict(work)
 
 
-def task_stats(timeline: Timeline, skip_steps: int = 0) -> dict[str, dict[str, object]]:
+def task_stats(timeline: Timeline, skip_steps: int = 0) -> dict[str, TaskStats]:
     """Per task, over the measured steps: ``median_ms`` and ``p90_ms`` of its work time per
     step (ms; CPU compute or its kernels', copies' and maps' device time, overlapping
     spans counted once; a GPU task with no device spans is timed by its dispatch),
@@ -264,7 +292,7 @@ def task_stats(timeline: Timeline, skip_steps: int = 0) -> dict[str, dict[str, o
     numbers = {s for s, _, _ in measured_steps(timeline, skip_steps)}
     events = [e for e in timeline.events if e.step in numbers]
     spans = _task_spans(events)
-    out: dict[str, dict[str, object]] = {}
+    out: dict[str, TaskStats] = {}
     for task, evs in spans.items():
         per_step: dict[int, list[tuple[int, int]]] = defaultdict(list)
         for e in evs:
@@ -295,7 +323,7 @@ def graph_edges(timeline: Timeline) -> list[tuple[str, str]]:
     return [(u, v) for u, v in timeline.meta["edges"]]
 
 
-def critical_path(timeline: Timeline, step: int) -> list[dict[str, object]]:
+def critical_path(timeline: Timeline, step: int) -> list[PathEntry]:
     """The chain of tasks that ended ``step``, first task first.
 
     Starts from the task whose work ends last in the step and repeatedly steps back to
@@ -338,7 +366,7 @@ def critical_path(timeline: Timeline, step: int) -> list[dict[str, object]]:
         task = max(candidates, key=lambda t: (interval[t][1], interval[t][0]))
         chain.append(task)
     chain.reverse()
-    path = []
+    path: list[PathEntry] = []
     previous_end = t0
     for t in chain:
         start, end = interval[t]
