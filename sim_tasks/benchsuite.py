@@ -374,13 +374,13 @@ def machine_info(device: Any = None) -> dict[str, Any]:
     import numba
 
     try:
-        usable = len(os.sched_getaffinity(0))
+        usable: int | None = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         usable = os.cpu_count()
     try:
         layer = numba.threading_layer()
     except ValueError:  # no parallel function has run yet
-        layer = numba.config.THREADING_LAYER
+        layer = numba.config.THREADING_LAYER  # type: ignore[attr-defined]  # set at import
     info = {
         "cpu_model": cpu_model(),
         "cores": os.cpu_count(),
@@ -793,6 +793,7 @@ def bench_paper(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, 
             run_lows.append(_low(run_step))
             summaries.append(result.summary)
             last = (tl, skip)
+        assert last is not None  # at least one run
         tl, skip = last
         step = _pct(per_step["step_ms"])
         ref = _median(ref_ms)
@@ -1082,7 +1083,7 @@ def bench_scaling(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
 
     from .simulation import Simulation
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     figures: dict[str, Any] = {}
     for n in config.scaling_counts:
         _log(progress, f"scaling: {n:,} small discs")
@@ -1116,7 +1117,7 @@ def bench_scaling(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
             ref_blocks.append(_low(block))
         h, r = _median(het), _median(ref)
         ratio = _best_ratio(het_blocks, ref_blocks)
-        row = {
+        row: dict[str, Any] = {
             "n": n,
             "steps_per_block": steps,
             "hetsim_ms": _pct(het),
@@ -1284,7 +1285,7 @@ def replay_scene(n_small: int = 20_000, n_large: int = 200):
 REPLAY_RUNS = (("shared3", "shared", 3), ("copy3", "copy", 3), ("shared1", "shared", 1))
 #: What each prediction replays the round's shared recording as (``replay_timeline``
 #: arguments, besides the ``this-machine`` preset and, for another worker count, the scene).
-REPLAY_PREDICTIONS = {
+REPLAY_PREDICTIONS: dict[str, dict[str, Any]] = {
     "shared3": {},
     "copy3": {"mode": "copy"},
     "shared1": {"cpu_workers": 1},
@@ -1329,6 +1330,7 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
             measured[key].append(median_ms(result.timeline))
             if recording is None:
                 recording = result.timeline
+        assert recording is not None  # REPLAY_RUNS is not empty
         for key, args in REPLAY_PREDICTIONS.items():
             extra = {"scene": scene} if "cpu_workers" in args else {}
             tl = replay_timeline(recording, "this-machine", **args, **extra)
@@ -1459,7 +1461,7 @@ def run_suite(
         "versions": package_versions(),
     }
     figures: dict[str, Any] = {}
-    section_s: dict[str, float] = {}
+    section_s: dict[str, float | None] = {}
     load: dict[str, dict] = {}
     for name in SECTIONS:
         if name not in chosen:
@@ -1650,7 +1652,7 @@ def format_comparison(
             f"{r['figure']:<{width}}  {_num(r['old']):>10}  {_num(r['new']):>10}  "
             f"{r['change']:>9}  {r['limit']:>11}  {r['verdict']}"
         )
-    counts = defaultdict(int)
+    counts: defaultdict[str, int] = defaultdict(int)
     for r in comparison.rows:
         counts[r["verdict"]] += 1
     lines.append(", ".join(f"{n} {v}" for v, n in sorted(counts.items())))
@@ -1779,11 +1781,11 @@ def format_results(results: dict[str, Any]) -> str:
             f"  {'N':>9} {'hetsim':>9} {'numba':>9} {'ratio':>6} {'ns/disc':>8}  slowest phases",
         ]
         for row in sc["rows"]:
-            top = ", ".join(f"{t} {v:.2f}" for t, v in list(row["phases_ms"].items())[:3])
+            slowest = ", ".join(f"{t} {v:.2f}" for t, v in list(row["phases_ms"].items())[:3])
             lines.append(
                 f"  {row['n']:>9,} {row['hetsim_ms']['median']:>9.3f} "
                 f"{row['reference_ms']['median']:>9.3f} {row['hetsim_per_reference']:>6.2f} "
-                f"{row['hetsim_ns_per_disc']:>8.1f}  {top}"
+                f"{row['hetsim_ns_per_disc']:>8.1f}  {slowest}"
             )
         fit = {
             k: sc.get(k, math.nan)

@@ -60,7 +60,7 @@ def run_figure4(
         "cpu_workers": cpu_workers,
         "modes": {},
     }
-    panels = []
+    panels: list[tuple[str, Timeline]] = []
     for mode in MODES:
         result = run_scene(
             scene,

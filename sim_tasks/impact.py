@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -163,6 +164,7 @@ def measure_impact(scene: Scene, target: str = "disc", device=None) -> Impact:
     Raises:
         RuntimeError: the discs never touched, or the contact did not end.
     """
+    assert scene.dt is not None  # impact_scene sets the step
     sim = Simulation(scene, cpu_workers=1, device=device)
     r = scene.small_radius
     m_star = scene.small_mass / 2 if target == "disc" else scene.small_mass
@@ -318,6 +320,7 @@ def pair_impact_scene(
 def measure_pair_impact(probe: Scene, device=None) -> Impact:
     """Run a probe from :func:`pair_impact_scene` through its contact and measure it; a
     contact that never begins or never ends is an :class:`Impact` with that outcome."""
+    assert probe.dt is not None  # pair_impact_scene sets the step
     r = probe.small_radius
     # (body, index) of the left and the right disc: see pair_impact_scene.
     if probe.n_large:
@@ -436,6 +439,7 @@ def measure_resting(probe: Scene, device=None) -> Resting:
     """Settle a :func:`resting_scene` probe (released touching the wall, at rest) until
     its oscillation has decayed to ``RESTING_DECAY`` (e^N over N contact times, at most
     100; 4 at e = 1), then average the overlap over two contact times (one period)."""
+    assert probe.dt is not None  # resting_scene sets the step
     axis = _gravity_axis(probe)
     r, m, k = probe.small_radius, probe.small_mass, probe.material.stiffness
     t_c = contact_time(k, m, probe.material.damping_ratio)
@@ -475,7 +479,7 @@ def scene_probe_errors(
         worst is the largest |error| of any phase of any impact (infinite when one
         missed).
     """
-    impacts = []
+    impacts: list[dict[str, Any]] = []
     pairs = ["small-small"] + (["large-small"] if scene.n_large else [])
     speeds = probe_speeds(scene)
     for pair in pairs:

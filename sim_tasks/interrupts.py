@@ -12,7 +12,9 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from types import FrameType
+from typing import Any
 
 #: The signals that stop a run, and the exit status each gives (128 + the number).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -40,7 +42,7 @@ class StopOnSignal:
         self.signal_name: str | None = None
         self.exit_status: int | None = None
         self.announce = announce
-        self._previous: dict[int, object] = {}
+        self._previous: dict[int, Callable[[int, FrameType | None], Any] | int | None] = {}
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.signal_name is None:

@@ -119,7 +119,7 @@ class StepBounds:
         named = {f"stability of {p} contacts": dt for p, dt in self.stability.items()}
         named.update({f"shear stability of {p} contacts": dt for p, dt in self.shear.items()})
         named[f"travel per step at {self.speed_bound:.3g} m/s"] = self.travel
-        name = min(named, key=named.get)
+        name = min(named, key=named.__getitem__)
         return named[name], name
 
 

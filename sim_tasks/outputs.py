@@ -72,6 +72,7 @@ def prepare_out(
         for path in earlier:
             path.unlink()
     elif resuming:
+        assert resume is not None  # resuming implies it
         stale = out / "failed_state.npz"
         if stale.is_file() and stale.resolve() != Path(resume).resolve():
             stale.unlink()

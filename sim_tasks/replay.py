@@ -247,6 +247,11 @@ def _scene_for(timeline: Timeline, scene: Scene | str | Path | None) -> Scene:
     if isinstance(scene, Scene):
         return scene
     name = scene if scene is not None else timeline.meta.get("scene")
+    if name is None:
+        raise SceneError(
+            "the step graph for another worker count is rebuilt from the recorded scene, and"
+            " this timeline records none (pass the scene's TOML file with --scene)"
+        )
     try:
         loaded = load_scene(name)
     except SceneError as exc:
@@ -349,7 +354,9 @@ def replay_timeline(
     recorder = Recorder()
     executor = ReplayExecutor(machine, costs, recorder)
     recorded_steps = [(e - s) * 1e-6 for _, s, e in timeline.steps]
-    run_meta = {k: meta[k] for k in ("scene", "particles", "dt", "dt_s", "precision") if k in meta}
+    run_meta: dict[str, Any] = {
+        k: meta[k] for k in ("scene", "particles", "dt", "dt_s", "precision") if k in meta
+    }
     run_meta.update(
         {
             "mode": mode,
@@ -556,7 +563,7 @@ def predicted_panels(measured: dict[str, Timeline], preset: str | Path | Machine
     measured mode replayed on the machine in the same mode, and in copy mode only when the
     machine has no zero-copy memory (from the copy recording, else the shared one)."""
     machine = load_machine(preset)
-    panels = []
+    panels: list[tuple[str, Timeline]] = []
     modes = [m for m in ("shared", "copy") if m in measured]
     wanted = modes if machine.zero_copy else ["copy"]
     letters = "cdefghijklmnopqrstuvwxyz"

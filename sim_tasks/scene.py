@@ -394,8 +394,8 @@ def _build_scene(
     scene = Scene(
         name=name,
         box_size=(width, height),
-        box_origin=tuple(origin),
-        gravity=tuple(gravity),
+        box_origin=(origin[0], origin[1]),
+        gravity=(gravity[0], gravity[1]),
         material=material,
         small_radius=radius,
         small_pos=small_pos + np.asarray(origin),
@@ -436,7 +436,7 @@ def scene_memory_bytes(
         size = SceneSize(
             s.n_small,
             s.n_large,
-            tuple(s.box_size),
+            (s.box_size[0], s.box_size[1]),
             s.small_radius,
             4 if s.precision == "float32" else 8,
         )
@@ -529,7 +529,7 @@ def check_memory(
     size = SceneSize(
         scene.n_small,
         scene.n_large,
-        tuple(scene.box_size),
+        (scene.box_size[0], scene.box_size[1]),
         scene.small_radius,
         4 if scene.precision == "float32" else 8,
     )

@@ -225,7 +225,8 @@ class Simulation:
         """Write the state after ``steps_done`` steps to ``path`` (``.npz``), atomically."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {name: self.data.read(name) for name in STATE_HANDLES}
+        # Any: numpy's stub would read an array named allow_pickle as that flag.
+        arrays: dict[str, Any] = {name: self.data.read(name) for name in STATE_HANDLES}
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:
             np.savez(
@@ -304,6 +305,7 @@ class Simulation:
         }
         if self._scratch_dirty and self.scene.n_small:
             self.data.write("cell_count", 0)
+        executor: SerialExecutor | ThreadedExecutor
         if serial:
             executor = SerialExecutor(self.device, observer)
         else:
@@ -823,6 +825,7 @@ def guard_check(sim: Simulation, arrays, step: int, energy: bool = False) -> Non
         if deepest > limit * r:
             raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
     if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:
+        assert sim.energy_budget is not None  # set whenever scene.checks.guard is
         check_energy(s, sim.energy_budget, arrays, step)
 
 
