@@ -1,7 +1,7 @@
 """Contact-force helpers shared by the numba kernels.
 
 Linear spring-dashpot of physics.md. For a pair i, j with r_ij = x_j - x_i,
-dist = |r_ij|, contact distance d = r_i + r_j (contact iff 0 < dist < d),
+dist = ``|r_ij|``, contact distance d = r_i + r_j (contact iff 0 < dist < d),
 n = r_ij / dist, overlap delta = d - dist, v_ij = v_j - v_i, vn = v_ij . n:
 
     F_i = -(k delta - c vn) n + k_t (v_ij - vn n),    F_j = -F_i

@@ -96,9 +96,9 @@ RECORDING_ABS = 0.10
 RECORDING_MODEL_ABS = 0.02
 #: Scaling exponents: absolute rise allowed.
 EXPONENT_ABS = 0.15
-#: Restitution and contact-time errors (relative): rise of |error| allowed.
+#: Restitution and contact-time errors (relative): rise of ``|error|`` allowed.
 IMPACT_ABS = 1e-3
-#: Energy drift of the elastic gas (relative): rise of |drift| allowed, per precision.
+#: Energy drift of the elastic gas (relative): rise of ``|drift|`` allowed, per precision.
 ENERGY_ABS = {"float32": 2e-4, "float64": 2e-5}
 
 #: Replay predictions over measured runs (``better = "one"``: judged by max(r, 1/r)):

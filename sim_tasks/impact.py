@@ -472,11 +472,12 @@ def scene_probe_errors(
     contact phases, and the resting contact when it has gravity.
 
     Returns:
+        The probes and the worst errors,
         ``{"impacts": [...], "resting": {...} or None, "restitution_error": worst,
         "contact_time_error": worst, "resting_error": |error| or 0.0}``: each impact as
         ``{"pair", "place", "at" (m from the origin), "speed_name", "speed" (m/s),
         "restitution": {"mean", "min", "max"}, "contact_time": {...}, "missed"}``; the
-        worst is the largest |error| of any phase of any impact (infinite when one
+        worst is the largest ``|error|`` of any phase of any impact (infinite when one
         missed).
     """
     impacts: list[dict[str, Any]] = []

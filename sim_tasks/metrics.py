@@ -65,7 +65,7 @@ def total_energy(scene: Scene, state: dict[str, np.ndarray]) -> float:
 
 
 def momentum_scale(scene: Scene, state: dict[str, np.ndarray]) -> float:
-    """Sum of |m v| over every disc and axis in kg m/s: the scale for momentum errors."""
+    """Sum of ``|m v|`` over every disc and axis in kg m/s: the scale for momentum errors."""
     s = scene.small_mass * float(np.abs(state["small_vel"]).sum())
     if scene.n_large:
         s += float((scene.large_masses[:, None] * np.abs(state["large_vel"])).sum())

@@ -8,15 +8,16 @@ or float64, Z-order sort on or off, memory mode, CPU workers. For each setting:
   setting's time step (settings that differ only in memory mode or workers compute the
   same bits, so each error is measured once per time step, precision and sort; the probe
   errors once per time step and precision: a two-disc probe does not sort):
-  - ``restitution_error``, ``contact_time_error``: the largest |measured / analytic - 1|
+
+  - ``restitution_error``, ``contact_time_error``: the largest ``|measured / analytic - 1|``
     over the scene's impact probes (``sim_tasks.impact.scene_probe_errors``): head-on
     small-small and large-small impacts near the origin, in the middle and at the far
     corner of the box, at its settling and slowest-bounce speeds (and its initial
     speed), each over ``phases`` contact phases; infinite when a probe's discs never
     met or never parted. The mean and range of each probe are kept in ``probes``;
-  - ``resting_error``: |overlap / (m g / k) - 1| of a small disc resting on the floor at
+  - ``resting_error``: ``|overlap / (m g / k) - 1|`` of a small disc resting on the floor at
     the far side of the box (0 without gravity);
-  - ``energy_drift``: the largest |E(t) / E(0) - 1| of kinetic plus spring energy on an
+  - ``energy_drift``: the largest ``|E(t) / E(0) - 1|`` of kinetic plus spring energy on an
     elastic gas (the scene's radius and material with e = 1, no gravity) at the far
     corner of the box, at the settling speed, over 20 contact times;
   - ``max_overlap``: the largest overlap over the small radius in the scene over
