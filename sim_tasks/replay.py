@@ -247,11 +247,7 @@ def _scene_for(timeline: Timeline, scene: Scene | str | Path | None) -> Scene:
     if isinstance(scene, Scene):
         return scene
     name = scene if scene is not None else timeline.meta.get("scene")
-    if name is None:
-        raise SceneError(
-            "the step graph for another worker count is rebuilt from the recorded scene, and"
-            " this timeline records none (pass the scene's TOML file with --scene)"
-        )
+    assert name is not None  # called only when the timeline records a scene
     try:
         loaded = load_scene(name)
     except SceneError as exc:
