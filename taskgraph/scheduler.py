@@ -424,6 +424,10 @@ class ThreadedExecutor(_Executor):
         self._failure: tuple[str, int, str, BaseException] | None = None
         self._closing = False
         self._step_bounds: dict[int, tuple[int, int]] = {}
+        # Per lane, the last step a worker has reported all its idle time for: bounds of
+        # steps every worker has reported are dropped, so the dict stays a few steps long.
+        self._accounted = [first_step - 1] * len(lanes)
+        self._pruned = first_step
         workers = [
             threading.Thread(
                 target=self._worker,
@@ -524,6 +528,10 @@ class ThreadedExecutor(_Executor):
             step_end = now_ns()
             with cond:
                 self._step_bounds[step] = (step_start, step_end)
+                low = min(self._accounted[1:queue_lane], default=step) if obs else step
+                for old in range(self._pruned, low + 1):
+                    self._step_bounds.pop(old, None)
+                self._pruned = max(self._pruned, low + 1)
             self.durations.update(measured)
             if obs is not None:
                 obs.on_step_end(step, step_start, step_end)
@@ -601,6 +609,7 @@ class ThreadedExecutor(_Executor):
         last_step = None
         while True:
             closing = False
+            caught_up = None
             with cond:
                 idle_from = None
                 while True:
@@ -610,20 +619,34 @@ class ThreadedExecutor(_Executor):
                     state = self._state
                     if state is not None and state.ready_cpu:
                         break
+                    if obs is not None and state is not None:
+                        done = state.step - 1  # the last completed step
+                        reported = last_step if last_step is not None else self._accounted[lane]
+                        if done > reported:
+                            caught_up = (done, self._step_bounds[done][1])
+                            break
                     if idle_from is None:
                         idle_from = now_ns()
                     self._work.wait()
-                if not closing:
+                if not closing and caught_up is None:
                     name = state.pop_cpu()
                     step_start = self._step_start
             if closing:
                 if obs is not None and self._failure is None:
                     self._idle_until(lane, last_step, last_end, None)
                 return
+            if caught_up is not None:
+                # A whole step passed without a task here: report its idle time now, so
+                # that the control thread can forget its bounds.
+                self._idle_until(lane, last_step, last_end, caught_up[0] + 1)
+                last_step, last_end = caught_up
+                self._accounted[lane] = last_step
+                continue
             t0 = now_ns()
             if obs is not None:
                 if state.step != last_step:
                     self._idle_until(lane, last_step, last_end, state.step)
+                    self._accounted[lane] = state.step - 1
                     idle_from, last_end = step_start, step_start
                 if idle_from is not None:
                     cause = state.released_by.get(name, "")
