@@ -3,6 +3,7 @@
 Plugs into ``taskgraph`` as an observer; never imports ``sim_tasks`` or ``kernels``.
 """
 
+from .aggregate import Histogram, RunAggregates
 from .costmodel import FittedCosts, TaskCost, fit_costs, fit_link
 from .recorder import Recorder
 from .report import report_figure, write_report
@@ -18,14 +19,17 @@ from .stats import (
     task_stats,
     unrecorded_ms,
     utilisation,
+    whole_run,
 )
-from .timeline import Event, Timeline
+from .timeline import Event, Timeline, read_stream
 from .trace import check_nesting, chrome_trace, save_chrome_trace
 
 __all__ = [
     "Event",
     "FittedCosts",
+    "Histogram",
     "Recorder",
+    "RunAggregates",
     "TaskCost",
     "Timeline",
     "check_nesting",
@@ -38,6 +42,7 @@ __all__ = [
     "median_step",
     "overlap_fraction",
     "percentiles",
+    "read_stream",
     "report_figure",
     "save_chrome_trace",
     "step_summary",
@@ -45,5 +50,6 @@ __all__ = [
     "task_stats",
     "unrecorded_ms",
     "utilisation",
+    "whole_run",
     "write_report",
 ]

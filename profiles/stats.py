@@ -3,6 +3,12 @@ time by cause, CPU/GPU overlap and the critical path of a step.
 
 Every ``skip_steps`` is a step number: steps numbered below it (warm-up) are left out.
 Durations are in ms unless a name says otherwise.
+
+These functions read a timeline's events, so on a trimmed timeline (a long run whose
+recorder kept a window of its steps, ``Timeline.trimmed``) they describe the kept steps.
+:func:`whole_run` gives the statistics of every step of the run from the timeline's
+aggregates (:mod:`profiles.aggregate`), and :func:`step_summary` uses them whenever the
+timeline is trimmed.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import numpy as np
 
 from taskgraph import QUEUE_LANE_NAME
 
+from .aggregate import RunAggregates
 from .timeline import Event, Timeline
 
 #: Kinds that count as a task's own work (not waiting, not idling).
@@ -43,8 +50,52 @@ def task_durations_ms(timeline: Timeline, skip_steps: int = 0) -> dict[str, list
     return dict(out)
 
 
+def whole_run(timeline: Timeline, skip_steps: int = 0) -> RunAggregates:
+    """The statistics of every completed step of the run numbered ``skip_steps`` or more,
+    kept or not, from ``timeline.aggregates``.
+
+    The aggregates hold every step from the recording's first; the steps below
+    ``skip_steps`` are taken back out using their events, so they must be kept (a
+    recorder keeps its first ``keep_first`` steps, warm-up included).
+
+    Raises:
+        ValueError: the timeline has no aggregates (recorded before version 2, or built
+            by hand), or a step to leave out is not kept (naming the kept steps).
+    """
+    if timeline.aggregates is None:
+        raise ValueError("timeline has no aggregates: only its events can be summarised")
+    agg = RunAggregates.from_dict(timeline.aggregates)
+    if agg.first_step is None or skip_steps <= agg.first_step:
+        return agg
+    leave_out = range(agg.first_step, min(skip_steps, agg.last_step + 1))
+    bounds = {s: (start, end) for s, start, end in timeline.steps}
+    missing = [s for s in leave_out if s not in bounds]
+    if missing:
+        raise ValueError(
+            f"skip_steps={skip_steps} leaves out steps {leave_out.start}-{leave_out.stop - 1} "
+            f"of the aggregates, but step {missing[0]} is not kept (kept steps: "
+            f"{timeline.kept_steps_text()})"
+        )
+    rows = [
+        (e.step, e.lane, e.task, e.kind, e.start_ns, e.end_ns, e.detail)
+        for e in timeline.events
+        if e.step in leave_out
+    ]
+    agg.fold([(s, *bounds[s]) for s in leave_out], rows, sign=-1)
+    agg.first_step = skip_steps
+    return agg
+
+
 def step_summary(timeline: Timeline, skip_steps: int = 0) -> dict[str, object]:
-    """``step_ms`` percentiles and ``phases_ms`` (median per task) of a timeline."""
+    """``step_ms`` percentiles, ``phases_ms`` (median per task) and ``steps_measured``
+    (how many completed steps numbered ``skip_steps`` or more the run had).
+
+    From the events when the timeline holds every step of its run, else from its
+    aggregates (:func:`whole_run`; quantiles within 0.5 %, :mod:`profiles.aggregate`),
+    so that a long run's summary covers all of its steps, not only the kept ones."""
+    if timeline.trimmed:
+        agg = whole_run(timeline, skip_steps)
+        return {"step_ms": agg.step_ms(), "phases_ms": agg.phases_ms(), "steps_measured": agg.steps}
     steps = [(end - start) * 1e-6 for s, start, end in timeline.steps if s >= skip_steps]
     phases = {
         task: float(np.median(v)) for task, v in task_durations_ms(timeline, skip_steps).items()

@@ -1,0 +1,691 @@
+"""Whole-run statistics in constant memory: per-step values folded into histograms.
+
+A :class:`~profiles.Recorder` keeps every event only for a window of steps; it also folds
+every completed step into a :class:`RunAggregates`, whose size does not grow with the
+number of steps. Per step it takes, from that step's events:
+
+- the step's duration;
+- per task, its work time: the summed duration of its ``cpu``, ``gpu_kernel``, ``copy`` and
+  ``map`` spans (and, apart, of its ``dispatch`` spans: the work time of a GPU task
+  recorded without device times);
+- per lane, its busy time: its ``cpu``, ``dispatch``, ``gpu_kernel``, ``copy`` and ``map``
+  spans clipped to the step;
+- the fraction of the step during which a CPU task and the device were busy at once;
+
+each into a histogram, and sums over the run: per lane the idle and wait time by cause
+and the time covered by any of its spans (clipped to the step). Spans of one lane never
+overlap in a recording (a thread does one thing at a time, the OpenCL queue is in
+order), so these sums equal the unions that :mod:`profiles.stats` takes of a timeline's
+events. Idle spans may reach the recorder steps late (a worker accounts for the end of a
+step when it next wakes); they only enter the sums, which do not depend on order. A
+:class:`StepSeries` keeps the step times of every step downsampled to at most
+:data:`SERIES_BLOCKS` blocks (min, mean, max of each).
+
+Steps are folded in by batches, with numpy: Python touches each event only to split it
+into columns, so the cost stays a few microseconds per step. The plain-data form
+(:meth:`RunAggregates.to_dict`, a timeline's ``aggregates``) is in ``docs/timelines.md``.
+
+Accuracy: durations go into logarithmic bins of relative width 1 % from
+:data:`LOG_LO_NS` (10 ns) to 1e13 ns, with zero in a bin of its own. A quantile is
+np.percentile's linear interpolation between order statistics, each order statistic
+taken as its bin's geometric middle, clamped to the exact minimum and maximum: within
+0.5 % of the exact value (within 5 ns below 10 ns; exact for 0). Fractions have 1,000
+linear bins on (0, 1] and one for 0: within 0.0005, exact for 0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Sequence
+from operator import itemgetter
+from typing import Any
+
+import numpy as np
+
+#: Cause of an idle span with an empty detail (as ``profiles.stats.STEP_START_CAUSE``).
+STEP_START_CAUSE = "step start"
+
+#: Log bins: bin 0 holds 0 (and less), bin 1 (0, LOG_LO_NS), bin i >= 2
+#: [lo r^(i-2), lo r^(i-1)) with r = LOG_RATIO.
+LOG_LO_NS = 10.0
+LOG_RATIO = 1.01
+LOG_BINS = 2 + math.ceil(math.log(1e13 / LOG_LO_NS) / math.log(LOG_RATIO))
+#: Linear bins of a fraction: bin 0 holds 0 (and less), bin i >= 1 ((i-1)/N, i/N].
+LINEAR_STEPS = 1000
+LINEAR_BINS = 1 + LINEAR_STEPS
+#: Most blocks a :class:`StepSeries` keeps; it doubles its block length when full.
+SERIES_BLOCKS = 512
+#: Step bounds kept for clipping spans that arrive after their step was folded in.
+RECENT_BOUNDS = 256
+
+FORMAT = "hetsim-aggregates"
+VERSION = 1
+
+_LOG_SCALE = 1.0 / math.log(LOG_RATIO)
+_LOG_MIDDLE = math.sqrt(LOG_RATIO)
+
+
+def _bins(kind: str, values: np.ndarray) -> np.ndarray:
+    """The bin index of each value (clamped to the last bin): the one computation adding
+    and removing share, so that a value taken out finds its bin."""
+    if kind == "linear":
+        index = np.ceil(values.astype(np.float64) * LINEAR_STEPS).astype(np.int64)
+        return np.clip(index, 0, LINEAR_STEPS)
+    v = np.maximum(values.astype(np.float64), LOG_LO_NS)
+    index = 2 + np.floor(np.log(v / LOG_LO_NS) * _LOG_SCALE).astype(np.int64)
+    index = np.minimum(index, LOG_BINS - 1)
+    return np.where(values <= 0, 0, np.where(values < LOG_LO_NS, 1, index))
+
+
+def _middle(kind: str, index: int) -> float:
+    """The value a bin stands for: 0 for bin 0, else its geometric (log) or arithmetic
+    (linear) middle."""
+    if index == 0:
+        return 0.0
+    if kind == "linear":
+        return (index - 0.5) / LINEAR_STEPS
+    if index == 1:
+        return LOG_LO_NS / 2
+    return LOG_LO_NS * LOG_RATIO ** (index - 2) * _LOG_MIDDLE
+
+
+def _n_bins(kind: str) -> int:
+    if kind not in ("log", "linear"):
+        raise ValueError(f"histogram kind must be 'log' or 'linear', got {kind!r}")
+    return LOG_BINS if kind == "log" else LINEAR_BINS
+
+
+class Histogram:
+    """Counts of values in fixed bins, with their exact count, sum, minimum and maximum.
+
+    Args:
+        kind: ``"log"`` (durations in integer ns, bins of relative width 1 %) or
+            ``"linear"`` (fractions in [0, 1], bins 0.001 wide).
+    """
+
+    __slots__ = ("kind", "counts", "n", "total", "lo", "hi")
+
+    def __init__(self, kind: str = "log"):
+        self.kind = kind
+        self.counts = np.zeros(_n_bins(kind), np.int64)
+        self.n = 0
+        self.total: int | float = 0 if kind == "log" else 0.0
+        self.lo: int | float | None = None
+        self.hi: int | float | None = None
+
+    def _values(self, values) -> np.ndarray:
+        return np.asarray(values, dtype=np.int64 if self.kind == "log" else np.float64).ravel()
+
+    def add(self, values) -> None:
+        """Add a value or an array of values."""
+        values = self._values(values)
+        if not values.size:
+            return
+        np.add.at(self.counts, _bins(self.kind, values), 1)
+        self.n += int(values.size)
+        self.total += values.sum().item()
+        lo, hi = values.min().item(), values.max().item()
+        self.lo = lo if self.lo is None else min(self.lo, lo)
+        self.hi = hi if self.hi is None else max(self.hi, hi)
+
+    def remove(self, values) -> None:
+        """Take out values added before (the minimum and maximum stay, as bounds).
+
+        Raises:
+            ValueError: a bin holds fewer values than are taken out of it.
+        """
+        values = self._values(values)
+        if not values.size:
+            return
+        taken = np.bincount(_bins(self.kind, values), minlength=self.counts.size)
+        if (taken > self.counts).any():
+            raise ValueError("values taken out of a histogram were not all added to it")
+        self.counts -= taken
+        self.n -= int(values.size)
+        self.total -= values.sum().item()
+
+    def quantile(self, q: float) -> float:
+        """The ``q``-th percentile (0..100) of the values, as ``np.percentile`` (linear
+        interpolation) gives it within the accuracy of the module docstring; NaN when
+        empty."""
+        if self.n <= 0:
+            return float("nan")
+        rank = (self.n - 1) * q / 100.0
+        below = math.floor(rank)
+        cumulative = np.cumsum(self.counts)
+        lower = _middle(self.kind, int(np.searchsorted(cumulative, below + 1)))
+        upper = _middle(self.kind, int(np.searchsorted(cumulative, min(below + 1, self.n - 1) + 1)))
+        value = lower + (upper - lower) * (rank - below)
+        if self.lo is not None:
+            value = min(max(value, self.lo), self.hi)
+        return float(value)
+
+    def percentiles(self, qs: Sequence[float] = (10, 50, 90), scale: float = 1.0) -> dict:
+        """``{"p10": ..., "median": ..., "p90": ...}`` times ``scale`` (the keys of
+        ``profiles.stats.percentiles``)."""
+        return {("median" if q == 50 else f"p{q}"): self.quantile(q) * scale for q in qs}
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"n", "sum", "min", "max", "bins": [[index, count], ...]}`` (non-empty bins)."""
+        nonzero = np.flatnonzero(self.counts)
+        return {
+            "n": self.n,
+            "sum": self.total,
+            "min": self.lo,
+            "max": self.hi,
+            "bins": [[int(i), int(c)] for i, c in zip(nonzero, self.counts[nonzero], strict=True)],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], kind: str = "log") -> Histogram:
+        out = cls(kind)
+        for index, count in data["bins"]:
+            out.counts[index] = count
+        out.n, out.total, out.lo, out.hi = data["n"], data["sum"], data["min"], data["max"]
+        return out
+
+
+class HistogramSet:
+    """Log histograms of durations, one per row of one count matrix, so that a batch of
+    values for many rows (tasks, lanes) goes in with a few numpy calls. Rows are indices
+    the caller chooses; the matrix grows to fit."""
+
+    def __init__(self, rows: int = 0):
+        self.counts = np.zeros((0, LOG_BINS), np.int64)
+        self.n = np.zeros(0, np.int64)
+        self.total = np.zeros(0, np.int64)
+        self.lo = np.zeros(0, np.int64)
+        self.hi = np.zeros(0, np.int64)
+        self.ensure(rows)
+
+    def ensure(self, rows: int) -> None:
+        """Make room for rows ``0 .. rows - 1`` (capacity doubles)."""
+        have = self.counts.shape[0]
+        if rows <= have:
+            return
+        grow = max(rows, 2 * have, 8) - have
+        big = np.iinfo(np.int64).max
+        self.counts = np.vstack([self.counts, np.zeros((grow, LOG_BINS), np.int64)])
+        self.n = np.concatenate([self.n, np.zeros(grow, np.int64)])
+        self.total = np.concatenate([self.total, np.zeros(grow, np.int64)])
+        self.lo = np.concatenate([self.lo, np.full(grow, big, np.int64)])
+        self.hi = np.concatenate([self.hi, np.full(grow, -big, np.int64)])
+
+    def add(self, rows: np.ndarray, values: np.ndarray) -> None:
+        """Add ``values[i]`` (ns) to row ``rows[i]`` for every i."""
+        if not rows.size:
+            return
+        self.ensure(int(rows.max()) + 1)
+        size = self.n.size
+        np.add.at(self.counts, (rows, _bins("log", values)), 1)
+        self.n += np.bincount(rows, minlength=size)
+        self.total += np.bincount(rows, weights=values, minlength=size).astype(np.int64)
+        np.minimum.at(self.lo, rows, values)
+        np.maximum.at(self.hi, rows, values)
+
+    def remove(self, rows: np.ndarray, values: np.ndarray) -> None:
+        """Take out values added before; raises ValueError when they were not."""
+        if not rows.size:
+            return
+        size = self.n.size
+        if int(rows.max()) >= size:
+            raise ValueError("values taken out of a histogram were not all added to it")
+        np.subtract.at(self.counts, (rows, _bins("log", values)), 1)
+        if (self.counts[np.unique(rows)] < 0).any():
+            raise ValueError("values taken out of a histogram were not all added to it")
+        self.n -= np.bincount(rows, minlength=size)
+        self.total -= np.bincount(rows, weights=values, minlength=size).astype(np.int64)
+
+    def histogram(self, row: int) -> Histogram:
+        """Row ``row`` as a :class:`Histogram` (a copy)."""
+        out = Histogram("log")
+        if row < self.n.size and self.n[row] > 0:
+            out.counts[:] = self.counts[row]
+            out.n, out.total = int(self.n[row]), int(self.total[row])
+            out.lo, out.hi = int(self.lo[row]), int(self.hi[row])
+        return out
+
+    def set_row(self, row: int, hist: Histogram) -> None:
+        self.ensure(row + 1)
+        self.counts[row] = hist.counts
+        self.n[row], self.total[row] = hist.n, hist.total
+        big = np.iinfo(np.int64).max
+        self.lo[row] = big if hist.lo is None else hist.lo
+        self.hi[row] = -big if hist.hi is None else hist.hi
+
+
+class StepSeries:
+    """Step times of every step, downsampled: consecutive steps in blocks of ``block``
+    steps, at most ``capacity`` blocks; when full, neighbouring blocks merge and
+    ``block`` doubles. A row is ``[first_step, steps, min_ns, sum_ns, max_ns]``."""
+
+    COLUMNS = ("first_step", "steps", "min_ns", "sum_ns", "max_ns")
+
+    def __init__(self, capacity: int = SERIES_BLOCKS):
+        if capacity < 2 or capacity % 2:
+            raise ValueError(f"series capacity must be an even number >= 2, got {capacity}")
+        self.capacity = capacity
+        self.block = 1
+        self.rows: list[list[int]] = []
+        self._open: list[int] | None = None
+
+    def add(self, step: int, ns: int) -> None:
+        row = self._open
+        if row is None:
+            row = self._open = [step, 0, ns, 0, ns]
+        row[1] += 1
+        row[3] += ns
+        if ns < row[2]:
+            row[2] = ns
+        if ns > row[4]:
+            row[4] = ns
+        if row[1] >= self.block:
+            self.rows.append(row)
+            self._open = None
+            if len(self.rows) >= self.capacity:
+                self._halve()
+
+    def _halve(self) -> None:
+        merged = []
+        for a, b in zip(self.rows[0::2], self.rows[1::2], strict=True):
+            merged.append([a[0], a[1] + b[1], min(a[2], b[2]), a[3] + b[3], max(a[4], b[4])])
+        self.rows = merged
+        self.block *= 2
+
+    def all_rows(self) -> list[list[int]]:
+        """Every block, the unfinished last one included."""
+        return [list(r) for r in self.rows] + ([list(self._open)] if self._open else [])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"block": self.block, "columns": list(self.COLUMNS), "rows": self.all_rows()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> StepSeries:
+        out = cls()
+        out.block = data["block"]
+        rows = [list(r) for r in data["rows"]]
+        if rows and rows[-1][1] < out.block:
+            out._open = rows.pop()
+        out.rows = rows
+        return out
+
+
+# -- folding steps in ------------------------------------------------------------------------
+class _Codes(dict):
+    def __missing__(self, kind):
+        return _OTHER
+
+
+_CODES = _Codes(gpu_kernel=0, dispatch=1, cpu=2, copy=3, map=4, wait=5, idle=6)
+_OTHER = 7
+_WORK = np.array([c in (0, 2, 3, 4) for c in range(8)])  # as profiles.stats.WORK_KINDS
+_BUSY = np.array([c in (0, 1, 2, 3, 4) for c in range(8)])  # as stats.BUSY_KINDS
+_DEVICE = np.array([c in (0, 3) for c in range(8)])  # as stats.DEVICE_KINDS
+_DISPATCH, _CPU, _WAIT, _IDLE = 1, 2, 5, 6
+_COLUMNS = [itemgetter(i) for i in range(7)]
+
+
+def idle_cause(kind: str, task: str, detail: str) -> str | None:
+    """What an ``idle`` or ``wait`` span waited for (``profiles.stats.idle_cause``)."""
+    if kind == "idle":
+        return detail or STEP_START_CAUSE
+    if kind == "wait":
+        return f"wait:{task}"
+    return None
+
+
+class RunAggregates:
+    """Statistics of every completed step of a run, in memory that does not grow with the
+    number of steps (see the module docstring).
+
+    Args:
+        lanes: the lane names (events name lanes by index).
+        queue_lane: the index of the OpenCL queue's lane, or None.
+
+    Attributes:
+        steps: completed steps folded in; ``first_step``, ``last_step`` their range.
+        step_ns: histogram of the step durations; ``step_total_ns`` their sum.
+        tasks_seen: task names by row of the task histograms.
+        work, dispatch: per task row, histograms of its work and of its dispatch time per
+            step it had such spans in (:class:`HistogramSet`).
+        work_order, dispatch_order: task rows in order of their first such span.
+        busy: per lane, a histogram of its busy ns per step; ``busy_ns`` their sums.
+        idle_ns: per lane, ``{cause: ns}`` of idle and wait spans.
+        covered_ns: per lane, the ns covered by any of its spans, clipped to the step.
+        overlap: histogram of the CPU/GPU overlap fraction per step.
+        series: the downsampled step times (:class:`StepSeries`).
+        late_work: spans of busy kinds that arrived after their step was folded in (in
+            the sums only; the executors here report none).
+    """
+
+    def __init__(self, lanes: Sequence[str], queue_lane: int | None = None):
+        self.lanes = list(lanes)
+        self.queue_lane = queue_lane
+        self.steps = 0
+        self.first_step: int | None = None
+        self.last_step: int | None = None
+        self.step_ns = Histogram("log")
+        self.step_total_ns = 0
+        self.tasks_seen: list[str] = []
+        self._row: dict[str, int] = {}
+        self.work = HistogramSet()
+        self.dispatch = HistogramSet()
+        self.work_order: list[int] = []
+        self.dispatch_order: list[int] = []
+        n = len(self.lanes)
+        self._work_seen = np.zeros((0, n), bool)  # task row x lane: had work there
+        self._dispatch_seen = np.zeros((0, n), bool)
+        self.busy = HistogramSet(n)
+        self.busy_ns = [0] * n
+        self.idle_ns: list[dict[str, int]] = [{} for _ in range(n)]
+        self.covered_ns = [0] * n
+        self.overlap = Histogram("linear")
+        self.series = StepSeries()
+        self.late_work = 0
+        self._bounds: OrderedDict[int, tuple[int, int]] = OrderedDict()
+
+    def fold(
+        self,
+        bounds: Sequence[tuple[int, int, int]],
+        events: Sequence[tuple],
+        late: Sequence[tuple] = (),
+        sign: int = 1,
+    ) -> None:
+        """Fold completed steps in (``sign`` 1) or take them back out (-1).
+
+        Args:
+            bounds: ``(step, start_ns, end_ns)`` of each step.
+            events: ``(step, lane, task, kind, start_ns, end_ns, detail)`` tuples of those
+                steps (kinds as strings or ``SpanKind``); events of other steps are
+                ignored. To take steps out, give every event they have.
+            late: events of steps folded in before (idle time reported late): they enter
+                the sums only (idle time by cause, covered time).
+        """
+        if bounds:
+            self._fold_steps(sorted(bounds), events, sign > 0)
+        for step, lane, task, kind, s, e, detail in late:
+            cause = idle_cause(kind, task, detail)
+            if cause is not None:  # unclipped, as profiles.stats.idle_by_cause
+                self.idle_ns[lane][cause] = self.idle_ns[lane].get(cause, 0) + sign * (e - s)
+            edge = self._bounds.get(step)
+            if edge is not None:
+                s, e = max(s, edge[0]), min(e, edge[1])
+            self.covered_ns[lane] += sign * max(e - s, 0)
+            self.late_work += sign * bool(_BUSY[_CODES[kind]])
+
+    def _fold_steps(self, bounds, events, add: bool) -> None:
+        sign = 1 if add else -1
+        n_steps, n_lanes = len(bounds), len(self.lanes)
+        numbers = np.array([b[0] for b in bounds], np.int64)
+        starts = np.array([b[1] for b in bounds], np.int64)
+        ends = np.array([b[2] for b in bounds], np.int64)
+        durations = ends - starts
+        (self.step_ns.add if add else self.step_ns.remove)(durations)
+        self.step_total_ns += sign * int(durations.sum())
+        self.steps += sign * n_steps
+        if add:
+            low, high = int(numbers[0]), int(numbers[-1])
+            self.first_step = low if self.first_step is None else min(self.first_step, low)
+            self.last_step = high if self.last_step is None else max(self.last_step, high)
+            for step, start, end in bounds:
+                self.series.add(step, end - start)
+                self._bounds[step] = (start, end)
+            while len(self._bounds) > RECENT_BOUNDS:
+                self._bounds.popitem(last=False)
+        busy = np.zeros(n_steps * n_lanes, np.int64)
+        overlap = np.zeros(n_steps)
+        if events:
+            n = len(events)
+            step_a, lane_a, s_a, e_a = (
+                np.fromiter(map(_COLUMNS[i], events), np.int64, count=n) for i in (0, 1, 4, 5)
+            )
+            code = np.fromiter(map(_CODES.__getitem__, map(_COLUMNS[3], events)), np.int64, n)
+            idx = np.minimum(np.searchsorted(numbers, step_a), n_steps - 1)
+            mine = numbers[idx] == step_a
+            code[~mine] = _OTHER  # events of other steps count nowhere
+            lo, hi = np.maximum(s_a, starts[idx]), np.minimum(e_a, ends[idx])
+            clipped = np.where(mine, np.maximum(hi - lo, 0), 0)
+            covered = np.bincount(lane_a, weights=clipped, minlength=n_lanes)
+            for lane in range(n_lanes):
+                self.covered_ns[lane] += sign * int(covered[lane])
+            on = _BUSY[code]
+            busy += np.bincount(
+                idx[on] * n_lanes + lane_a[on], weights=clipped[on], minlength=busy.size
+            ).astype(np.int64)
+            rows = self._task_rows(list(map(_COLUMNS[2], events)))
+            dur = e_a - s_a
+            self._fold_tasks(_WORK[code], idx, rows, lane_a, s_a, dur, n_steps, add, True)
+            self._fold_tasks(code == _DISPATCH, idx, rows, lane_a, s_a, dur, n_steps, add, False)
+            overlap = self._overlap(code, lane_a, lo, hi, clipped, idx, starts, durations)
+            for i in np.flatnonzero((code == _WAIT) | (code == _IDLE)).tolist():
+                _, lane, task, _, s, e, detail = events[i]
+                cause = (detail or STEP_START_CAUSE) if code[i] == _IDLE else f"wait:{task}"
+                table = self.idle_ns[lane]
+                table[cause] = table.get(cause, 0) + sign * (e - s)
+        (self.overlap.add if add else self.overlap.remove)(overlap)
+        per_lane = np.tile(np.arange(n_lanes), n_steps)
+        (self.busy.add if add else self.busy.remove)(per_lane, busy)
+        sums = busy.reshape(n_steps, n_lanes).sum(axis=0)
+        for lane in range(n_lanes):
+            self.busy_ns[lane] += sign * int(sums[lane])
+
+    def _task_rows(self, names: list[str]) -> np.ndarray:
+        """Each event's task as its row in the task histograms (new tasks appended)."""
+        row = self._row
+        for name in set(names).difference(row):
+            row[name] = len(self.tasks_seen)
+            self.tasks_seen.append(name)
+        need = len(self.tasks_seen)
+        if self._work_seen.shape[0] < need:
+            grow = max(need, 2 * self._work_seen.shape[0], 8) - self._work_seen.shape[0]
+            extra = np.zeros((grow, len(self.lanes)), bool)
+            self._work_seen = np.vstack([self._work_seen, extra])
+            self._dispatch_seen = np.vstack([self._dispatch_seen, extra])
+        return np.fromiter(map(row.__getitem__, names), np.int64, count=len(names))
+
+    def _fold_tasks(self, mask, idx, rows, lane_a, s_a, dur, n_steps, add, work) -> None:
+        """Per task, its summed time per step of the events in ``mask``, into its row."""
+        if not mask.any():
+            return
+        hists = self.work if work else self.dispatch
+        order = self.work_order if work else self.dispatch_order
+        seen = self._work_seen if work else self._dispatch_seen
+        n_tasks = len(self.tasks_seen)
+        idx, rows, lane_a, s_a, dur = idx[mask], rows[mask], lane_a[mask], s_a[mask], dur[mask]
+        key = idx * n_tasks + rows
+        size = n_steps * n_tasks
+        sums = np.bincount(key, weights=dur, minlength=size).astype(np.int64)
+        present = np.flatnonzero(np.bincount(key, minlength=size))
+        task_rows = present % n_tasks
+        known = seen.any(axis=1)
+        if add:
+            new = ~known[rows]
+            if new.any():  # in order of the task's first span (start, lane)
+                first = rows[new][np.lexsort((lane_a[new], s_a[new]))].tolist()
+                order.extend(dict.fromkeys(first))
+            seen[rows, lane_a] = True
+            hists.add(task_rows, sums[present])
+        else:
+            unknown = sorted({self.tasks_seen[t] for t in task_rows[~known[task_rows]].tolist()})
+            if unknown:
+                raise ValueError(f"tasks {unknown} were never folded in: they cannot be taken out")
+            hists.remove(task_rows, sums[present])
+
+    def _overlap(self, code, lane_a, lo, hi, clipped, idx, starts, durations) -> np.ndarray:
+        """Per step, the fraction with a CPU span and a device span (queue lane) at once:
+        a sweep over the start and end points of both kinds' clipped spans, step by step
+        (each step's counts return to zero at its last point)."""
+        out = np.zeros(durations.size)
+        if self.queue_lane is None:
+            return out
+        cpu = (code == _CPU) & (clipped > 0)
+        device = (lane_a == self.queue_lane) & _DEVICE[code] & (clipped > 0)
+        if not cpu.any() or not device.any():
+            return out
+        sel = cpu | device
+        steps = np.concatenate([idx[sel], idx[sel]])
+        times = np.concatenate([lo[sel], hi[sel]]) - starts[steps]  # 0 .. the step's length
+        order = np.argsort(steps * (int(durations.max()) + 1) + times, kind="stable")
+        times, steps = times[order], steps[order]
+        c, d = cpu[sel].astype(np.int64), device[sel].astype(np.int64)
+        in_cpu = np.cumsum(np.concatenate([c, -c])[order])
+        in_device = np.cumsum(np.concatenate([d, -d])[order])
+        active = (in_cpu[:-1] > 0) & (in_device[:-1] > 0) & (steps[1:] == steps[:-1])
+        both = np.bincount(
+            steps[:-1][active], weights=(times[1:] - times[:-1])[active], minlength=out.size
+        )
+        positive = durations > 0
+        out[positive] = both[positive] / durations[positive]
+        return out
+
+    # -- statistics ----------------------------------------------------------------------
+    def step_ms(self) -> dict[str, float]:
+        """``{"p10", "median", "p90"}`` of the step time in ms."""
+        return self.step_ns.percentiles(scale=1e-6)
+
+    def work_histogram(self, task: str) -> Histogram:
+        """The histogram of ``task``'s work time per step (ns); empty when it had none."""
+        row = self._row.get(task)
+        return self.work.histogram(row) if row is not None else Histogram("log")
+
+    def phases_ms(self) -> dict[str, float]:
+        """Per task with work spans, the median of its work time per step in ms (as
+        ``profiles.stats.step_summary``)."""
+        out = {}
+        for t in self.work_order:
+            hist = self.work.histogram(t)
+            if hist.n > 0:
+                out[self.tasks_seen[t]] = hist.quantile(50) * 1e-6
+        return out
+
+    def task_stats(self) -> dict[str, dict[str, Any]]:
+        """As :func:`profiles.stats.task_stats`: per task ``median_ms``, ``p90_ms``,
+        ``steps`` and ``lanes``, tasks with work spans first (in order of their first
+        one), then those timed by their dispatch (no device times)."""
+        out = {}
+        timed = [(t, self.work, self._work_seen) for t in self.work_order]
+        timed += [(t, self.dispatch, self._dispatch_seen) for t in self.dispatch_order]
+        for t, hists, seen in timed:
+            name = self.tasks_seen[t]
+            hist = hists.histogram(t)
+            if name in out or hist.n <= 0:
+                continue
+            out[name] = {
+                "median_ms": hist.quantile(50) * 1e-6,
+                "p90_ms": hist.quantile(90) * 1e-6,
+                "steps": hist.n,
+                "lanes": [self.lanes[i] for i in np.flatnonzero(seen[t]).tolist()],
+            }
+        return out
+
+    def utilisation(self) -> dict[str, float]:
+        """Per lane name, its busy fraction of the summed step time (NaN: no step)."""
+        total = self.step_total_ns
+        return {
+            name: (self.busy_ns[i] / total if total else float("nan"))
+            for i, name in enumerate(self.lanes)
+        }
+
+    def lane_busy_ms(self) -> dict[str, dict[str, float]]:
+        """Per lane name, ``{"p10", "median", "p90"}`` of its busy ms per step."""
+        return {
+            name: self.busy.histogram(i).percentiles(scale=1e-6)
+            for i, name in enumerate(self.lanes)
+        }
+
+    def idle_by_cause(self) -> dict[str, dict[str, float]]:
+        """As :func:`profiles.stats.idle_by_cause`: per lane, mean ms per step by cause."""
+        out = {}
+        for i, name in enumerate(self.lanes):
+            ranked = sorted(self.idle_ns[i].items(), key=lambda kv: (-kv[1], kv[0]))
+            out[name] = {c: ns * 1e-6 / self.steps for c, ns in ranked} if self.steps else {}
+        return out
+
+    def unrecorded_ms(self) -> dict[str, float]:
+        """As :func:`profiles.stats.unrecorded_ms`: per lane, the mean ms per step that
+        none of its spans covers."""
+        return {
+            name: (
+                (self.step_total_ns - self.covered_ns[i]) * 1e-6 / self.steps
+                if self.steps
+                else float("nan")
+            )
+            for i, name in enumerate(self.lanes)
+        }
+
+    def overlap_fraction(self) -> float:
+        """The median over steps of the CPU/GPU overlap fraction (NaN: no step)."""
+        return self.overlap.quantile(50)
+
+    # -- plain data ----------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form (``docs/timelines.md``)."""
+
+        def tasks(order, hists, seen):
+            return {
+                self.tasks_seen[t]: {
+                    "lanes": np.flatnonzero(seen[t]).tolist(),
+                    **hists.histogram(t).to_dict(),
+                }
+                for t in order
+            }
+
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "lanes": list(self.lanes),
+            "queue_lane": self.queue_lane,
+            "steps": self.steps,
+            "first_step": self.first_step,
+            "last_step": self.last_step,
+            "step_total_ns": self.step_total_ns,
+            "step_ns": self.step_ns.to_dict(),
+            "overlap": self.overlap.to_dict(),
+            "work": tasks(self.work_order, self.work, self._work_seen),
+            "dispatch": tasks(self.dispatch_order, self.dispatch, self._dispatch_seen),
+            "lane_stats": [
+                {
+                    "busy": self.busy.histogram(i).to_dict(),
+                    "busy_ns": self.busy_ns[i],
+                    "covered_ns": self.covered_ns[i],
+                    "idle_ns": dict(self.idle_ns[i]),
+                }
+                for i in range(len(self.lanes))
+            ],
+            "series": self.series.to_dict(),
+            "late_work": self.late_work,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunAggregates:
+        """Read :meth:`to_dict`'s form; ValueError names a wrong format or version."""
+        if data.get("format") != FORMAT or data.get("version") != VERSION:
+            raise ValueError(
+                f"not hetsim aggregates of version {VERSION} "
+                f"(format={data.get('format')!r}, version={data.get('version')!r})"
+            )
+        out = cls(data["lanes"], data["queue_lane"])
+        out.steps = data["steps"]
+        out.first_step, out.last_step = data["first_step"], data["last_step"]
+        out.step_total_ns = data["step_total_ns"]
+        out.step_ns = Histogram.from_dict(data["step_ns"])
+        out.overlap = Histogram.from_dict(data["overlap"], "linear")
+        for key, hists, order in (
+            ("work", out.work, out.work_order),
+            ("dispatch", out.dispatch, out.dispatch_order),
+        ):
+            for name, entry in data[key].items():
+                row = out._task_rows([name])[0].item()
+                hists.set_row(row, Histogram.from_dict(entry))
+                order.append(row)
+                seen = out._work_seen if key == "work" else out._dispatch_seen
+                seen[row, entry["lanes"]] = True
+        for i, lane in enumerate(data["lane_stats"]):
+            out.busy.set_row(i, Histogram.from_dict(lane["busy"]))
+            out.busy_ns[i] = lane["busy_ns"]
+            out.covered_ns[i] = lane["covered_ns"]
+            out.idle_ns[i] = dict(lane["idle_ns"])
+        out.series = StepSeries.from_dict(data["series"])
+        out.late_work = data.get("late_work", 0)
+        return out
