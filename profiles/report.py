@@ -11,6 +11,13 @@ consecutive task families (the name before any ``[``) so that neighbouring phase
 apart, and idle, wait, copy and map spans are grays. :func:`report_figure` returns the
 plotly figure alone.
 
+A trimmed timeline (a long run of which the recorder kept a window of steps) is drawn
+from its kept steps: the step shown is one of them (the median of the kept steps by
+default), and asking for another is an error that names the kept steps. Its tables
+come from the aggregates of every step of the run (``profiles.stats.whole_run``),
+labelled so, and a chart shows the step time over the whole run (min, mean and max per
+block of steps).
+
 plotly is imported when a figure is made, so ``import profiles`` stays light.
 """
 
@@ -25,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 from taskgraph import GPU_LANE_NAME
 
+from .aggregate import RunAggregates, StepSeries
 from .stats import (
     critical_path,
     default_skip_steps,
@@ -37,6 +45,7 @@ from .stats import (
     task_stats,
     unrecorded_ms,
     utilisation,
+    whole_run,
 )
 from .timeline import Event, Timeline
 from .trace import QUEUE_SPLIT, track_of
@@ -146,9 +155,17 @@ def shown_step(timeline: Timeline, step: str | int = "median") -> int:
         step = operator.index(step)  # an int, numpy's included
     except TypeError:
         raise ValueError(f"step must be 'median' or a step number, got {step!r}") from None
-    known = [s for s, _, _ in timeline.steps]
-    if step not in known:
-        raise ValueError(f"step {step} is not a completed step of this timeline ({known})")
+    if step not in {s for s, _, _ in timeline.steps}:
+        if timeline.trimmed:
+            raise ValueError(
+                f"step {step} is not kept in this timeline: of the run's "
+                f"{timeline.aggregates['steps']} steps the recorder kept the events of steps "
+                f"{timeline.kept_steps_text()} (Recorder keep_first / keep_last)"
+            )
+        raise ValueError(
+            f"step {step} is not a completed step of this timeline "
+            f"(steps {timeline.kept_steps_text()})"
+        )
     return step
 
 
@@ -314,12 +331,42 @@ def _step_times(tl: Timeline) -> tuple[dict[str, float], int, int]:
     return percentiles(ms), len(ms), skip
 
 
+def run_stats(tl: Timeline) -> tuple[RunAggregates | None, str]:
+    """The whole run's statistics of a trimmed timeline, warm-up left out as in
+    :func:`shown_step` when its steps are kept (else with it, said in the note), or
+    ``(None, "")`` for a timeline that holds every step of its run."""
+    if not tl.trimmed:
+        return None, ""
+    skip = default_skip_steps(tl)
+    try:
+        agg = whole_run(tl, skip)
+        left_out = f"steps before {skip} left out as warm-up"
+    except ValueError:
+        agg = whole_run(tl, 0)
+        left_out = "warm-up included: its steps were not kept"
+    note = (
+        f"Statistics of all {agg.steps} measured steps of the run ({left_out}), from the "
+        "recorder's aggregates (quantiles within 0.5 %); the figure and the critical path "
+        f"come from the steps whose events were kept: {tl.kept_steps_text()}."
+    )
+    return agg, note
+
+
+def _task_rows(stats: dict[str, dict[str, Any]]) -> list[list[Any]]:
+    return [
+        [t, ", ".join(s["lanes"]), s["median_ms"], s["p90_ms"], s["steps"]]
+        for t, s in stats.items()
+    ]
+
+
 def timeline_tables(label: str, timeline: Timeline, step: int) -> str:
     """HTML of one timeline's tables (statistics over the measured steps, warm-up left
-    out as in :func:`shown_step`; critical path of ``step``)."""
+    out as in :func:`shown_step`, of the whole run for a trimmed timeline; critical path
+    of ``step``)."""
     tl = timeline
     p, count, skip = _step_times(tl)
     skipped = len(tl.steps) - count
+    agg, note = run_stats(tl)
     parts = [f"<h2>{html.escape(label)}</h2>"]
     if tl.meta.get("predicted"):
         parts.append("<p class='predicted'>Predicted timeline (a replay), not a measurement.</p>")
@@ -332,32 +379,31 @@ def timeline_tables(label: str, timeline: Timeline, step: int) -> str:
         + " · ".join(f"{html.escape(k)}: {html.escape(str(v))}" for k, v in facts.items() if v)
         + "</p>"
     )
+    if agg is not None:
+        parts.append(f"<p class='window'>{html.escape(note)}</p>")
     start, end = _step_window(tl, step)
     parts.append("<h3>Step time (ms)</h3>")
-    parts.append(
-        _table(
-            ["steps measured", "warm-up left out", "median", "p10", "p90", "shown step", "its ms"],
-            [[count, skipped, p["median"], p["p10"], p["p90"], step, (end - start) * 1e-6]],
-        )
-    )
-    overlap = overlap_fraction(tl, skip)
+    header = ["steps", "steps measured", "warm-up left out", "median", "p10", "p90"]
+    rows = [["kept", count, skipped, p["median"], p["p10"], p["p90"]]]
+    if agg is not None:
+        whole = agg.step_ms()
+        left = tl.aggregates["steps"] - agg.steps
+        rows.insert(0, ["whole run", agg.steps, left, whole["median"], whole["p10"], whole["p90"]])
+    parts.append(_table(header, rows))
+    parts.append(f"<p>Shown: step {step}, {(end - start) * 1e-6:.3f} ms.</p>")
+    overlap = agg.overlap_fraction() if agg is not None else overlap_fraction(tl, skip)
     parts.append(
         f"<p>CPU/GPU overlap: <b>{overlap:.1%}</b> of the step (median over steps) has a "
         "CPU task and the device (kernel or copy) busy at once.</p>"
     )
     parts.append("<h3>Tasks (work time per step, ms)</h3>")
-    stats = task_stats(tl, skip)
-    parts.append(
-        _table(
-            ["task", "lanes", "median", "p90", "steps"],
-            [
-                [t, ", ".join(s["lanes"]), s["median_ms"], s["p90_ms"], s["steps"]]
-                for t, s in stats.items()
-            ],
-        )
-    )
+    stats = agg.task_stats() if agg is not None else task_stats(tl, skip)
+    parts.append(_table(["task", "lanes", "median", "p90", "steps"], _task_rows(stats)))
     parts.append("<h3>Lanes</h3>")
-    util, idle, gaps = utilisation(tl, skip), idle_by_cause(tl, skip), unrecorded_ms(tl, skip)
+    if agg is not None:
+        util, idle, gaps = agg.utilisation(), agg.idle_by_cause(), agg.unrecorded_ms()
+    else:
+        util, idle, gaps = utilisation(tl, skip), idle_by_cause(tl, skip), unrecorded_ms(tl, skip)
     parts.append(
         _table(
             ["lane", "busy (%)", "idle + wait (ms/step)", "no span (ms/step)"],
@@ -404,6 +450,50 @@ def timeline_tables(label: str, timeline: Timeline, step: int) -> str:
     return "<section>" + "".join(parts) + "</section>"
 
 
+def series_figure(timelines: Sequence[tuple[str, Timeline]]) -> go.Figure | None:
+    """Step time over the whole run, from each timeline's aggregates: the mean of each
+    block of steps as a line, min and max as a band (ms against the block's first step);
+    None when no timeline has aggregates."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    for label, tl in timelines:
+        if tl.aggregates is None:
+            continue
+        rows = StepSeries.from_dict(tl.aggregates["series"]).all_rows()
+        first = [r[0] for r in rows]
+        fig.add_trace(
+            go.Scatter(
+                x=first + first[::-1],
+                y=[r[4] * 1e-6 for r in rows] + [r[2] * 1e-6 for r in rows][::-1],
+                fill="toself",
+                line={"width": 0},
+                opacity=0.25,
+                name=f"{label}: min-max",
+                hoverinfo="skip",
+            )
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=first,
+                y=[r[3] / r[1] * 1e-6 for r in rows],
+                mode="lines",
+                name=f"{label}: mean",
+            )
+        )
+    if not fig.data:
+        return None
+    fig.update_layout(
+        height=320,
+        margin={"l": 60, "r": 20, "t": 40, "b": 50},
+        title={"text": "Step time over the run (per block of steps)"},
+        xaxis_title="step",
+        yaxis_title="ms",
+        plot_bgcolor="white",
+    )
+    return fig
+
+
 CSS = """
 body { font-family: system-ui, sans-serif; margin: 1.5em; color: #222; }
 table { border-collapse: collapse; margin: 0.3em 0 1em; font-size: 0.9em; }
@@ -413,6 +503,7 @@ th { background: #f2f2f2; }
 section { border-top: 2px solid #ddd; margin-top: 1.5em; }
 .predicted { color: #b00; font-weight: bold; }
 .facts { color: #555; }
+.window { color: #335; background: #eef2fa; padding: 4px 8px; }
 """
 
 
@@ -444,15 +535,32 @@ def write_report(
     )
     summary_rows = []
     for p in panels:
-        times, _, skip = _step_times(p.timeline)
-        overlap = overlap_fraction(p.timeline, skip)
+        agg, _ = run_stats(p.timeline)
+        if agg is not None:
+            times, overlap, steps = agg.step_ms(), agg.overlap_fraction(), agg.steps
+        else:
+            times, steps, skip = _step_times(p.timeline)
+            overlap = overlap_fraction(p.timeline, skip)
         summary_rows.append(
-            [p.label, p.step, times["median"], times["p10"], times["p90"], 100 * overlap]
+            [p.label, p.step, steps, times["median"], times["p10"], times["p90"], 100 * overlap]
         )
     summary = _table(
-        ["timeline", "shown step", "median step (ms)", "p10", "p90", "CPU/GPU overlap (%)"],
+        [
+            "timeline",
+            "shown step",
+            "steps measured",
+            "median step (ms)",
+            "p10",
+            "p90",
+            "CPU/GPU overlap (%)",
+        ],
         summary_rows,
     )
+    series = series_figure(timelines)
+    if series is not None:
+        figure_html += series.to_html(
+            full_html=False, include_plotlyjs=False, config={"displaylogo": False}
+        )
     tables = "".join(timeline_tables(p.label, p.timeline, p.step) for p in panels)
     page = (
         "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"

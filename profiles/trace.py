@@ -87,7 +87,8 @@ def chrome_trace(timeline: Timeline) -> dict[str, Any]:
     """The timeline as a Chrome Trace Event Format dict (see the module docstring).
 
     Times are microseconds from the first step's start (from the first event's when no
-    step completed). ``otherData`` keeps the graph, executor and ``meta``.
+    step completed). ``otherData`` keeps the graph, executor and ``meta``, and for a
+    trimmed timeline (a window of a long run) ``steps_kept`` and ``run_steps``.
     """
     if timeline.steps:
         origin = min(start for _, start, _ in timeline.steps)
@@ -164,6 +165,14 @@ def chrome_trace(timeline: Timeline) -> dict[str, Any]:
             "graph": timeline.graph,
             "executor": timeline.executor,
             "meta": timeline.meta,
+            **(
+                {
+                    "steps_kept": timeline.kept_steps_text(),
+                    "run_steps": timeline.aggregates["steps"],
+                }
+                if timeline.trimmed
+                else {}
+            ),
         },
     }
 

@@ -1,5 +1,9 @@
 """The seed's Figure 4: the same scene in shared and copy memory modes, drawn as
-per-thread timelines of one step, with the statistics that explain the difference."""
+per-thread timelines of one step, with the statistics that explain the difference.
+
+A run longer than the recorder's window (``profiles.Recorder``: its first
+``DEFAULT_KEEP_FIRST`` and last ``DEFAULT_KEEP_LAST`` steps) draws a kept step and takes
+its statistics from the aggregates of every step (``profiles.stats.whole_run``)."""
 
 from __future__ import annotations
 
@@ -15,26 +19,58 @@ from profiles import (
     save_chrome_trace,
     task_stats,
     utilisation,
+    whole_run,
     write_report,
 )
+from profiles.recorder import DEFAULT_KEEP_FIRST, DEFAULT_KEEP_LAST
 
 from .runner import run_scene, write_json
-from .scene import Scene
+from .scene import Scene, SceneError
 
 MODES = ("shared", "copy")
 
 
 def timeline_stats(tl: Timeline, skip_steps: int) -> dict[str, Any]:
-    """The statistics of one mode for ``summary.json``."""
+    """The statistics of one mode for ``summary.json``: of every measured step, from the
+    aggregates when the timeline is trimmed; the median step (of the kept ones) and its
+    critical path; ``steps_kept``, the kept steps as ranges."""
     step = median_step(tl, skip_steps)
+    if tl.trimmed:
+        agg = whole_run(tl, skip_steps)
+        stats = {
+            "tasks": agg.task_stats(),
+            "utilisation": agg.utilisation(),
+            "idle_ms_by_cause": agg.idle_by_cause(),
+            "cpu_gpu_overlap": agg.overlap_fraction(),
+        }
+    else:
+        stats = {
+            "tasks": task_stats(tl, skip_steps),
+            "utilisation": utilisation(tl, skip_steps),
+            "idle_ms_by_cause": idle_by_cause(tl, skip_steps),
+            "cpu_gpu_overlap": overlap_fraction(tl, skip_steps),
+        }
     return {
-        "tasks": task_stats(tl, skip_steps),
-        "utilisation": utilisation(tl, skip_steps),
-        "idle_ms_by_cause": idle_by_cause(tl, skip_steps),
-        "cpu_gpu_overlap": overlap_fraction(tl, skip_steps),
+        **stats,
         "median_step": step,
         "critical_path": critical_path(tl, step),
+        "steps_kept": tl.kept_steps_text(),
     }
+
+
+def check_step(step: str | int, steps: int) -> None:
+    """Raise :class:`SceneError` before running when ``step`` (a step number) is not one
+    the runs will keep: ``0 .. steps - 1``, among the recorder's first
+    :data:`DEFAULT_KEEP_FIRST` or last :data:`DEFAULT_KEEP_LAST`."""
+    if not isinstance(step, int) or isinstance(step, bool):
+        return
+    last_from = max(DEFAULT_KEEP_FIRST, steps - DEFAULT_KEEP_LAST)
+    if 0 <= step < steps and (step < DEFAULT_KEEP_FIRST or step >= last_from):
+        return
+    kept = f"0-{min(DEFAULT_KEEP_FIRST, steps) - 1}"
+    if last_from < steps:
+        kept += f" and {last_from}-{steps - 1}"
+    raise SceneError(f"--step {step}: of {steps} steps a mode, the runs keep steps {kept}")
 
 
 def run_figure4(
@@ -53,6 +89,7 @@ def run_figure4(
     Writes ``out/figure4.html``, ``out/<mode>/timeline.json``, ``out/<mode>/trace.json``
     and ``out/summary.json``; returns the summary.
     """
+    check_step(step, steps)
     out = Path(out)
     summary: dict[str, Any] = {
         "scene": scene.name,
