@@ -4,8 +4,8 @@ import pytest
 
 from profiles import Timeline, check_nesting
 from sim_tasks.cli import main
-from sim_tasks.figure4 import run_figure4
-from sim_tasks.scene import load_scene
+from sim_tasks.figure4 import check_step, run_figure4
+from sim_tasks.scene import SceneError, load_scene
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -25,6 +25,7 @@ def test_figure4_writes_report_traces_and_summary(tmp_path):
         stats = summary["modes"][mode]
         assert set(stats["utilisation"]) == set(tl.lanes)
         assert stats["critical_path"] and 0 <= stats["cpu_gpu_overlap"] <= 1
+        assert stats["steps_kept"] == "0-11" and not tl.trimmed
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     ratio = on_disk["copy"]["step_ms"]["median"] / on_disk["shared"]["step_ms"]["median"]
     assert on_disk["copy_over_shared"] == pytest.approx(ratio)
@@ -65,3 +66,17 @@ def test_report_of_a_missing_or_bad_file_is_a_clear_error(tmp_path, capsys):
     bad.write_text("{}")
     assert main(["report", str(bad), "--out", str(tmp_path / "x.html")]) == 2
     assert "not a hetsim timeline" in capsys.readouterr().err
+
+
+def test_a_step_the_runs_will_not_keep_is_refused_before_running(tmp_path, capsys):
+    check_step("median", 10**6)
+    check_step(5, 12)
+    check_step(9_999, 10_000)
+    with pytest.raises(SceneError, match="--step 12: of 12 steps a mode, the runs keep steps 0-11"):
+        check_step(12, 12)
+    with pytest.raises(SceneError, match="keep steps 0-19 and 9500-9999"):
+        check_step(600, 10_000)
+    argv = ["figure4", "--scene", "pile", "--steps", "5", "--step", "7", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "--step 7: of 5 steps a mode" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing ran

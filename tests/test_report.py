@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from profiles import Event, Timeline, report_figure, write_report
-from profiles.report import STYLES, panel_rows, span_classes
+from profiles.report import STYLES, panel_rows, shown_step, span_classes
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -227,3 +227,48 @@ def test_profiles_imports_neither_the_simulation_nor_plotly():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+# -- a trimmed timeline: a window of a long run ------------------------------------------
+def recorded_long_run(steps: int = 80) -> Timeline:
+    """The threaded step recorded for ``steps`` steps of 20 + k % 7 ms by a recorder that
+    kept the first 3 and the last 6 of them."""
+    from profiles import Recorder
+    from taskgraph import RunInfo, SpanKind
+
+    rec = Recorder(keep_first=3, keep_last=6)
+    meta = {"mode": "copy", "scene": "test", "edges": THREADED_EDGES}
+    rec.on_run_start(RunInfo("step:test", tuple(THREADED_LANES), "threaded", meta))
+    t0 = 7 * 10**12
+    for k in range(steps):
+        for lane, task, kind, start, end, detail in THREADED_STEP:
+            rec.on_span(
+                lane, k, task, SpanKind(kind), t0 + int(start * MS), t0 + int(end * MS), detail
+            )
+        duration = (20 + k % 7) * MS
+        rec.on_step_end(k, t0, t0 + duration)
+        t0 += duration
+    return rec.timeline()
+
+
+def test_report_of_a_trimmed_timeline_draws_kept_steps_and_tables_of_every_step(tmp_path):
+    tl = recorded_long_run()
+    assert tl.trimmed and tl.kept_steps_text() == "0-2, 74-79"
+    shown = shown_step(tl)
+    assert shown in {s for s, _, _ in tl.steps}
+    fig = report_figure([("long", tl)])
+    assert f"step {shown}," in fig.layout.annotations[0].text
+    text = write_report([("long", tl)], tmp_path / "long.html").read_text()
+    assert "Statistics of all 79 measured steps of the run" in text
+    assert "0-2, 74-79" in text and "whole run" in text
+    assert "Step time over the run" in text  # the series chart
+
+
+def test_a_step_that_was_not_kept_is_a_clear_error():
+    tl = recorded_long_run()
+    with pytest.raises(ValueError, match=r"step 40 is not kept in this timeline: of the run's 80"):
+        shown_step(tl, 40)
+    with pytest.raises(ValueError, match="kept the events of steps 0-2, 74-79"):
+        write_report([("long", tl)], "/nonexistent/never-written.html", step=40)
+    with pytest.raises(ValueError, match=r"step 9 is not a completed step .*steps 0-4"):
+        shown_step(threaded(), 9)

@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 
 from profiles import (
@@ -16,6 +17,7 @@ from profiles import (
     task_stats,
     unrecorded_ms,
     utilisation,
+    whole_run,
 )
 
 pytestmark = pytest.mark.timeout(120)
@@ -230,3 +232,40 @@ def test_warm_up_and_median_step():
     assert median_step(three) == 7
     with pytest.raises(ValueError):
         median_step(Timeline(lanes=["serial"]))
+
+
+# -- trimmed timelines: the summary of every step comes from the aggregates ---------------
+def trimmed(steps: int = 60, keep_first: int = 3, keep_last: int = 5):
+    """A recorded run of ``steps`` 10-ms steps (a CPU task of 1 + step % 4 ms) whose
+    recorder kept its first ``keep_first`` and last ``keep_last`` steps."""
+    from profiles import Recorder
+    from taskgraph import RunInfo, SpanKind
+
+    rec = Recorder(keep_first=keep_first, keep_last=keep_last)
+    rec.on_run_start(RunInfo("g", ("gpu-control", "cpu-worker-0"), "threaded"))
+    for s in range(steps):
+        t0 = ORIGIN_NS + s * 10 * MS
+        rec.on_span(1, s, "c", SpanKind.CPU, t0, t0 + (1 + s % 4) * MS)
+        rec.on_step_end(s, t0, t0 + (10 + s % 3) * MS)
+    return rec.timeline()
+
+
+def test_step_summary_of_a_trimmed_timeline_covers_every_step():
+    tl = trimmed()
+    assert tl.trimmed and len(tl.steps) == 8
+    s = step_summary(tl, skip_steps=1)
+    assert s["steps_measured"] == 59
+    steps_ms = [10 + k % 3 for k in range(1, 60)]
+    work_ms = [1 + k % 4 for k in range(1, 60)]
+    for key, q in (("p10", 10), ("median", 50), ("p90", 90)):
+        assert s["step_ms"][key] == pytest.approx(np.percentile(steps_ms, q), rel=0.005)
+    assert s["phases_ms"] == {"c": pytest.approx(np.median(work_ms), rel=0.005)}
+    assert step_summary(tl, skip_steps=3)["steps_measured"] == 57
+
+
+def test_whole_run_needs_the_left_out_steps_kept():
+    tl = trimmed()
+    with pytest.raises(ValueError, match=r"step 3 is not kept \(kept steps: 0-2, 55-59\)"):
+        step_summary(tl, skip_steps=10)
+    with pytest.raises(ValueError, match="no aggregates"):
+        whole_run(Timeline(lanes=["a"]))

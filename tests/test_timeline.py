@@ -47,3 +47,43 @@ def test_bad_lane_index_is_named():
 
 def test_step_durations():
     assert sample().step_durations_ms() == [pytest.approx(100e-6)]
+
+
+def test_version_1_files_still_load(tmp_path):
+    d = sample().to_dict()
+    d["version"] = 1
+    del d["aggregates"]
+    p = tmp_path / "old.json"
+    p.write_text(json.dumps(d))
+    back = Timeline.load(p)
+    assert back.events == sample().events and back.aggregates is None and not back.trimmed
+    d["version"] = 7
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="timeline version 7 is not one of"):
+        Timeline.load(p)
+
+
+def test_kept_steps_as_ranges_and_a_window_of_steps(tmp_path):
+    tl = Timeline(lanes=["a"], steps=[(s, 10 * s, 10 * s + 5) for s in (0, 1, 2, 5, 7, 8)])
+    assert tl.kept_steps_text() == "0-2, 5, 7-8"
+    assert Timeline(lanes=["a"]).kept_steps_text() == "none"
+    tl.aggregates = {"steps": 9}
+    assert tl.trimmed
+    tl.events = [Event(s, 0, "t", "cpu", 10 * s, 10 * s + 1) for s in (0, 1, 2, 5, 7, 8)]
+    path = tl.save(tmp_path / "t.json")
+    window = Timeline.load(path, steps=(2, 7))
+    assert [s for s, _, _ in window.steps] == [2, 5, 7]
+    assert [e.step for e in window.events] == [2, 5, 7]
+    assert window.aggregates == {"steps": 9}
+
+
+def test_stream_files_are_told_from_timelines_and_bad_lines_named(tmp_path):
+    from profiles.timeline import stream_header
+
+    p = tmp_path / "s.jsonl"
+    p.write_text(stream_header(["a", "b"], "g", "serial", {"m": 1}) + '[0,5,"t","cpu",1,2,""]\n')
+    with pytest.raises(ValueError, match="line 2 names lane 5 of 2"):
+        Timeline.load(p)
+    p.write_text(stream_header(["a"], "g", "serial", {}) + '{"what": 1}\n')
+    with pytest.raises(ValueError, match="line 2 is not an event stream line"):
+        Timeline.load(p)

@@ -148,3 +148,20 @@ def test_empty_and_predicted_timelines():
     assert set(thread_names(trace).values()) == {"steps", "serial", "opencl-queue"}
     process = next(e for e in trace["traceEvents"] if e["name"] == "process_name")
     assert process["args"]["name"] == "step:paper (predicted)"
+
+
+def test_a_trimmed_timeline_says_which_steps_it_kept():
+    from profiles import Recorder
+    from taskgraph import RunInfo, SpanKind
+
+    rec = Recorder(keep_first=1, keep_last=2)
+    rec.on_run_start(RunInfo("g", ("serial",), "serial"))
+    for s in range(6):
+        rec.on_span(0, s, "t", SpanKind.CPU, 100 * s, 100 * s + 50)
+        rec.on_step_end(s, 100 * s, 100 * s + 90)
+    trace = chrome_trace(rec.timeline())
+    assert trace["otherData"]["steps_kept"] == "0, 4-5"
+    assert trace["otherData"]["run_steps"] == 6
+    steps = [e["name"] for e in trace["traceEvents"] if e.get("cat") == "step"]
+    assert steps == ["step 0", "step 4", "step 5"]
+    assert check_nesting(trace) == []
