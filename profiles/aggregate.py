@@ -324,6 +324,7 @@ _BUSY = np.array([c in (0, 1, 2, 3, 4) for c in range(8)])  # as stats.BUSY_KIND
 _DEVICE = np.array([c in (0, 3) for c in range(8)])  # as stats.DEVICE_KINDS
 _DISPATCH, _CPU, _WAIT, _IDLE = 1, 2, 5, 6
 _COLUMNS = [itemgetter(i) for i in range(7)]
+_IDLE_KEY = itemgetter(1, 3, 2, 6)  # lane, kind, task, detail
 
 
 def idle_cause(kind: str, task: str, detail: str) -> str | None:
@@ -384,6 +385,7 @@ class RunAggregates:
         self.series = StepSeries()
         self.late_work = 0
         self._bounds: OrderedDict[int, tuple[int, int]] = OrderedDict()
+        self._idle_groups: dict[tuple, tuple[int, int, str]] = {}
 
     def fold(
         self,
@@ -458,17 +460,30 @@ class RunAggregates:
             self._fold_tasks(_WORK[code], idx, rows, lane_a, s_a, dur, n_steps, add, True)
             self._fold_tasks(code == _DISPATCH, idx, rows, lane_a, s_a, dur, n_steps, add, False)
             overlap = self._overlap(code, lane_a, lo, hi, clipped, idx, starts, durations)
-            for i in np.flatnonzero((code == _WAIT) | (code == _IDLE)).tolist():
-                _, lane, task, _, s, e, detail = events[i]
-                cause = (detail or STEP_START_CAUSE) if code[i] == _IDLE else f"wait:{task}"
-                table = self.idle_ns[lane]
-                table[cause] = table.get(cause, 0) + sign * (e - s)
+            waiting = np.flatnonzero((code == _WAIT) | (code == _IDLE))
+            if waiting.size:
+                self._fold_idle([events[i] for i in waiting.tolist()], dur[waiting], sign)
         (self.overlap.add if add else self.overlap.remove)(overlap)
         per_lane = np.tile(np.arange(n_lanes), n_steps)
         (self.busy.add if add else self.busy.remove)(per_lane, busy)
         sums = busy.reshape(n_steps, n_lanes).sum(axis=0)
         for lane in range(n_lanes):
             self.busy_ns[lane] += sign * int(sums[lane])
+
+    def _fold_idle(self, events: list[tuple], dur: np.ndarray, sign: int) -> None:
+        """Idle and wait time by lane and cause: events grouped by (lane, kind, task,
+        detail), of which a run has few, and summed per group with numpy."""
+        keys = list(map(_IDLE_KEY, events))
+        group = self._idle_groups
+        for key in set(keys).difference(group):
+            lane, kind, task, detail = key
+            group[key] = (len(group), lane, idle_cause(kind, task, detail))
+        ids = np.fromiter((group[k][0] for k in keys), np.int64, count=len(keys))
+        sums = np.bincount(ids, weights=dur, minlength=len(group))
+        for key in set(keys):
+            i, lane, cause = group[key]
+            table = self.idle_ns[lane]
+            table[cause] = table.get(cause, 0) + sign * int(sums[i])
 
     def _task_rows(self, names: list[str]) -> np.ndarray:
         """Each event's task as its row in the task histograms (new tasks appended)."""

@@ -44,9 +44,11 @@ class Recorder(Observer):
     Each lane's thread appends its spans to its own list (the hot path takes no lock);
     the control thread drains the lists at the end of every step (``on_step_end``) and
 
-    - folds the step into the run's statistics (:class:`~profiles.aggregate.RunAggregates`:
-      histograms of the step time, of each task's work time and each lane's busy time
-      per step, idle time by cause, CPU/GPU overlap, a downsampled step-time series),
+    - folds completed steps, :data:`BATCH_STEPS` at a time, into the run's statistics
+      (:attr:`aggregates`, a :class:`~profiles.aggregate.RunAggregates`: histograms of the
+      step time, of each task's work time and each lane's busy time per step, idle time
+      by cause, CPU/GPU overlap, a downsampled step-time series; complete after
+      :meth:`timeline` or the run's end),
     - keeps the step's events in full when it is one of the first ``keep_first`` steps of
       the recording or one of the last ``keep_last``, dropping the oldest kept step beyond
       that,
@@ -162,7 +164,8 @@ class Recorder(Observer):
 
     # -- draining ------------------------------------------------------------------------
     def _drain(self) -> list[tuple]:
-        """Take every span the lanes appended so far and sort it: a span of a step not yet
+        """Take every span the lanes appended so far (returned when streaming) and sort
+        it: a span of a step not yet
         completed waits in ``_open``; one of a completed step (idle time a worker reported
         late) goes to the batch's late spans and to its step's kept events.
 
@@ -178,7 +181,8 @@ class Recorder(Observer):
                 continue
             chunk = buf[:n]
             del buf[:n]
-            drained += chunk
+            if self._fh is not None:
+                drained += chunk
             if done is None or min(map(_STEP, chunk)) > done:
                 self._open += chunk
                 continue
@@ -189,8 +193,8 @@ class Recorder(Observer):
                     kept = self._first.get(item[0]) or self._last.get(item[0])
                     if kept is not None:
                         kept[1].append(item)
-        if drained and self._origin is None:
-            self._origin = min(map(_STEP, drained))
+        if self._origin is None and self._open:
+            self._origin = min(map(_STEP, self._open))
         return drained
 
     def _take_open(self, step: int) -> list[tuple]:
