@@ -26,6 +26,18 @@ def _positive(value: str) -> int:
     return n
 
 
+def _non_negative(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 0 or a positive integer, got {value!r}"
+        ) from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or a positive integer, got {n}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hetsim", description="Heterogeneous CPU/GPU particle simulation on a task graph."
@@ -63,6 +75,26 @@ def build_parser() -> argparse.ArgumentParser:
         "--force",
         action="store_true",
         help="replace an earlier run's files in --out (other files stay)",
+    )
+    run.add_argument(
+        "--keep-first",
+        type=_non_negative,
+        default=None,
+        metavar="N",
+        help="steps whose every span timeline.json keeps from the start (default 20); "
+        "every step is in its statistics",
+    )
+    run.add_argument(
+        "--keep-last",
+        type=_non_negative,
+        default=None,
+        metavar="N",
+        help="steps kept in full at the end (default 500)",
+    )
+    run.add_argument(
+        "--stream",
+        action="store_true",
+        help="also write every span of every step to OUT/events.jsonl as the run goes",
     )
     run.add_argument(
         "--max-memory",
@@ -235,6 +267,9 @@ def cmd_run(args) -> int:
                 progress=False if args.no_progress else None,
                 checkpoint_every=args.checkpoint_every,
                 resume=args.resume,
+                keep_first=args.keep_first,
+                keep_last=args.keep_last,
+                stream=args.stream,
                 interrupt=interrupt,
                 log=lambda line: print(line, file=sys.stderr),
             )
@@ -358,12 +393,9 @@ def _load_timeline(path: str):
 
 
 def _check_step(step, path: str, timeline) -> None:
-    """``--step N`` must name a step the timeline holds."""
-    if isinstance(step, int):
-        held = sorted({s for s, _, _ in timeline.steps})
-        if step not in held:
-            span = f"steps {held[0]} to {held[-1]}" if held else "no steps"
-            raise SceneError(f"--step {step}: {path} holds {span}")
+    """``--step N`` must name a step the timeline keeps."""
+    if isinstance(step, int) and step not in {s for s, _, _ in timeline.steps}:
+        raise SceneError(f"--step {step}: {path} keeps steps {timeline.kept_steps_text()}")
 
 
 def _check_extent(extent_ms: float | None) -> None:
@@ -393,6 +425,8 @@ def cmd_report(args) -> int:
         )
     except OSError as exc:
         raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
+    except ValueError as exc:  # a step or extent the timelines cannot draw
+        raise SceneError(str(exc)) from None
     print(f"wrote {out}")
     return 0
 

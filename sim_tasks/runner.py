@@ -9,11 +9,12 @@ from pathlib import Path
 from typing import Any
 
 from profiles import Recorder, Timeline, step_summary
+from profiles.recorder import DEFAULT_KEEP_FIRST
 from taskgraph import TaskFailed, confine_pocl, open_device
 
 from .guard import GuardError
 from .interrupts import StopOnSignal
-from .outputs import atomic_write, describe_files, prepare_out, write_json
+from .outputs import OutputError, atomic_write, describe_files, prepare_out, write_json
 from .progress import Progress
 from .scene import Scene
 from .simulation import Simulation
@@ -103,6 +104,9 @@ def run_scene(
     checkpoint_every: int = 0,
     resume: str | Path | None = None,
     force: bool = False,
+    keep_first: int | None = None,
+    keep_last: int | None = None,
+    stream: bool = False,
     interrupt: StopOnSignal | None = None,
     log: Callable[[str], None] | None = None,
 ) -> RunResult:
@@ -120,6 +124,11 @@ def run_scene(
     ``summary["stopped"] = "interrupted"``, and :attr:`RunResult.interrupted` names the
     signal. ``log`` receives one-line notes (the step a resumed run starts from).
 
+    ``timeline.json`` keeps every span of the first ``keep_first`` (default
+    :data:`~profiles.recorder.DEFAULT_KEEP_FIRST`) and last ``keep_last`` steps and
+    statistics of every step, so memory stays bounded however long the run;
+    ``stream`` also writes every span to ``out/events.jsonl`` as the run goes.
+
     Raises:
         RunFailed: a task or the guard failed; the timeline so far, the summary and the
             state that failed (``out/failed_state.npz``) are written, and the last
@@ -135,7 +144,23 @@ def run_scene(
         if log is not None:
             log(f"resumed from {resume} after {step} steps")
     warmup = (1 if steps > 2 else 0) if warmup is None else warmup
-    recorder = Recorder(meta={"dt_s": sim.dt, "precision": scene.precision})
+    window = {"keep_first": DEFAULT_KEEP_FIRST if keep_first is None else keep_first}
+    if keep_last is not None:
+        window["keep_last"] = keep_last
+    if window["keep_first"] < warmup:
+        raise OutputError(
+            f"--keep-first must keep the {warmup} warm-up step(s), got {window['keep_first']}"
+        )
+    if stream and out is None:
+        raise OutputError("stream needs an output folder")
+    try:
+        recorder = Recorder(
+            meta={"dt_s": sim.dt, "precision": scene.precision},
+            stream=out / "events.jsonl" if stream else None,
+            **window,
+        )
+    except ValueError as exc:
+        raise OutputError(str(exc)) from None
     bar = Progress(steps, label=f"{scene.name} ({mode})", enabled=progress)
     first = sim.steps_done
     last_checkpoint: list[tuple[Path, int]] = []
@@ -177,6 +202,7 @@ def run_scene(
     else:
         summary["stopped"] = None
     summary["steps_requested"], summary["step_reached"] = steps, sim.steps_done
+    summary["steps_kept"] = timeline.kept_steps_text()
     if out is not None:
         write_json(out / "summary.json", summary)
     result = RunResult(sim, timeline, summary, interrupted)

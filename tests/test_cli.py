@@ -164,7 +164,7 @@ def test_report_bad_arguments_are_one_line_each(tmp_path, capsys, recorded):
         assert expected in err and "Traceback" not in err, (argv, err)
         assert len(err) < 300, err
     assert main(["report", str(recorded), "--out", "r.html", "--step", "99"]) == 2
-    assert "holds steps 0 to 4" in capsys.readouterr().err
+    assert "keeps steps 0-4" in capsys.readouterr().err
     assert not (tmp_path / "r.html").exists()
 
 
@@ -331,3 +331,18 @@ def test_a_scene_too_big_for_memory_is_refused_by_field(tmp_path, capsys):
     assert "needs" in capsys.readouterr().err
     assert run_pile_scene(tmp_path / "out", "pile", "--max-memory", "lots") == 2
     assert "--max-memory must be bytes or a size like 2G" in capsys.readouterr().err
+
+
+def test_a_long_run_keeps_a_window_and_streams_every_span(tmp_path, capsys):
+    argv = ["--keep-first", "2", "--keep-last", "3", "--stream"]
+    assert main(["run", "--scene", "pile", "--steps", "12", "--no-progress",
+                 "--out", str(tmp_path), *argv]) == 0  # fmt: skip
+    tl = Timeline.load(tmp_path / "timeline.json")
+    assert [s for s, _, _ in tl.steps] == [0, 1, 9, 10, 11]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps_kept"] == "0-1, 9-11" and summary["steps_measured"] == 11
+    streamed = Timeline.load(tmp_path / "events.jsonl")
+    assert sorted({e.step for e in streamed.events}) == list(range(12))
+    assert "events.jsonl" in capsys.readouterr().out
+    assert run_pile(tmp_path / "b", "--keep-first", "0") == 2
+    assert "--keep-first must keep the 1 warm-up step(s), got 0" in capsys.readouterr().err

@@ -176,7 +176,8 @@ def test_refusal_names_the_costliest_field_and_the_bytes(changes, blamed):
     message = str(err.value)
     assert "\n" not in message
     assert f"{needed:,} bytes with 2 CPU workers" in message
-    assert f"more than the 16 MiB ({limit:,} bytes) allowed by the memory limit given (--max-memory)" in message
+    given = "allowed by the memory limit given (--max-memory)"
+    assert f"more than the 16 MiB ({limit:,} bytes) {given}" in message
     assert re.search(blamed + ": needs", message), message
 
 
