@@ -307,8 +307,6 @@ def cmd_figure4(args) -> int:
 
     _check_extent(args.extent_ms)
     step = _step_arg(args.step)
-    if isinstance(step, int) and not 0 <= step < args.steps:
-        raise SceneError(f"--step {step}: figure4 runs steps 0 to {args.steps - 1}")
     for mode in FIGURE4_MODES:  # each mode's run has a folder of its own
         prepare_out(Path(args.out) / mode, force=args.force)
     summary = run_figure4(

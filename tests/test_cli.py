@@ -25,8 +25,12 @@ def test_run_writes_summary_and_timeline(tmp_path, capsys):
         == 0
     )
     text = capsys.readouterr().out
-    assert "step  median" in text and "build_grid" in text
     summary = json.loads((out / "summary.json").read_text())
+    # the table lists the costliest phases (which ones depends on the machine's timing)
+    assert (
+        "step  median" in text and max(summary["phases_ms"], key=summary["phases_ms"].get) in text
+    )
+    assert "build_grid" in summary["phases_ms"]
     for key in (
         "scene",
         "mode",
@@ -180,7 +184,7 @@ def test_figure4_bad_arguments_are_refused_before_running(tmp_path, capsys):
     assert main([*base, "--extent-ms", "0"]) == 2
     assert "--extent-ms must be a positive number" in capsys.readouterr().err
     assert main([*base, "--step", "5"]) == 2
-    assert "--step 5: figure4 runs steps 0 to 4" in capsys.readouterr().err
+    assert "--step 5: of 5 steps a mode, the runs keep steps 0-4" in capsys.readouterr().err
 
 
 # -- interrupts -----------------------------------------------------------------------------
