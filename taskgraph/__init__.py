@@ -3,7 +3,14 @@
 Nothing here knows about particles. See ``docs/architecture.md``.
 """
 
-from .device import Device, confine_pocl, list_devices, open_device
+from .device import (
+    ClockCalibration,
+    Device,
+    confine_pocl,
+    describe_devices,
+    list_devices,
+    open_device,
+)
 from .errors import DeviceError, GraphError, ShutdownTimeout, TaskFailed
 from .graph import EXPLICIT, RAW, WAR, WAW, TaskGraph
 from .memory import (
@@ -14,6 +21,8 @@ from .memory import (
     SVMPolicy,
     aligned_copy,
     aligned_empty,
+    policy_for,
+    resolve_mode,
     shared_policy,
 )
 from .observer import Observer, RunInfo, SpanKind, now_ns
@@ -37,10 +46,11 @@ from .scheduler import (
     default_cpu_workers,
 )
 from .task import Affinity, Task, part, part_range
-from .transfers import MemoryPlan, SyncTask
+from .transfers import MemoryPlan, SyncTask, gpu_only_handles
 
 __all__ = [
     "Affinity",
+    "ClockCalibration",
     "CopyPolicy",
     "CostModel",
     "FixedCosts",
@@ -80,10 +90,14 @@ __all__ = [
     "aligned_empty",
     "confine_pocl",
     "default_cpu_workers",
+    "describe_devices",
+    "gpu_only_handles",
     "list_devices",
     "now_ns",
     "open_device",
     "part",
     "part_range",
+    "policy_for",
+    "resolve_mode",
     "shared_policy",
 ]

@@ -141,6 +141,21 @@ def row_range(length: int, lo: Fraction, hi: Fraction) -> tuple[int, int]:
     return (length * lo.numerator) // lo.denominator, (length * hi.numerator) // hi.denominator
 
 
+def gpu_only_handles(graph: TaskGraph) -> set[str]:
+    """Handles that GPU tasks use and no CPU task does, counting a swapped pair as one
+    (``TaskGraph.swap_after_step``): what ``DataStore.attach(device_only=...)`` may place
+    on the device alone, so that no mode maps, pins or copies them."""
+    gpu: set[str] = set()
+    cpu: set[str] = set()
+    for task in graph:
+        used = {ref.base for ref, _ in _refs(task)}
+        (gpu if task.affinity.value == "gpu" else cpu).update(used)
+    for a, b in graph.swaps:
+        if a in cpu or b in cpu:
+            cpu |= {a, b}
+    return gpu - cpu
+
+
 # -- the planner ----------------------------------------------------------------------
 def apply_swaps(state: dict, swaps) -> dict:
     """Exchange the per-handle states of each swapped pair, as the executor exchanges the

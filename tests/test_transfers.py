@@ -7,6 +7,7 @@ from profiles import Recorder
 from taskgraph import CopyPolicy, DataStore, SharedPolicy, TaskGraph, ThreadedExecutor
 from taskgraph.transfers import Segments, interval_parts, plan_copies, plan_maps, row_range
 
+pytest_plugins = ["devices"]  # any_device_or_double: each device, and the discrete double
 pytestmark = pytest.mark.timeout(60)
 
 
@@ -158,12 +159,40 @@ def expected(steps=6):
     return x, y
 
 
-def test_both_policies_compute_the_same_bits(device):
+def test_both_policies_compute_the_same_bits(any_device_or_double):
+    """On the discrete double every map and copy moves real bytes, so a missing one would
+    leave a wrong result here."""
     ex, ey = expected()
     for policy in (SharedPolicy, CopyPolicy):
-        x, y = run_mixed(device, policy)
+        x, y = run_mixed(any_device_or_double, policy)
         np.testing.assert_array_equal(x, ex, err_msg=policy.name)
         np.testing.assert_array_equal(y, ey, err_msg=policy.name)
+
+
+def test_on_the_double_a_cpu_read_the_graph_does_not_declare_sees_stale_bytes(device):
+    """What the double is for: a CPU task that reads x without declaring it gets no map,
+    and on a discrete device it reads the bytes from before the kernel ran (on PoCL's
+    own memory it would not notice)."""
+    import pyopencl as cl
+
+    double = device.as_discrete()
+    kernel = cl.Kernel(cl.Program(double.context, SOURCE).build(), "scale")
+    store = DataStore({"x": np.ones(N, np.float32), "seen": np.zeros(N, np.float32)})
+    store.attach(SharedPolicy(double))
+
+    def scale(ctx):
+        kernel.set_args(ctx.buffer("x"), np.float32(3.0), np.int32(N))
+        return cl.enqueue_nd_range_kernel(ctx.queue, kernel, (N,), None)
+
+    def undeclared(ctx):
+        ctx["seen"][:] = ctx["x"]  # x is not in its reads: nothing maps it
+
+    g = TaskGraph("undeclared")
+    g.add_task("scale", scale, "gpu", reads=["x"], writes=["x"])
+    g.add_task("peek", undeclared, "cpu", after=["scale"], writes=["seen"])
+    ThreadedExecutor(1, double).run(g, store, steps=1)
+    assert (store.read("seen") == 1.0).all()  # stale
+    assert (store.read("x") == 3.0).all()  # what a declared read would have seen
 
 
 def test_copies_are_recorded_on_the_queue_and_the_control_thread(device):
@@ -191,8 +220,9 @@ def test_maps_are_recorded_in_shared_mode(device):
 
 
 @pytest.mark.parametrize("policy", [SharedPolicy, CopyPolicy])
-def test_host_writes_outside_tasks_reach_the_device(device, policy):
+def test_host_writes_outside_tasks_reach_the_device(any_device_or_double, policy):
     """DataStore.write (a checkpoint being loaded) is what the next kernel sees."""
+    device = any_device_or_double
     store = DataStore({"x": np.zeros(N, np.float32), "y": np.zeros(N, np.float32)})
     store.attach(policy(device))
     store.write("x", np.full(N, 2.0, np.float32))
@@ -257,14 +287,16 @@ def run_double_buffered(device, policy, steps=5):
     return store.read("x").copy(), store.read("y").copy()
 
 
-def test_double_buffered_steps_compute_the_same_bits_under_every_policy(device):
+def test_double_buffered_steps_compute_the_same_bits_under_every_policy(any_device_or_double):
     from taskgraph import shared_policy
 
+    device = any_device_or_double
     x = np.linspace(1, 2, N, dtype=np.float32)
     for _ in range(5):
         y = x * np.float32(0.5)
         x = x * np.float32(1.5) + np.float32(0.25)
-    for policy in (shared_policy, SharedPolicy, CopyPolicy):
+    policies = [SharedPolicy, CopyPolicy] + ([shared_policy] if device.zero_copy else [])
+    for policy in policies:
         got_x, got_y = run_double_buffered(device, policy)
         np.testing.assert_array_equal(got_x, x, err_msg=str(policy))
         np.testing.assert_array_equal(got_y, y, err_msg=str(policy))
