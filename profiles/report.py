@@ -105,6 +105,16 @@ def panel_rows(timeline: Timeline) -> list[str]:
     return rows
 
 
+def _row_label(timeline: Timeline, row: str) -> str:
+    """A row's tick text: the queue lane also shows how well its spans sit on the host
+    clock (``meta["clock"]["residual_ns"]``, recorded by ``Recorder``)."""
+    clock = timeline.meta.get("clock") or {}
+    queue = queue_lane(timeline)
+    if queue is not None and row == timeline.lanes[queue] and "residual_ns" in clock:
+        return f"{row}<br>clock ±{clock['residual_ns'] / 1e3:.0f} µs"
+    return row
+
+
 def span_classes(events: Sequence[Event]) -> list[str]:
     """The :data:`STYLES` key of each event. CPU spans alternate between ``cpu_even`` and
     ``cpu_odd`` by task family, families numbered in the order they first start."""
@@ -265,7 +275,7 @@ def report_figure(
         fig.update_yaxes(
             tickmode="array",
             tickvals=list(range(len(names))),
-            ticktext=names,
+            ticktext=[_row_label(tl, name) for name in names],
             range=[len(names) - 0.5, -0.5],
             fixedrange=True,
             showgrid=False,

@@ -78,5 +78,12 @@ class Observer:
     def on_step_end(self, step: int, start_ns: int, end_ns: int) -> None:
         """Called on the control thread once every task of ``step`` has completed."""
 
+    def on_clock(self, calibration: dict[str, Any]) -> None:
+        """Called on the control thread when a run with GPU tasks ends, before
+        ``on_run_end``, with the device clock calibrated again
+        (``taskgraph.ClockCalibration.as_dict()``); the calibration at the run's start
+        is ``RunInfo.meta["clock"]``. Between the two the offset may have drifted: an
+        observer that keeps device spans can correct them."""
+
     def on_run_end(self, error: BaseException | None) -> None:
         """Called once when the run ends, with the failure if it failed."""

@@ -310,6 +310,7 @@ class _Executor:
             memory_plan.graph.validate(initial=memory_plan.initial)
             graph = memory_plan.graph
         plan = Plan(graph)
+        self._plan = plan
         for a, b in plan.swaps:
             data.check_swappable(a, b)
         if plan.gpu_tasks and self.device is None:
@@ -329,6 +330,13 @@ class _Executor:
             info["cpu_workers"] = sum(r == "worker" for r in self._lane_roles())
             info["graph"] = described
             info.setdefault("memory", policy.name if policy is not None else "host")
+            if policy is not None:
+                info.setdefault("zero_copy", policy.zero_copy)
+            if self.device is not None and hasattr(self.device, "facts"):
+                info.setdefault("device_memory", self.device.facts())
+            if self.device is not None and plan.gpu_tasks:
+                # Calibrated again at the run's end (on_clock) to correct the drift.
+                info["clock"] = self.device.calibrate_clock().as_dict()
             if memory_plan is not None:
                 info["inserted"] = [
                     [s.name, s.kind, s.handle, s.before] for s in memory_plan.inserted
@@ -358,6 +366,11 @@ class _Executor:
         return total * 1e-9
 
     def _finish(self, error: BaseException | None) -> None:
+        if self.observer is not None and self.device is not None and self._plan.gpu_tasks:
+            try:
+                self.observer.on_clock(self.device.calibrate_clock().as_dict())
+            except Exception:  # a failed device: the run's own outcome is what matters
+                pass
         if self.observer is not None:
             try:
                 self.observer.on_run_end(error)
@@ -536,6 +549,10 @@ class ThreadedExecutor(_Executor):
         t0 = now_ns()
         try:
             events = _as_events(self._plan.fn[name](ctx))
+            if events:
+                # Submit now: a driver that batches commands may otherwise hold them
+                # until the control thread's next wait.
+                ctx.queue.flush()
         except BaseException as exc:
             self._fail(name, GPU_LANE_NAME, exc)
             return
