@@ -39,21 +39,22 @@ from kernels import zorder
 from kernels.contact import damping_ratio_from_restitution
 from kernels.grid_cpu import grid_dims
 from taskgraph import (
-    CopyPolicy,
     DataStore,
     GraphError,
     Observer,
     SerialExecutor,
-    SharedPolicy,
     TaskFailed,
     TaskGraph,
     ThreadedExecutor,
     default_cpu_workers,
+    gpu_only_handles,
     open_device,
     part,
     part_range,
-    shared_policy,
+    policy_for,
+    resolve_mode,
 )
+from taskgraph.memory import MODES
 
 from .guard import GuardError
 from .model import time_step
@@ -62,16 +63,11 @@ from .scene import Scene, SceneError
 #: The handles that carry a simulation from one step to the next: a checkpoint.
 STATE_HANDLES = ("pos_s", "vel_s", "ids_s", "pos_L", "vel_L")
 
-#: Memory modes and the policy each gives a device. ``shared`` is the seed's APU mode by
-#: the best mechanism the device has (fine-grained SVM, else mapped buffers); ``mapped``
-#: forces mapped buffers, to compare the two.
-MODES = {"shared": shared_policy, "mapped": SharedPolicy, "copy": CopyPolicy}
-_LOCAL = 64  # global sizes are rounded up to this; kernels ignore the excess items
-NEAREST_CHUNK = 1024  # discs per work item of the guard's nearest-distance reduction
-
-
-def _global(n: int) -> tuple[int]:
-    return (max(_LOCAL, -(-n // _LOCAL) * _LOCAL),)
+#: Memory modes (``taskgraph.memory.MODES``; ``policy_for`` gives each its policy):
+#: ``shared`` is the seed's APU mode by the best mechanism the device has (fine-grained
+#: SVM, else mapped buffers), only where the device has zero-copy memory; ``mapped``
+#: forces mapped buffers (which copy on a discrete GPU); ``copy`` copies explicitly.
+NEAREST_CHUNK = 1024  # discs per work-group of the guard's nearest-distance reduction
 
 
 class Simulation:
@@ -83,8 +79,11 @@ class Simulation:
         device: a ``taskgraph.Device``; opened automatically when the scene has small discs.
         mode: memory mode (:data:`MODES`): ``shared`` (zero-copy memory, as on an APU:
             fine-grained SVM where the device offers it, else buffers mapped for CPU
-            access), ``mapped`` (zero-copy through maps, whatever the device offers) or
-            ``copy`` (device buffers and explicit copies: a discrete GPU).
+            access; refused on a device without host-unified memory), ``mapped``
+            (buffers mapped for CPU access: zero-copy where the memory is unified, a
+            copy per map on a discrete GPU) or ``copy`` (device buffers and explicit
+            copies: a discrete GPU). None: ``shared`` where the device has zero-copy
+            memory, else ``copy`` (:attr:`mode_reason` says which and why).
 
     Attributes:
         data: the ``DataStore``: small discs ``pos_s``, ``vel_s`` (n, 2) in m and m/s
@@ -92,6 +91,7 @@ class Simulation:
             discs ``pos_L``, ``vel_L`` (n_large, 2), ``rad_L``, ``mass_L``; grid and force
             buffers.
         graph: the step's ``TaskGraph``.
+        mode: the memory mode it runs in; mode_reason: why (one line).
         dt: time step in s.
         steps_done: completed steps.
     """
@@ -101,15 +101,14 @@ class Simulation:
         scene: Scene,
         cpu_workers: int | None = None,
         device: Any = None,
-        mode: str = "shared",
+        mode: str | None = None,
     ):
-        if mode not in MODES:
-            raise GraphError(f"mode must be one of {sorted(MODES)}, got {mode!r}")
+        if mode is not None and mode not in MODES:
+            raise GraphError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         workers = default_cpu_workers() if cpu_workers is None else cpu_workers
         if not isinstance(workers, int) or workers < 1:
             raise GraphError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
         self.scene = scene
-        self.mode = mode
         self.cpu_workers = workers
         self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
         self.dt = time_step(scene)
@@ -117,6 +116,8 @@ class Simulation:
         if device is None and scene.n_small:
             device = open_device()
         self.device = device
+        self.mode, self.mode_reason = resolve_mode(mode, device)
+        self.group = cl_kernels.group_size([device.cl_device]) if device is not None else 1
         self.steps_done = 0
         self._scratch_dirty = False  # a failed run may leave the grid's counts non-zero
         # A hair over the diameter: touching discs on a cell border stay neighbours
@@ -127,9 +128,13 @@ class Simulation:
         self.groups = min(workers, max(scene.n_large, 1))
         self.slices = workers
         self.data = self._initial_data()
-        if device is not None:
-            self.data.attach(MODES[mode](device))
+        # Kernel arguments are bound at the first launch, so the graph can be built
+        # first: the handles only its GPU tasks use then stay on the device, unmapped.
         self.graph = build_step_graph(self)
+        if device is not None:
+            self.data.attach(
+                policy_for(self.mode, device), device_only=gpu_only_handles(self.graph)
+            )
 
     # -- data ----------------------------------------------------------------------
     def _initial_data(self) -> DataStore:
@@ -158,7 +163,7 @@ class Simulation:
             "rank_in_cell": np.zeros(n, np.int32),
             "cell_count": np.zeros(self.n_cells, np.int32),
             "cell_start": np.zeros(self.n_cells + 1, np.int32),
-            "chunk_sum": np.zeros(cl_kernels.n_scan_chunks(self.n_cells), np.int32),
+            "block_sum": np.zeros(cl_kernels.n_scan_blocks(self.n_cells, self.group), np.int32),
             "scattered_idx": np.zeros(n, np.int32),
             "sorted_idx": np.zeros(n, np.int32),
             "force_ss": np.zeros((n, 2), real),
@@ -321,7 +326,11 @@ class Simulation:
                 on_step_end=count,
                 meta=meta,
                 first_step=self.steps_done,
-                **({"stop": stop} if "stop" in __import__("inspect").signature(executor.run).parameters else {}),  # TODO(merge wt-sched)
+                **(
+                    {"stop": stop}
+                    if "stop" in __import__("inspect").signature(executor.run).parameters
+                    else {}
+                ),  # TODO(merge wt-sched)
             )
             self._scratch_dirty = False
             if steps:
@@ -400,33 +409,52 @@ def _program(sim: Simulation):
 
 
 class _Launch:
-    """One kernel of a GPU task, its arguments set once.
+    """One kernel of a GPU task, its arguments set at its first launch.
 
     ``args`` are numpy scalars or handle names (``str``), which become the handles'
     buffers. Double-buffered handles change buffers between steps, so those arguments are
     re-pointed at the current buffer before a launch, when it changed.
+
+    An element-wise kernel covers ``items`` work items in groups of the kernel's
+    preferred size (``kernels.opencl.local_size``; it ignores the items past its size);
+    a work-group kernel runs ``groups`` groups of ``sim.group`` items.
     """
 
-    def __init__(self, sim: Simulation, name: str, size: tuple[int, ...], *args: Any):
+    def __init__(
+        self, sim: Simulation, name: str, items: int, *args: Any, groups: int | None = None
+    ):
         import pyopencl as cl
 
-        self.name, self.size = name, size
+        self.name, self.args = name, args
         self.kernel = cl.Kernel(_program(sim), name)
-        buffers = [sim.data.buffer(a) if isinstance(a, str) else a for a in args]
+        if groups is not None:
+            local = sim.group
+            self.size, self.local = (max(groups, 1) * local,), (local,)
+        else:
+            local = cl_kernels.local_size(self.kernel, sim.device.cl_device)
+            self.size, self.local = (max(local, -(-items // local) * local),), (local,)
+        self.swapped: list[tuple[int, str, Any]] | None = None  # bound at the first launch
+
+    def _bind(self, ctx) -> None:
+        buffers = [ctx.buffer(a) if isinstance(a, str) else a for a in self.args]
         self.kernel.set_args(*buffers)
         self.swapped = [
-            (i, a, buffers[i]) for i, a in enumerate(args) if isinstance(a, str) and a in _SWAPPED
+            (i, a, buffers[i])
+            for i, a in enumerate(self.args)
+            if isinstance(a, str) and a in _SWAPPED
         ]
 
     def enqueue(self, ctx) -> tuple[str, Any]:
         import pyopencl as cl
 
+        if self.swapped is None:
+            self._bind(ctx)
         for k, (index, handle, bound) in enumerate(self.swapped):
             current = ctx.buffer(handle)
             if current is not bound:
                 self.kernel.set_arg(index, current)
                 self.swapped[k] = (index, handle, current)
-        return self.name, cl.enqueue_nd_range_kernel(ctx.queue, self.kernel, self.size, None)
+        return self.name, cl.enqueue_nd_range_kernel(ctx.queue, self.kernel, self.size, self.local)
 
 
 def _enqueue_all(launches: list[_Launch]):
@@ -436,8 +464,7 @@ def _enqueue_all(launches: list[_Launch]):
 
 def _add_grid(sim: Simulation, g: TaskGraph) -> None:
     n, r, i32 = sim.scene.n_small, sim.real.type, np.int32
-    chunk = cl_kernels.DEFAULT_SCAN_CHUNK
-    n_chunks = cl_kernels.n_scan_chunks(sim.n_cells, chunk)
+    n_blocks = cl_kernels.n_scan_blocks(sim.n_cells, sim.group)
     cells, w, h = i32(sim.n_cells), i32(sim.grid_w), i32(sim.grid_h)
     # cell_count is zero at every step's start: it starts so, and order_cells zeroes each
     # count after the scan has read it (Simulation.run zeroes it again after a failed run).
@@ -445,7 +472,7 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
         _Launch(
             sim,
             "count_cells",
-            _global(n),
+            n,
             "pos_s",
             i32(n),
             r(1.0 / sim.cell),
@@ -456,29 +483,13 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
             "cell_count",
         ),
         _Launch(
-            sim,
-            "scan_chunks",
-            _global(n_chunks),
-            "cell_count",
-            cells,
-            i32(chunk),
-            "cell_start",
-            "chunk_sum",
+            sim, "scan_blocks", 0, "cell_count", cells, "cell_start", "block_sum", groups=n_blocks
         ),
-        _Launch(sim, "scan_chunk_sums", (1,), "chunk_sum", i32(n_chunks), "cell_start", cells),
-        _Launch(
-            sim,
-            "scan_add_offsets",
-            _global(n_chunks),
-            "cell_start",
-            cells,
-            i32(chunk),
-            "chunk_sum",
-        ),
+        _Launch(sim, "add_block_offsets", 0, "cell_start", cells, "block_sum", groups=n_blocks),
         _Launch(
             sim,
             "scatter",
-            _global(n),
+            n,
             "cell_of",
             "rank_in_cell",
             "cell_start",
@@ -488,7 +499,7 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
         _Launch(
             sim,
             "order_cells",
-            _global(n),
+            n,
             "cell_of",
             "cell_start",
             "scattered_idx",
@@ -507,7 +518,7 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
             "rank_in_cell",
             "cell_count",
             "cell_start",
-            "chunk_sum",
+            "block_sum",
             "scattered_idx",
             "sorted_idx",
         ],
@@ -522,7 +533,7 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
     collide = _Launch(
         sim,
         "collide_small",
-        _global(n),
+        n,
         "pos_s",
         "vel_s",
         np.int32(n),
@@ -554,13 +565,14 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
         chunks = _Launch(
             sim,
             "nearest_chunks",
-            _global(len(sim.data["nearest_min"])),
+            0,
             "nearest_s",
             "ids_s",
             np.int32(n),
             np.int32(NEAREST_CHUNK),
             "nearest_min",
             "nearest_disc",
+            groups=len(sim.data["nearest_min"]),
         )
         g.add_task(
             "nearest_chunks",
@@ -579,7 +591,7 @@ def _add_integrate_small(sim: Simulation, g: TaskGraph) -> None:
     integrate = _Launch(
         sim,
         "integrate_small",
-        _global(n),
+        n,
         "pos_s",
         "vel_s",
         "force_ss",

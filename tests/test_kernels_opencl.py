@@ -1,20 +1,28 @@
-"""OpenCL small-disc kernels on the first OpenCL device (PoCL's CPU device here)."""
+"""OpenCL small-disc kernels on every OpenCL device found (``tests/devices.py``: PoCL's
+CPU device, and a GPU where there is one). Round-off bounds are widened per device kind
+(``devices.ulp_factor``); float64 tests skip on a device without ``cl_khr_fp64``."""
 
 import math
-import os
 
-os.environ.setdefault("POCL_MAX_PTHREAD_COUNT", "2")
+import numpy as np
+import pyopencl as cl
+import pytest
+from devicekinds import need_fp64, ulp_factor
 
-import numpy as np  # noqa: E402
-import pyopencl as cl  # noqa: E402
-import pytest  # noqa: E402
+from kernels.contact import damping_ratio_from_restitution
+from kernels.grid_cpu import build_grid_cpu, grid_dims
+from kernels.large import collide_large_large, collide_large_small, integrate_large
+from kernels.opencl import (
+    build_options,
+    build_program,
+    group_size,
+    local_size,
+    n_scan_blocks,
+    source_files,
+)
+from kernels.reference import reference_step
 
-from kernels.contact import damping_ratio_from_restitution  # noqa: E402
-from kernels.grid_cpu import build_grid_cpu, grid_dims  # noqa: E402
-from kernels.large import collide_large_large, collide_large_small, integrate_large  # noqa: E402
-from kernels.opencl import build_options, build_program, n_scan_chunks, source_files  # noqa: E402
-from kernels.reference import reference_step  # noqa: E402
-
+pytest_plugins = ["devices"]  # the any_device fixture
 pytestmark = pytest.mark.timeout(60)
 
 RADIUS = 0.01
@@ -29,10 +37,9 @@ CELL = 2 * RADIUS
 MF = cl.mem_flags
 
 
-@pytest.fixture(scope="module")
-def queue():
-    device = cl.get_platforms()[0].get_devices()[0]
-    return cl.CommandQueue(cl.Context([device]))
+@pytest.fixture
+def queue(any_device):
+    return any_device.queue
 
 
 class KernelSet:
@@ -48,12 +55,35 @@ class KernelSet:
             raise AttributeError(name) from None
 
 
-@pytest.fixture(scope="module")
-def programs(queue):
-    return {
-        (real, shear): KernelSet(build_program(queue.context, real, shear))
-        for real, shear in (("float", False), ("float", True), ("double", False), ("double", True))
-    }
+class Programs:
+    """``programs[real, shear]``: the kernels built for one device, each variant built on
+    first use; a float64 variant skips the test on a device without fp64."""
+
+    def __init__(self, device):
+        self.device = device
+        self.built = {}
+
+    def __getitem__(self, key):
+        real, shear = key
+        if real == "double":
+            need_fp64(self.device)
+        if key not in self.built:
+            self.built[key] = KernelSet(build_program(self.device.context, real, shear))
+        return self.built[key]
+
+
+_PROGRAMS = {}
+
+
+@pytest.fixture
+def programs(any_device):
+    if any_device.name not in _PROGRAMS:
+        _PROGRAMS[any_device.name] = Programs(any_device)
+    return _PROGRAMS[any_device.name]
+
+
+def group_of(queue):
+    return group_size(queue.context.devices)
 
 
 def to_device(queue, array):
@@ -68,25 +98,26 @@ def from_device(queue, buffer, shape, dtype):
     return out
 
 
-def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, chunk=64, count=None):
+def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, count=None):
     """Run the grid.cl sequence; returns (cell_start_buf, sorted_idx_buf). ``count``: a
     cell-count buffer left zero by a previous build (else a new one, zero-filled)."""
     n_cells = grid_w * grid_h
-    n_chunks = n_scan_chunks(n_cells, chunk)
-    ints = [np.int32(v) for v in (n, grid_w, grid_h, n_cells, chunk, n_chunks)]
-    i_n, i_w, i_h, i_cells, i_chunk, i_chunks = ints
+    group = group_of(queue)
+    n_blocks = n_scan_blocks(n_cells, group)
+    ints = [np.int32(v) for v in (n, grid_w, grid_h, n_cells)]
+    i_n, i_w, i_h, i_cells = ints
     empty = lambda count: cl.Buffer(queue.context, MF.READ_WRITE, 4 * max(count, 1))  # noqa: E731
     cell_of, rank = empty(n), empty(n)
-    cell_start, chunk_sum, sorted_idx = empty(n_cells + 1), empty(n_chunks), empty(n)
+    cell_start, block_sum, sorted_idx = empty(n_cells + 1), empty(n_blocks), empty(n)
     if count is None:
         count = empty(n_cells)
         program.fill_int(queue, (n_cells,), None, count, i_cells, np.int32(0))
     program.count_cells(
         queue, (max(n, 1),), None, pos_buf, i_n, real(inv_cell), i_w, i_h, cell_of, rank, count
     )
-    program.scan_chunks(queue, (n_chunks,), None, count, i_cells, i_chunk, cell_start, chunk_sum)
-    program.scan_chunk_sums(queue, (1,), None, chunk_sum, i_chunks, cell_start, i_cells)
-    program.scan_add_offsets(queue, (n_chunks,), None, cell_start, i_cells, i_chunk, chunk_sum)
+    scan = (n_blocks * group,), (group,)
+    program.scan_blocks(queue, *scan, count, i_cells, cell_start, block_sum)
+    program.add_block_offsets(queue, *scan, cell_start, i_cells, block_sum)
     scattered = empty(n)
     program.scatter(queue, (max(n, 1),), None, cell_of, rank, cell_start, i_n, scattered)
     program.order_cells(
@@ -95,11 +126,11 @@ def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, chun
     return cell_start, sorted_idx
 
 
-def grid_on_device(queue, program, pos, chunk=64, box=(BOX_W, BOX_H)):
-    grid_w, grid_h = grid_dims(box[0], box[1], CELL)
+def grid_on_device(queue, program, pos, cell=CELL, box=(BOX_W, BOX_H)):
+    grid_w, grid_h = grid_dims(box[0], box[1], cell)
     real = pos.dtype.type
     cell_start, sorted_idx = device_grid(
-        queue, program, to_device(queue, pos), len(pos), real, 1.0 / CELL, grid_w, grid_h, chunk
+        queue, program, to_device(queue, pos), len(pos), real, 1.0 / cell, grid_w, grid_h
     )
     return (
         from_device(queue, cell_start, grid_w * grid_h + 1, np.int32),
@@ -160,28 +191,64 @@ def brute_small_forces(pos, vel, k_t):
 
 
 def test_sources_and_options():
-    assert [p.name for p in source_files()] == ["common.cl", "grid.cl", "small.cl"]
+    names = ["common.cl", "grid.cl", "small.cl", "reduce.cl"]
+    assert [p.name for p in source_files()] == names
     assert all(p.is_file() for p in source_files())
-    assert build_options("double", True) == [
+    assert build_options("double", True, 64) == [
         "-DREAL=double",
         "-DREAL2=double2",
+        "-DGROUP_SIZE=64",
         "-DREAL_IS_DOUBLE",
         "-DWITH_SHEAR",
     ]
     with pytest.raises(ValueError):
         build_options("half")
+    with pytest.raises(ValueError, match="power of two"):
+        build_options("float", group=96)
 
 
-@pytest.mark.parametrize("chunk", [1, 7, 64, 100000])
-def test_grid_matches_cpu_random_positions(queue, programs, chunk):
-    rng = np.random.default_rng(chunk)
+def test_group_and_local_sizes_follow_the_device(queue, programs):
+    device = queue.device
+    group = group_of(queue)
+    assert group & (group - 1) == 0 and group <= min(256, device.max_work_group_size)
+    kernel = programs["float", False].collide_small
+    info = cl.kernel_work_group_info
+    multiple = kernel.get_work_group_info(info.PREFERRED_WORK_GROUP_SIZE_MULTIPLE, device)
+    local = local_size(kernel, device)
+    assert local % multiple == 0 and 0 < local <= 128
+    assert local <= kernel.get_work_group_info(info.WORK_GROUP_SIZE, device)
+
+
+# Cell sides: the scan covers blocks of GROUP_SIZE * 4 cells; these give grids of one
+# partial block, several blocks with a partial last one, and over a hundred blocks.
+@pytest.mark.parametrize("cell", [0.2, 0.03, CELL, 0.5 * CELL])
+def test_grid_matches_cpu_random_positions(queue, programs, cell):
+    rng = np.random.default_rng(int(1 / cell))
     pos = rng.uniform(0.0, [BOX_W, BOX_H], size=(3000, 2)).astype(np.float32)
     pos[:4] = [[0.0, 0.0], [BOX_W, BOX_H], [-0.1, 0.3], [0.3, 5.0]]  # borders and clamping
-    pos[4:40] = np.round(pos[4:40] / CELL) * CELL  # exactly on cell borders
-    cell_start, sorted_idx = grid_on_device(queue, programs["float", False], pos, chunk)
-    expected_start, expected_idx = build_grid_cpu(pos, 1.0 / CELL, *grid_dims(BOX_W, BOX_H, CELL))
+    pos[4:40] = np.round(pos[4:40] / cell) * cell  # exactly on cell borders
+    cell_start, sorted_idx = grid_on_device(queue, programs["float", False], pos, cell)
+    dims = grid_dims(BOX_W, BOX_H, cell)
+    expected_start, expected_idx = build_grid_cpu(pos, np.float32(1.0 / cell), *dims)
     np.testing.assert_array_equal(cell_start, expected_start)
     np.testing.assert_array_equal(sorted_idx, expected_idx)
+
+
+@pytest.mark.parametrize("n_cells", [1, 2, 1023, 1024, 1025, 4096 * 3 + 5])
+def test_scan_is_the_exclusive_prefix_sum_with_the_total_last(queue, programs, n_cells):
+    """The two scan kernels against numpy for lengths around block boundaries (a block is
+    GROUP_SIZE * 4 cells), counts up to 50 a cell."""
+    program = programs["float", False]
+    group = group_of(queue)
+    n_blocks = n_scan_blocks(n_cells, group)
+    counts = np.random.default_rng(n_cells).integers(0, 50, n_cells).astype(np.int32)
+    start = cl.Buffer(queue.context, MF.READ_WRITE, 4 * (n_cells + 1))
+    sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_blocks)
+    scan = (n_blocks * group,), (group,)
+    program.scan_blocks(queue, *scan, to_device(queue, counts), np.int32(n_cells), start, sums)
+    program.add_block_offsets(queue, *scan, start, np.int32(n_cells), sums)
+    expected = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    np.testing.assert_array_equal(from_device(queue, start, n_cells + 1, np.int32), expected)
 
 
 def test_grid_build_leaves_the_counts_zero_for_the_next_one(queue, programs):
@@ -215,6 +282,7 @@ def test_grid_all_discs_in_one_cell(queue, programs):
 
 
 def test_grid_double(queue, programs):
+    programs["double", False]  # skips without fp64
     rng = np.random.default_rng(2)
     pos = rng.uniform(0.0, [BOX_W, BOX_H], size=(2000, 2))
     cell_start, sorted_idx = grid_on_device(queue, programs["double", False], pos)
@@ -224,7 +292,7 @@ def test_grid_double(queue, programs):
 
 
 @pytest.mark.parametrize("shear", [False, True])
-def test_collide_small_float32_matches_float64_brute_force(queue, programs, shear):
+def test_collide_small_float32_matches_float64_brute_force(any_device, queue, programs, shear):
     rng = np.random.default_rng(3)
     pos, vel = packed_small(rng)
     pos32, vel32 = pos.astype(np.float32), vel.astype(np.float32)
@@ -235,12 +303,13 @@ def test_collide_small_float32_matches_float64_brute_force(queue, programs, shea
     )
     assert n_contacts > 2 * len(pos)
     # The float32 overlap d - |r| carries ~1e-7 d of round-off per contact
-    # (observed max error 1.3e-7 k d over ~6 contacts); tolerance 1e-6 k d,
-    # while one typical contact force is ~0.05 k d here.
-    np.testing.assert_allclose(force, expected, rtol=0, atol=1e-6 * K * 2 * RADIUS)
+    # (observed max error 1.3e-7 k d over ~6 contacts on PoCL); tolerance 1e-6 k d
+    # (times the device kind's ulp factor), while one typical contact force is ~0.05 k d.
+    atol = 1e-6 * K * 2 * RADIUS * ulp_factor(any_device)
+    np.testing.assert_allclose(force, expected, rtol=0, atol=atol)
 
 
-def test_collide_small_reports_each_discs_nearest_neighbour(queue, programs):
+def test_collide_small_reports_each_discs_nearest_neighbour(any_device, queue, programs):
     rng = np.random.default_rng(4)
     pos, vel = packed_small(rng, n_target=400)
     _, nearest = collide_with_nearest(queue, programs["double", False], pos, vel)
@@ -249,19 +318,23 @@ def test_collide_small_reports_each_discs_nearest_neighbour(queue, programs):
     # the 3 x 3 cells hold every disc within one diameter; beyond that the kernel
     # may report any distance of at least a diameter (capped at 3 radii)
     close = d.min(axis=1) < 2 * RADIUS
-    np.testing.assert_allclose(nearest[close], d.min(axis=1)[close], rtol=1e-12)
-    assert (nearest[~close] >= 2 * RADIUS * (1 - 1e-12)).all()
+    np.testing.assert_allclose(
+        nearest[close], d.min(axis=1)[close], rtol=1e-12 * ulp_factor(any_device)
+    )
+    assert (nearest[~close] >= 2 * RADIUS * (1 - 1e-12 * ulp_factor(any_device))).all()
 
 
-def test_collide_small_double_matches_brute_force(queue, programs):
+def test_collide_small_double_matches_brute_force(any_device, queue, programs):
     rng = np.random.default_rng(4)
     pos, vel = packed_small(rng, n_target=800)
     force = collide_on_device(queue, programs["double", False], pos, vel)
     expected, _ = brute_small_forces(pos, vel, 0.0)
-    np.testing.assert_allclose(force, expected, rtol=0, atol=1e-12 * K * RADIUS)
+    np.testing.assert_allclose(
+        force, expected, rtol=0, atol=1e-12 * K * RADIUS * ulp_factor(any_device)
+    )
 
 
-def test_collide_small_collapsed_cluster(queue, programs):
+def test_collide_small_collapsed_cluster(any_device, queue, programs):
     # All discs in one cell: every pair found.
     rng = np.random.default_rng(5)
     pos = rng.uniform(0.401, 0.413, size=(200, 2))  # all pairs closer than 2 r
@@ -269,7 +342,9 @@ def test_collide_small_collapsed_cluster(queue, programs):
     force = collide_on_device(queue, programs["double", False], pos, vel)
     expected, n_contacts = brute_small_forces(pos, vel, 0.0)
     assert n_contacts == 200 * 199
-    np.testing.assert_allclose(force, expected, rtol=0, atol=1e-12 * K * RADIUS * 200)
+    np.testing.assert_allclose(
+        force, expected, rtol=0, atol=1e-12 * K * RADIUS * 200 * ulp_factor(any_device)
+    )
 
 
 def test_grid_and_collide_repeat_bit_for_bit(queue, programs):
@@ -301,7 +376,7 @@ def integrate_on_device(queue, program, pos, vel, force_ss, force_ls, perm, ids,
 
 
 @pytest.mark.parametrize("real", ["float", "double"])
-def test_integrate_small_with_walls_and_permutation(queue, programs, real):
+def test_integrate_small_with_walls_and_permutation(any_device, queue, programs, real):
     dtype = np.float32 if real == "float" else np.float64
     rng = np.random.default_rng(7)
     n = 1000
@@ -335,6 +410,7 @@ def test_integrate_small_with_walls_and_permutation(queue, programs, real):
         x_tol = 4 * eps * BOX_W + dt * v_tol
     else:
         v_tol, x_tol = 1e-13, 1e-15
+    v_tol, x_tol = v_tol * ulp_factor(any_device), x_tol * ulp_factor(any_device)
     np.testing.assert_allclose(v_id, v_new, rtol=0, atol=v_tol)
     np.testing.assert_allclose(x_id, x_new, rtol=0, atol=x_tol)
     np.testing.assert_array_equal(ids_id, ids)
@@ -348,30 +424,64 @@ def test_integrate_small_with_walls_and_permutation(queue, programs, real):
     np.testing.assert_array_equal(ids_p, ids[perm])
 
 
-def test_nearest_chunks_give_each_chunks_minimum_and_its_disc(queue, programs):
-    program = programs["float", False]
-    rng = np.random.default_rng(4)
-    nearest = rng.uniform(1.0, 3.0, 1000).astype(np.float32)
-    nearest[[5, 7, 700]] = [0.5, 0.5, 0.25]  # a tie goes to the first slot
-    ids = rng.permutation(1000).astype(np.int32)
-    chunk, n_chunks = 256, 4
-    mins = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_chunks)
+def nearest_chunks_on_device(queue, program, nearest, ids, chunk):
+    n = len(nearest)
+    n_chunks = -(-n // chunk)
+    group = group_of(queue)
+    mins = cl.Buffer(queue.context, MF.READ_WRITE, nearest.itemsize * n_chunks)
     discs = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_chunks)
     program.nearest_chunks(
-        queue, (64,), None, to_device(queue, nearest), to_device(queue, ids), np.int32(1000),
-        np.int32(chunk), mins, discs,
+        queue, (n_chunks * group,), (group,), to_device(queue, nearest), to_device(queue, ids),
+        np.int32(n), np.int32(chunk), mins, discs,
     )  # fmt: skip
-    got_min = from_device(queue, mins, n_chunks, np.float32)
-    got_disc = from_device(queue, discs, n_chunks, np.int32)
-    for g in range(n_chunks):
-        part = nearest[g * chunk : (g + 1) * chunk]
-        assert got_min[g] == part.min()
-        assert got_disc[g] == ids[g * chunk + int(np.argmin(part))]
-    assert got_disc[0] == ids[5] and got_disc[2] == ids[700]
+    return (
+        from_device(queue, mins, n_chunks, nearest.dtype),
+        from_device(queue, discs, n_chunks, np.int32),
+    )
+
+
+def serial_nearest_chunks(nearest, ids, chunk):
+    """The kernel's contract: per chunk, a serial loop that keeps the first value and
+    replaces it by any strictly smaller one."""
+    mins, discs = [], []
+    for begin in range(0, len(nearest), chunk):
+        best, where = nearest[begin], begin
+        for i in range(begin + 1, min(begin + chunk, len(nearest))):
+            if nearest[i] < best:
+                best, where = nearest[i], i
+        mins.append(best)
+        discs.append(ids[where])
+    return np.array(mins, nearest.dtype), np.array(discs, np.int32)
+
+
+@pytest.mark.parametrize("chunk", [1, 100, 256, 1024, 5000])
+def test_nearest_chunks_give_each_chunks_minimum_and_its_disc(queue, programs, chunk):
+    program = programs["float", False]
+    rng = np.random.default_rng(4)
+    nearest = rng.uniform(1.0, 3.0, 3000).astype(np.float32)
+    nearest[[5, 7, 700, 2100, 2101]] = [0.5, 0.5, 0.25, 0.75, 0.75]  # ties: first slot
+    nearest[[1000, 1500]] = np.inf  # no neighbour found
+    nearest[[1030, 2048]] = np.nan  # a NaN in a chunk's first slot wins, elsewhere loses
+    nearest[[1024, 2999]] = [-0.0, 0.0]  # equal to each other
+    ids = rng.permutation(len(nearest)).astype(np.int32)
+    got_min, got_disc = nearest_chunks_on_device(queue, program, nearest, ids, chunk)
+    want_min, want_disc = serial_nearest_chunks(nearest, ids, chunk)
+    assert got_min.tobytes() == want_min.tobytes()  # NaNs and signed zeros included
+    np.testing.assert_array_equal(got_disc, want_disc)
+
+
+def test_nearest_chunks_all_equal_and_all_nan(queue, programs):
+    program = programs["float", False]
+    ids = np.arange(600, dtype=np.int32) + 7
+    for values in (np.full(600, 2.0, np.float32), np.full(600, np.nan, np.float32)):
+        got = nearest_chunks_on_device(queue, program, values, ids, 256)
+        want = serial_nearest_chunks(values, ids, 256)
+        assert got[0].tobytes() == want[0].tobytes()
+        np.testing.assert_array_equal(got[1], want[1])
 
 
 @pytest.mark.parametrize("real", ["float", "double"])
-def test_coupled_steps_track_float64_reference(queue, programs, real):
+def test_coupled_steps_track_float64_reference(any_device, queue, programs, real):
     """OpenCL small discs + numba large discs vs reference_step over 20 steps.
 
     In double the two paths agree to round-off; in float32 the positions'
@@ -425,6 +535,10 @@ def test_coupled_steps_track_float64_reference(queue, programs, real):
         pos_tol, vel_tol, pos_L_tol, vel_L_tol = 1e-14, 1e-12 * v_scale, 1e-14, 1e-12
     else:
         pos_tol, vel_tol, pos_L_tol, vel_L_tol = 2e-4 * RADIUS, 5e-4 * v_scale, 1e-8, 2e-6
+    factor = ulp_factor(any_device)
+    pos_tol, vel_tol, pos_L_tol, vel_L_tol = (
+        t * factor for t in (pos_tol, vel_tol, pos_L_tol, vel_L_tol)
+    )
     np.testing.assert_allclose(pos_s, ref[0], rtol=0, atol=pos_tol)
     np.testing.assert_allclose(vel_s, ref[1], rtol=0, atol=vel_tol)
     np.testing.assert_allclose(pL, ref[2], rtol=0, atol=pos_L_tol)

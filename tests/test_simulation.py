@@ -156,7 +156,7 @@ def test_same_configuration_twice_is_bit_identical(device):
     for _ in range(2):
         sim = Simulation(dense_scene(), cpu_workers=3, device=device)
         sim.run(150)
-        states.append({k: sim.data[k].copy() for k in ("pos_s", "vel_s", "ids_s", "pos_L")})
+        states.append({k: sim.data.read(k).copy() for k in ("pos_s", "vel_s", "ids_s", "pos_L")})
     for k in states[0]:
         assert states[0][k].tobytes() == states[1][k].tobytes(), k
 
@@ -177,7 +177,7 @@ def test_serial_executor_gives_the_threaded_result(device):
     a.run(50)
     b.run(50, serial=True)
     for k in ("pos_s", "vel_s", "pos_L", "vel_L"):
-        assert a.data[k].tobytes() == b.data[k].tobytes(), k
+        assert a.data.read(k).tobytes() == b.data.read(k).tobytes(), k
 
 
 def test_sort_on_or_off_gives_the_same_physics(device):
@@ -187,7 +187,7 @@ def test_sort_on_or_off_gives_the_same_physics(device):
     off = Simulation(dense_scene(sort=False), cpu_workers=2, device=device)
     on.run(100)
     off.run(100)
-    assert not np.array_equal(on.data["ids_s"], np.arange(on.scene.n_small))  # it did sort
+    assert not np.array_equal(on.data.read("ids_s"), np.arange(on.scene.n_small))  # sorted
     a, b = on.state(), off.state()
     assert np.abs(a["small_pos"] - b["small_pos"]).max() / on.scene.small_radius < 1e-3
     assert np.abs(a["large_pos"] - b["large_pos"]).max() / on.scene.small_radius < 1e-3
@@ -215,14 +215,20 @@ def test_pile_settles_inside_the_box(device):
 
 @pytest.mark.parametrize("scene_fn,steps", [(lambda: load_scene("paper"), 3), (dense_scene, 300)])
 def test_shared_mapped_and_copy_modes_give_identical_results(device, scene_fn, steps):
+    """Every mode, and mapped and copy mode on the discrete double (``Device.as_discrete``:
+    separate device memory, maps that copy), where a missing map or copy would show."""
+    double = device.as_discrete()
+    runs = [(device, "shared"), (device, "mapped"), (device, "copy")]
+    runs += [(double, "mapped"), (double, "copy")]
     states = []
-    for mode in ("shared", "mapped", "copy"):
-        sim = Simulation(scene_fn(), cpu_workers=2, device=device, mode=mode)
+    for dev, mode in runs:
+        sim = Simulation(scene_fn(), cpu_workers=2, device=dev, mode=mode)
         sim.run(steps)
         states.append(sim.state())
-    for other in states[1:]:
+    assert not np.array_equal(states[0]["small_pos"], scene_fn().small_pos)  # they moved
+    for (dev, mode), other in zip(runs[1:], states[1:], strict=True):
         for k in states[0]:
-            assert states[0][k].tobytes() == other[k].tobytes(), k
+            assert states[0][k].tobytes() == other[k].tobytes(), (dev.name, mode, k)
 
 
 def test_copy_mode_inserts_the_seed_transfers(device):

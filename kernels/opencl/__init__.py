@@ -2,9 +2,14 @@
 
 Sources (concatenated in this order): common.cl (REAL types, cell coordinate,
 pair and wall forces), grid.cl (uniform grid by counting sort: fill_int,
-count_cells, scan_chunks, scan_chunk_sums, scan_add_offsets, scatter,
-order_cells; the call sequence is documented at the top of grid.cl) and
-small.cl (collide_small, integrate_small, nearest_chunks).
+count_cells, scan_blocks, add_block_offsets, scatter, order_cells; the call
+sequence is documented at the top of grid.cl), small.cl (collide_small,
+integrate_small) and reduce.cl (nearest_chunks).
+
+Work-group kernels (scan_blocks, add_block_offsets, nearest_chunks) run in groups of
+exactly GROUP_SIZE work items, a build option chosen per device
+(group_size); the element-wise kernels take any local size (local_size gives one
+from the kernel's preferred multiple).
 
 Host-side conventions: REAL2 buffers are contiguous (n, 2) numpy arrays of
 float32 (real="float") or float64 (real="double"); int buffers are int32.
@@ -21,10 +26,12 @@ from pathlib import Path
 
 import pyopencl as cl
 
-DEFAULT_SCAN_CHUNK = 256
-"""Cells scanned serially per work item by scan_chunks (a sane default)."""
+SCAN_ITEMS = 4
+"""Cells each work item of scan_blocks sums (grid.cl's SCAN_ITEMS)."""
+MAX_GROUP_SIZE = 256
+"""The largest GROUP_SIZE chosen: a block of 1,024 cells per scan group."""
 
-_SOURCE_NAMES = ("common.cl", "grid.cl", "small.cl")
+_SOURCE_NAMES = ("common.cl", "grid.cl", "small.cl", "reduce.cl")
 _REAL_TYPES = {"float": ("float", "float2"), "double": ("double", "double2")}
 
 
@@ -39,12 +46,14 @@ def program_source():
     return "\n".join(path.read_text() for path in source_files())
 
 
-def build_options(real="float", shear=False):
-    """Compiler options (list of str) for build_program's real and shear settings."""
+def build_options(real="float", shear=False, group=MAX_GROUP_SIZE):
+    """Compiler options (list of str) for build_program's settings."""
     if real not in _REAL_TYPES:
         raise ValueError(f"real must be 'float' or 'double', got {real!r}")
+    if group < 1 or group & (group - 1):
+        raise ValueError(f"group must be a power of two, got {group!r}")
     scalar, vector = _REAL_TYPES[real]
-    options = [f"-DREAL={scalar}", f"-DREAL2={vector}"]
+    options = [f"-DREAL={scalar}", f"-DREAL2={vector}", f"-DGROUP_SIZE={int(group)}"]
     if real == "double":
         options.append("-DREAL_IS_DOUBLE")
     if shear:
@@ -52,9 +61,31 @@ def build_options(real="float", shear=False):
     return options
 
 
-def n_scan_chunks(n_cells, chunk=DEFAULT_SCAN_CHUNK):
-    """Number of chunks (work items of scan_chunks, length of chunk_sum)."""
-    return -(-int(n_cells) // int(chunk))
+def group_size(devices):
+    """GROUP_SIZE for devices (pyopencl Devices): the largest power of two up to
+    MAX_GROUP_SIZE that every device takes in one work-group."""
+    most = min(MAX_GROUP_SIZE, *(int(d.max_work_group_size) for d in devices))
+    return 1 << (most.bit_length() - 1)
+
+
+def n_scan_blocks(n_cells, group=MAX_GROUP_SIZE):
+    """Work-groups of scan_blocks and add_block_offsets (the length of block_sum)."""
+    return -(-int(n_cells) // (int(group) * SCAN_ITEMS))
+
+
+def local_size(kernel, device, target=128):
+    """Local size for a 1-D element-wise launch of kernel on device: the largest
+    multiple of the kernel's preferred work-group size multiple that is at most
+    target and the kernel's own work-group limit (at least that multiple, or the
+    limit when the limit is smaller)."""
+    info = cl.kernel_work_group_info
+    multiple = max(
+        1, int(kernel.get_work_group_info(info.PREFERRED_WORK_GROUP_SIZE_MULTIPLE, device))
+    )
+    most = int(kernel.get_work_group_info(info.WORK_GROUP_SIZE, device))
+    if multiple > most:
+        return most
+    return max(multiple, min(target, most) // multiple * multiple)
 
 
 def build_program(ctx, real="float", shear=False):
@@ -62,9 +93,10 @@ def build_program(ctx, real="float", shear=False):
 
     real: "float" or "double" (REAL/REAL2 = float/float2 or double/double2;
     double needs cl_khr_fp64 on every device of ctx). shear: compile the viscous
-    shear term (defines WITH_SHEAR). No caching here: the caller keeps it.
+    shear term (defines WITH_SHEAR). GROUP_SIZE is group_size(ctx.devices). No
+    caching here: the caller keeps it.
     """
-    options = build_options(real, shear)
+    options = build_options(real, shear, group_size(ctx.devices))
     if real == "double":
         lacking = [d.name for d in ctx.devices if "cl_khr_fp64" not in d.extensions]
         if lacking:

@@ -76,27 +76,3 @@ __kernel void integrate_small(__global const REAL2 *pos, __global const REAL2 *v
     pos_out[q] = x + dt * v_new;
     ids_out[q] = ids[i];
 }
-
-/* Work item g finds the smallest of nearest[g * chunk .. (g + 1) * chunk) and whose it
- * is: chunk_min[g], and chunk_disc[g] = ids[slot] of the first slot holding it
- * (n_chunks = ceil(n / chunk) entries). The guard reads these few values instead of
- * every disc's, so it never waits for the big arrays. */
-__kernel void nearest_chunks(__global const REAL *nearest, __global const int *ids, const int n,
-                             const int chunk, __global REAL *chunk_min, __global int *chunk_disc)
-{
-    const int g = get_global_id(0);
-    const int begin = g * chunk;
-    if (begin >= n)
-        return;
-    const int end = min(begin + chunk, n);
-    REAL best = nearest[begin];
-    int where = begin;
-    for (int i = begin + 1; i < end; ++i) {
-        if (nearest[i] < best) {
-            best = nearest[i];
-            where = i;
-        }
-    }
-    chunk_min[g] = best;
-    chunk_disc[g] = ids[where];
-}
