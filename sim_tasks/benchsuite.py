@@ -734,6 +734,11 @@ def bench_paper(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, 
     section: dict[str, Any] = {"scene": scene.name, "particles": [scene.n_small, scene.n_large]}
     figures: dict[str, Any] = {}
     for mode in config.modes:
+        if mode == "shared" and device is not None and not device.zero_copy:
+            from taskgraph.memory import shared_refusal
+
+            section[mode] = {"skipped": shared_refusal(device)}  # no zero-copy memory here
+            continue
         _log(progress, f"paper scene, {mode} memory: {config.paper_repeats} runs")
         ref_ms: list[float] = reference.sample(config.reference_steps)
         ref_blocks = [_low(ref_ms)]
@@ -748,6 +753,7 @@ def bench_paper(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, 
                 cpu_workers=config.cpu_workers,
                 mode=mode,
                 pocl_threads=pocl_threads,
+                device_name=device.name if device is not None else None,
                 progress=False,
             )
             block = reference.sample(config.reference_steps)
@@ -899,7 +905,7 @@ def bench_recording(config: SuiteConfig, device: Any, progress=None) -> tuple[di
     from .simulation import Simulation
 
     _log(progress, f"recording on / off: {2 * config.recording_blocks} blocks")
-    sim = Simulation(load_scene(config.paper_scene), config.cpu_workers, device, "shared")
+    sim = Simulation(load_scene(config.paper_scene), config.cpu_workers, device)
     _step_periods(sim, 3)  # first-time set-up
     on: list[float] = []
     off: list[float] = []
@@ -1062,7 +1068,7 @@ def bench_scaling(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
     for n in config.scaling_counts:
         _log(progress, f"scaling: {n:,} small discs")
         scene = scaling_scene(n)
-        sim = Simulation(scene, config.cpu_workers, device, "shared")
+        sim = Simulation(scene, config.cpu_workers, device)
         reference = Reference(scene)
         t0 = time.perf_counter()
         _step_periods(sim, 2)  # first-time set-up

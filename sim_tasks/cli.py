@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -25,6 +26,12 @@ def _positive(value: str) -> int:
     return n
 
 
+DEVICE_HELP = (
+    "OpenCL device: a substring of '<platform>: <device>' (default: $HETSIM_DEVICE, then "
+    "$PYOPENCL_CTX, then the best device; 'hetsim devices' lists them)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hetsim", description="Heterogeneous CPU/GPU particle simulation on a task graph."
@@ -39,9 +46,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--mode",
         default=None,
         choices=["shared", "mapped", "copy"],
-        help="memory mode: shared (zero-copy, an APU; fine-grained SVM where the device "
-        "has it; the default), mapped (zero-copy through map/unmap commands) or copy "
-        "(a discrete GPU)",
+        help="memory mode: shared (zero-copy, an APU or PoCL; fine-grained SVM where the "
+        "device has it; refused on a discrete GPU), mapped (buffers mapped for CPU use: "
+        "zero-copy on unified memory, a copy per map on a discrete GPU) or copy (explicit "
+        "copies, pinned host memory). Default: shared where the device has zero-copy "
+        "memory, else copy (the run says which and why)",
     )
     run.add_argument("--steps", type=_positive, default=100)
     run.add_argument(
@@ -56,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="thread cap of PoCL's CPU device (default: every core)",
     )
-    run.add_argument("--device", default=None, help="OpenCL device name (substring)")
+    run.add_argument("--device", default=None, help=DEVICE_HELP)
     run.add_argument("--out", default="out/run", help="output folder")
     run.add_argument(
         "--force",
@@ -93,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--cpu-workers", type=_positive, default=3, help="CPU worker threads (the seed used three)"
     )
     fig.add_argument("--pocl-threads", type=_positive, default=None)
+    fig.add_argument("--device", default=None, help=DEVICE_HELP)
     fig.add_argument("--step", default="median", help="the step to draw: 'median' or a step number")
     fig.add_argument(
         "--extent-ms",
@@ -136,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="contact times to run first so settings start with contacts",
     )
     sw.add_argument("--cost-steps", type=_positive, default=60)
+    sw.add_argument("--device", default=None, help=DEVICE_HELP)
 
     rep = sub.add_parser("report", help="the timeline report of any recorded run")
     rep.add_argument("timeline", help="a timeline.json")
@@ -151,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--title", default=None)
     rep.add_argument("--out", required=True, help="the HTML file to write")
 
-    add_bench_parser(sub)
+    add_bench_parser(sub).add_argument("--device", default=None, help=DEVICE_HELP)
     add_replay_parser(sub)
 
     graph = sub.add_parser("graph", help="write a scene's step graph (Mermaid or DOT)")
@@ -165,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="draw the graph with a memory mode's inserted tasks",
     )
     graph.add_argument("--out", default="-", help="file, or - for standard output")
+    graph.add_argument("--device", default=None, help=DEVICE_HELP)
+    add_devices_parser(sub)
     return parser
 
 
@@ -176,9 +189,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "run":
         args.mode_given = args.mode is not None
-        args.mode = args.mode or "shared"
     previous_showwarning = warnings.showwarning
     warnings.showwarning = _warn_in_one_line
+    restore_device = _device_env(getattr(args, "device", None))
     try:
         return COMMANDS[args.command](args)
     except (SceneError, GraphError, DeviceError, OutputError) as exc:
@@ -192,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     finally:
         warnings.showwarning = previous_showwarning
+        restore_device()
 
 
 def cmd_run(args) -> int:
@@ -406,7 +420,68 @@ COMMANDS = {
     "replay": cmd_replay,
     "report": cmd_report,
     "graph": cmd_graph,
+    "devices": lambda args: cmd_devices(args),
 }
+
+
+# -- devices (issue 14): the device every command opens, and `hetsim devices` ------------------
+def _device_env(name: str | None):
+    """Make ``--device NAME`` the device of everything the command opens, through
+    ``HETSIM_DEVICE`` (``taskgraph.open_device`` reads it); returns the undo."""
+    from taskgraph.device import DEVICE_ENV
+
+    if not name:
+        return lambda: None
+    previous = os.environ.get(DEVICE_ENV)
+    os.environ[DEVICE_ENV] = name
+
+    def restore() -> None:
+        if previous is None:
+            os.environ.pop(DEVICE_ENV, None)
+        else:
+            os.environ[DEVICE_ENV] = previous
+
+    return restore
+
+
+def add_devices_parser(sub) -> None:
+    devices = sub.add_parser(
+        "devices", help="list OpenCL platforms and devices with their memory facts"
+    )
+    devices.add_argument("--json", action="store_true", help="print the facts as JSON")
+
+
+def format_devices(described: list[dict]) -> str:
+    """One block per device, the default (what a command opens) first."""
+    lines = []
+    for d in described:
+        svm = ", ".join(k for k, v in d["svm"].items() if v) or "none"
+        mode = "shared (zero-copy)" if d["zero_copy"] else "copy (no zero-copy memory)"
+        lines += [
+            f"{'*' if d['rank'] == 0 else ' '} {d['name']}",
+            f"    type {d['type']}; {d['version']}; driver {d['driver']}",
+            f"    host-unified memory: {'yes' if d['host_unified_memory'] else 'no'}; "
+            f"SVM: {svm}; fp64: {'yes' if d['fp64'] else 'no'}",
+            f"    {d['compute_units']} compute units, work-groups up to "
+            f"{d['max_work_group_size']}, {d['global_mem_mib']} MiB; default mode {mode}",
+        ]
+    lines.append("* the default device (--device, $HETSIM_DEVICE or $PYOPENCL_CTX choose another)")
+    return "\n".join(lines)
+
+
+def cmd_devices(args) -> int:
+    import json
+
+    from taskgraph import describe_devices
+    from taskgraph.device import missing_gpu_note
+
+    described = describe_devices()
+    print(json.dumps(described, indent=1) if args.json else format_devices(described))
+    note = missing_gpu_note()
+    if note is not None:
+        print(f"hetsim devices: warning: {note}", file=sys.stderr)
+    return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -46,6 +46,6 @@ def step_graph_text(
     ``shared`` or ``copy``, the graph that runs, with the memory mode's inserted tasks."""
     from .simulation import Simulation
 
-    sim = Simulation(scene, cpu_workers=cpu_workers, mode="shared" if mode == "none" else mode)
+    sim = Simulation(scene, cpu_workers=cpu_workers, mode=None if mode == "none" else mode)
     graph = sim.graph if mode == "none" else sim.data.policy.plan(sim.graph, sim.data).graph
     return graph_text(graph, fmt)

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -223,7 +224,7 @@ def _simulation_graph(scene: Scene, workers: int, mode: str) -> tuple[dict, dict
     and builds the kernels (about a second), so it is kept per scene and worker count."""
     from .simulation import Simulation
 
-    mode = "copy" if mode == "copy" else "shared"
+    mode = "copy" if mode == "copy" else "mapped"  # mapped: allowed on every device
     key = (
         scene.name,
         scene.n_small,
@@ -311,9 +312,24 @@ def replay_timeline(
             "their graph; record it again"
         )
     recorded_mode = meta.get("memory", "host")
+    # What the recording's device really did: maps on a device without host-unified
+    # memory copied whole handles (older timelines lack the field: go by the mode).
+    recorded_zero_copy = bool(meta.get("zero_copy", recorded_mode in ZERO_COPY_MODES))
     if mode is None:
         zero_copy_recorded = recorded_mode in ZERO_COPY_MODES
         mode = recorded_mode if (machine.zero_copy or not zero_copy_recorded) else "copy"
+    if (
+        mode in ("shared", "mapped")
+        and recorded_mode in ("shared", "mapped")
+        and not recorded_zero_copy
+        and machine.map_us is None
+    ):
+        warnings.warn(
+            f"the recording's maps copied whole handles ({meta.get('device')} has no "
+            "host-unified memory): its map costs are copy costs; give the machine a map_us "
+            "to predict zero-copy maps",
+            stacklevel=2,
+        )
     if mode not in MEMORY_MODES:
         raise SceneError(f"mode must be one of {', '.join(MEMORY_MODES)}, got {mode!r}")
     if mode in ZERO_COPY_MODES and not machine.zero_copy:
@@ -360,6 +376,8 @@ def replay_timeline(
             "inserted": inserted_rows(plan.inserted),
             "replay": {
                 "recorded_mode": recorded_mode,
+                "recorded_zero_copy": recorded_zero_copy,
+                "recorded_device_memory": meta.get("device_memory"),
                 "recorded_cpu_workers": recorded_workers,
                 "recorded_steps": len(timeline.steps),
                 "recorded_step_ms_median": float(np.median(recorded_steps))

@@ -47,7 +47,9 @@ def summarise(sim: Simulation, timeline: Timeline, steps: int, warmup: int) -> d
     return {
         "scene": sim.scene.name,
         "mode": sim.mode,
+        "mode_reason": sim.mode_reason,
         "memory": sim.data.policy.name if sim.data.policy is not None else "host",
+        "zero_copy": sim.data.policy.zero_copy if sim.data.policy is not None else True,
         "steps": steps,
         "warmup_steps": warmup,
         "steps_measured": stats["steps_measured"],
@@ -94,7 +96,7 @@ def run_scene(
     scene: Scene,
     steps: int,
     cpu_workers: int | None = None,
-    mode: str = "shared",
+    mode: str | None = None,
     out: str | Path | None = None,
     pocl_threads: int | None = None,
     device_name: str | None = None,
@@ -136,7 +138,7 @@ def run_scene(
             log(f"resumed from {resume} after {step} steps")
     warmup = (1 if steps > 2 else 0) if warmup is None else warmup
     recorder = Recorder(meta={"dt_s": sim.dt, "precision": scene.precision})
-    bar = Progress(steps, label=f"{scene.name} ({mode})", enabled=progress)
+    bar = Progress(steps, label=f"{scene.name} ({sim.mode})", enabled=progress)
     first = sim.steps_done
     last_checkpoint: list[tuple[Path, int]] = []
 
@@ -197,6 +199,7 @@ def format_summary(summary: dict[str, Any], top: int = 12) -> str:
         f"mode {summary['mode']} ({summary.get('memory', '?')} memory), "
         f"{summary['cpu_workers']} CPU worker(s)",
         f"device {summary['device']} (PoCL threads: {summary['pocl_threads']})",
+        f"memory: {summary.get('mode_reason', '?')}",
         f"{summary['steps']} steps (dt = {summary['dt_s']:.3g} s), "
         f"{summary['steps_measured']} measured",
         f"step  median {s['median']:.3f} ms   p10 {s['p10']:.3f} ms   p90 {s['p90']:.3f} ms",

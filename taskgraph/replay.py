@@ -81,9 +81,10 @@ from .transfers import MemoryPlan, SyncTask, plan_copies, plan_maps, row_range
 #: synchronisation tasks.
 TASK_KINDS = ("cpu", "kernel", "map", "unmap", "h2d", "d2h")
 SYNC_KINDS = ("map", "unmap", "h2d", "d2h")
-#: ``svm`` is zero-copy memory without maps (``SVMPolicy``); ``shared`` maps it.
-MEMORY_MODES = ("shared", "svm", "copy", "host")
-ZERO_COPY_MODES = ("shared", "svm")
+#: ``svm`` is zero-copy memory without maps (``SVMPolicy``); ``shared`` maps it, and so
+#: does ``mapped`` (``SharedPolicy``'s name since issue 14; older timelines say shared).
+MEMORY_MODES = ("shared", "mapped", "svm", "copy", "host")
+ZERO_COPY_MODES = ("shared", "mapped", "svm")
 
 
 class MachineError(GraphError):
@@ -496,7 +497,7 @@ def plan_replay(
             return Placeholder(kind, base, handle_bytes(handles, base, lo, hi) if handles else -1)
 
         plan = plan_copies(graph, initial, make_copy)
-    elif memory == "shared":
+    elif memory in ("shared", "mapped"):
 
         def size(base: str) -> int:
             return int(handles[base][0]) if base in handles else -1
