@@ -117,7 +117,11 @@ class Simulation:
             device = open_device()
         self.device = device
         self.mode, self.mode_reason = resolve_mode(mode, device)
+        # The scan's and the guard reduction's shape (kernels.opencl.shape_for): serial
+        # chunks on a CPU device, work-groups in local memory on a GPU.
+        self.shape = cl_kernels.shape_for(device.cl_device) if device is not None else "chunks"
         self.group = cl_kernels.group_size([device.cl_device]) if device is not None else 1
+        self.compute_units = device.cl_device.max_compute_units if device is not None else 1
         self.steps_done = 0
         self._scratch_dirty = False  # a failed run may leave the grid's counts non-zero
         # A hair over the diameter: touching discs on a cell border stay neighbours
@@ -125,6 +129,12 @@ class Simulation:
         self.cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
         self.grid_w, self.grid_h = grid_dims(*scene.box_size, self.cell)
         self.n_cells = self.grid_w * self.grid_h
+        if self.shape == "chunks":
+            self.scan_parts, self.scan_chunk = cl_kernels.chunk_plan(
+                self.n_cells, self.compute_units
+            )
+        else:
+            self.scan_parts = cl_kernels.n_scan_blocks(self.n_cells, self.group)
         self.groups = min(workers, max(scene.n_large, 1))
         self.slices = workers
         self.data = self._initial_data()
@@ -163,7 +173,7 @@ class Simulation:
             "rank_in_cell": np.zeros(n, np.int32),
             "cell_count": np.zeros(self.n_cells, np.int32),
             "cell_start": np.zeros(self.n_cells + 1, np.int32),
-            "block_sum": np.zeros(cl_kernels.n_scan_blocks(self.n_cells, self.group), np.int32),
+            "scan_sum": np.zeros(self.scan_parts, np.int32),  # per scanned chunk or block
             "scattered_idx": np.zeros(n, np.int32),
             "sorted_idx": np.zeros(n, np.int32),
             "force_ss": np.zeros((n, 2), real),
@@ -417,11 +427,18 @@ class _Launch:
 
     An element-wise kernel covers ``items`` work items in groups of the kernel's
     preferred size (``kernels.opencl.local_size``; it ignores the items past its size);
-    a work-group kernel runs ``groups`` groups of ``sim.group`` items.
+    a work-group kernel runs ``groups`` groups of ``sim.group`` items; a "chunks" kernel
+    (``local`` given) ``items`` items in groups of ``local``.
     """
 
     def __init__(
-        self, sim: Simulation, name: str, items: int, *args: Any, groups: int | None = None
+        self,
+        sim: Simulation,
+        name: str,
+        items: int,
+        *args: Any,
+        groups: int | None = None,
+        local: int | None = None,
     ):
         import pyopencl as cl
 
@@ -431,7 +448,8 @@ class _Launch:
             local = sim.group
             self.size, self.local = (max(groups, 1) * local,), (local,)
         else:
-            local = cl_kernels.local_size(self.kernel, sim.device.cl_device)
+            if local is None:
+                local = cl_kernels.local_size(self.kernel, sim.device.cl_device)
             self.size, self.local = (max(local, -(-items // local) * local),), (local,)
         self.swapped: list[tuple[int, str, Any]] | None = None  # bound at the first launch
 
@@ -464,8 +482,28 @@ def _enqueue_all(launches: list[_Launch]):
 
 def _add_grid(sim: Simulation, g: TaskGraph) -> None:
     n, r, i32 = sim.scene.n_small, sim.real.type, np.int32
-    n_blocks = cl_kernels.n_scan_blocks(sim.n_cells, sim.group)
     cells, w, h = i32(sim.n_cells), i32(sim.grid_w), i32(sim.grid_h)
+    parts = sim.scan_parts
+    if sim.shape == "chunks":
+        local = cl_kernels.chunk_local_size(parts, sim.compute_units)
+        chunk = i32(sim.scan_chunk)
+        scan = [
+            _Launch(
+                sim, "scan_chunks", parts, "cell_count", cells, chunk, "cell_start", "scan_sum",
+                local=local,
+            ),
+            _Launch(
+                sim, "add_chunk_offsets", parts, "cell_start", cells, chunk, "scan_sum",
+                local=local,
+            ),
+        ]  # fmt: skip
+    else:
+        scan = [
+            _Launch(
+                sim, "scan_blocks", 0, "cell_count", cells, "cell_start", "scan_sum", groups=parts
+            ),
+            _Launch(sim, "add_block_offsets", 0, "cell_start", cells, "scan_sum", groups=parts),
+        ]
     # cell_count is zero at every step's start: it starts so, and order_cells zeroes each
     # count after the scan has read it (Simulation.run zeroes it again after a failed run).
     launches = [
@@ -482,10 +520,7 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
             "rank_in_cell",
             "cell_count",
         ),
-        _Launch(
-            sim, "scan_blocks", 0, "cell_count", cells, "cell_start", "block_sum", groups=n_blocks
-        ),
-        _Launch(sim, "add_block_offsets", 0, "cell_start", cells, "block_sum", groups=n_blocks),
+        *scan,
         _Launch(
             sim,
             "scatter",
@@ -518,7 +553,7 @@ def _add_grid(sim: Simulation, g: TaskGraph) -> None:
             "rank_in_cell",
             "cell_count",
             "cell_start",
-            "block_sum",
+            "scan_sum",
             "scattered_idx",
             "sorted_idx",
         ],
@@ -562,18 +597,14 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
         # their own: the guard then holds a few values, never an array collide_ss writes,
         # so the big kernel never waits for it. Each minimum's disc is stored as its scene
         # index, read before the integration re-sorts the slots.
-        chunks = _Launch(
-            sim,
-            "nearest_chunks",
-            0,
-            "nearest_s",
-            "ids_s",
-            np.int32(n),
-            np.int32(NEAREST_CHUNK),
-            "nearest_min",
-            "nearest_disc",
-            groups=len(sim.data["nearest_min"]),
-        )
+        n_chunks = len(sim.data["nearest_min"])
+        args = ("nearest_s", "ids_s", np.int32(n), np.int32(NEAREST_CHUNK))
+        args += ("nearest_min", "nearest_disc")
+        if sim.shape == "chunks":
+            local = cl_kernels.chunk_local_size(n_chunks, sim.compute_units)
+            chunks = _Launch(sim, "nearest_chunks", n_chunks, *args, local=local)
+        else:
+            chunks = _Launch(sim, "nearest_blocks", 0, *args, groups=n_chunks)
         g.add_task(
             "nearest_chunks",
             _enqueue_all([chunks]),

@@ -15,9 +15,12 @@ from kernels.large import collide_large_large, collide_large_small, integrate_la
 from kernels.opencl import (
     build_options,
     build_program,
+    chunk_local_size,
+    chunk_plan,
     group_size,
     local_size,
     n_scan_blocks,
+    shape_for,
     source_files,
 )
 from kernels.reference import reference_step
@@ -98,26 +101,44 @@ def from_device(queue, buffer, shape, dtype):
     return out
 
 
-def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, count=None):
+def run_scan(queue, program, count, n_cells, cell_start, shape):
+    """The scan of grid.cl in ``shape`` ("chunks" or "blocks"), as the simulation launches
+    it on a device of that shape."""
+    units = queue.device.max_compute_units
+    if shape == "chunks":
+        parts, chunk = chunk_plan(n_cells, units)
+        local = chunk_local_size(parts, units)
+        size = (-(-parts // local) * local,), (local,)
+        sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * parts)
+        args = (np.int32(n_cells), np.int32(chunk))
+        program.scan_chunks(queue, *size, count, *args, cell_start, sums)
+        program.add_chunk_offsets(queue, *size, cell_start, *args, sums)
+    else:
+        group = group_of(queue)
+        parts = n_scan_blocks(n_cells, group)
+        size = (parts * group,), (group,)
+        sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * parts)
+        program.scan_blocks(queue, *size, count, np.int32(n_cells), cell_start, sums)
+        program.add_block_offsets(queue, *size, cell_start, np.int32(n_cells), sums)
+
+
+def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, count=None, shape=None):
     """Run the grid.cl sequence; returns (cell_start_buf, sorted_idx_buf). ``count``: a
-    cell-count buffer left zero by a previous build (else a new one, zero-filled)."""
+    cell-count buffer left zero by a previous build (else a new one, zero-filled);
+    ``shape``: the scan's (default: the device's, ``shape_for``)."""
     n_cells = grid_w * grid_h
-    group = group_of(queue)
-    n_blocks = n_scan_blocks(n_cells, group)
     ints = [np.int32(v) for v in (n, grid_w, grid_h, n_cells)]
     i_n, i_w, i_h, i_cells = ints
     empty = lambda count: cl.Buffer(queue.context, MF.READ_WRITE, 4 * max(count, 1))  # noqa: E731
     cell_of, rank = empty(n), empty(n)
-    cell_start, block_sum, sorted_idx = empty(n_cells + 1), empty(n_blocks), empty(n)
+    cell_start, sorted_idx = empty(n_cells + 1), empty(n)
     if count is None:
         count = empty(n_cells)
         program.fill_int(queue, (n_cells,), None, count, i_cells, np.int32(0))
     program.count_cells(
         queue, (max(n, 1),), None, pos_buf, i_n, real(inv_cell), i_w, i_h, cell_of, rank, count
     )
-    scan = (n_blocks * group,), (group,)
-    program.scan_blocks(queue, *scan, count, i_cells, cell_start, block_sum)
-    program.add_block_offsets(queue, *scan, cell_start, i_cells, block_sum)
+    run_scan(queue, program, count, n_cells, cell_start, shape or shape_for(queue.device))
     scattered = empty(n)
     program.scatter(queue, (max(n, 1),), None, cell_of, rank, cell_start, i_n, scattered)
     program.order_cells(
@@ -126,12 +147,13 @@ def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, coun
     return cell_start, sorted_idx
 
 
-def grid_on_device(queue, program, pos, cell=CELL, box=(BOX_W, BOX_H)):
+def grid_on_device(queue, program, pos, cell=CELL, box=(BOX_W, BOX_H), shape=None):
     grid_w, grid_h = grid_dims(box[0], box[1], cell)
     real = pos.dtype.type
     cell_start, sorted_idx = device_grid(
-        queue, program, to_device(queue, pos), len(pos), real, 1.0 / cell, grid_w, grid_h
-    )
+        queue, program, to_device(queue, pos), len(pos), real, 1.0 / cell, grid_w, grid_h,
+        shape=shape,
+    )  # fmt: skip
     return (
         from_device(queue, cell_start, grid_w * grid_h + 1, np.int32),
         from_device(queue, sorted_idx, len(pos), np.int32),
@@ -207,6 +229,15 @@ def test_sources_and_options():
         build_options("float", group=96)
 
 
+def test_chunk_plans_cover_the_length_with_a_few_chunks_per_compute_unit():
+    for length in (1, 5, 64, 65, 139251):
+        for units in (1, 2, 132):
+            chunks, chunk = chunk_plan(length, units)
+            assert chunks * chunk >= length > (chunks - 1) * chunk
+            assert chunks <= max(1, 32 * units)
+            assert 1 <= chunk_local_size(chunks, units) <= max(1, chunks)
+
+
 def test_group_and_local_sizes_follow_the_device(queue, programs):
     device = queue.device
     group = group_of(queue)
@@ -221,32 +252,29 @@ def test_group_and_local_sizes_follow_the_device(queue, programs):
 
 # Cell sides: the scan covers blocks of GROUP_SIZE * 4 cells; these give grids of one
 # partial block, several blocks with a partial last one, and over a hundred blocks.
+@pytest.mark.parametrize("shape", ["chunks", "blocks"])
 @pytest.mark.parametrize("cell", [0.2, 0.03, CELL, 0.5 * CELL])
-def test_grid_matches_cpu_random_positions(queue, programs, cell):
+def test_grid_matches_cpu_random_positions(queue, programs, cell, shape):
     rng = np.random.default_rng(int(1 / cell))
     pos = rng.uniform(0.0, [BOX_W, BOX_H], size=(3000, 2)).astype(np.float32)
     pos[:4] = [[0.0, 0.0], [BOX_W, BOX_H], [-0.1, 0.3], [0.3, 5.0]]  # borders and clamping
     pos[4:40] = np.round(pos[4:40] / cell) * cell  # exactly on cell borders
-    cell_start, sorted_idx = grid_on_device(queue, programs["float", False], pos, cell)
+    cell_start, sorted_idx = grid_on_device(queue, programs["float", False], pos, cell, shape=shape)
     dims = grid_dims(BOX_W, BOX_H, cell)
     expected_start, expected_idx = build_grid_cpu(pos, np.float32(1.0 / cell), *dims)
     np.testing.assert_array_equal(cell_start, expected_start)
     np.testing.assert_array_equal(sorted_idx, expected_idx)
 
 
-@pytest.mark.parametrize("n_cells", [1, 2, 1023, 1024, 1025, 4096 * 3 + 5])
-def test_scan_is_the_exclusive_prefix_sum_with_the_total_last(queue, programs, n_cells):
-    """The two scan kernels against numpy for lengths around block boundaries (a block is
-    GROUP_SIZE * 4 cells), counts up to 50 a cell."""
+@pytest.mark.parametrize("shape", ["chunks", "blocks"])
+@pytest.mark.parametrize("n_cells", [1, 2, 63, 64, 65, 1023, 1024, 1025, 4096 * 3 + 5, 139251])
+def test_scan_is_the_exclusive_prefix_sum_with_the_total_last(queue, programs, n_cells, shape):
+    """Both scan shapes against numpy, for lengths around chunk and block boundaries (a
+    block is GROUP_SIZE * 4 cells) and the paper scene's grid, counts up to 50 a cell."""
     program = programs["float", False]
-    group = group_of(queue)
-    n_blocks = n_scan_blocks(n_cells, group)
     counts = np.random.default_rng(n_cells).integers(0, 50, n_cells).astype(np.int32)
     start = cl.Buffer(queue.context, MF.READ_WRITE, 4 * (n_cells + 1))
-    sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_blocks)
-    scan = (n_blocks * group,), (group,)
-    program.scan_blocks(queue, *scan, to_device(queue, counts), np.int32(n_cells), start, sums)
-    program.add_block_offsets(queue, *scan, start, np.int32(n_cells), sums)
+    run_scan(queue, program, to_device(queue, counts), n_cells, start, shape)
     expected = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     np.testing.assert_array_equal(from_device(queue, start, n_cells + 1, np.int32), expected)
 
@@ -424,16 +452,19 @@ def test_integrate_small_with_walls_and_permutation(any_device, queue, programs,
     np.testing.assert_array_equal(ids_p, ids[perm])
 
 
-def nearest_chunks_on_device(queue, program, nearest, ids, chunk):
+def nearest_chunks_on_device(queue, program, nearest, ids, chunk, shape):
     n = len(nearest)
     n_chunks = -(-n // chunk)
-    group = group_of(queue)
     mins = cl.Buffer(queue.context, MF.READ_WRITE, nearest.itemsize * n_chunks)
     discs = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n_chunks)
-    program.nearest_chunks(
-        queue, (n_chunks * group,), (group,), to_device(queue, nearest), to_device(queue, ids),
-        np.int32(n), np.int32(chunk), mins, discs,
-    )  # fmt: skip
+    args = to_device(queue, nearest), to_device(queue, ids), np.int32(n), np.int32(chunk)
+    if shape == "blocks":
+        group = group_of(queue)
+        program.nearest_blocks(queue, (n_chunks * group,), (group,), *args, mins, discs)
+    else:
+        local = chunk_local_size(n_chunks, queue.device.max_compute_units)
+        size = (-(-n_chunks // local) * local,)
+        program.nearest_chunks(queue, size, (local,), *args, mins, discs)
     return (
         from_device(queue, mins, n_chunks, nearest.dtype),
         from_device(queue, discs, n_chunks, np.int32),
@@ -454,8 +485,9 @@ def serial_nearest_chunks(nearest, ids, chunk):
     return np.array(mins, nearest.dtype), np.array(discs, np.int32)
 
 
+@pytest.mark.parametrize("shape", ["chunks", "blocks"])
 @pytest.mark.parametrize("chunk", [1, 100, 256, 1024, 5000])
-def test_nearest_chunks_give_each_chunks_minimum_and_its_disc(queue, programs, chunk):
+def test_nearest_chunks_give_each_chunks_minimum_and_its_disc(queue, programs, chunk, shape):
     program = programs["float", False]
     rng = np.random.default_rng(4)
     nearest = rng.uniform(1.0, 3.0, 3000).astype(np.float32)
@@ -464,17 +496,18 @@ def test_nearest_chunks_give_each_chunks_minimum_and_its_disc(queue, programs, c
     nearest[[1030, 2048]] = np.nan  # a NaN in a chunk's first slot wins, elsewhere loses
     nearest[[1024, 2999]] = [-0.0, 0.0]  # equal to each other
     ids = rng.permutation(len(nearest)).astype(np.int32)
-    got_min, got_disc = nearest_chunks_on_device(queue, program, nearest, ids, chunk)
+    got_min, got_disc = nearest_chunks_on_device(queue, program, nearest, ids, chunk, shape)
     want_min, want_disc = serial_nearest_chunks(nearest, ids, chunk)
     assert got_min.tobytes() == want_min.tobytes()  # NaNs and signed zeros included
     np.testing.assert_array_equal(got_disc, want_disc)
 
 
-def test_nearest_chunks_all_equal_and_all_nan(queue, programs):
+@pytest.mark.parametrize("shape", ["chunks", "blocks"])
+def test_nearest_chunks_all_equal_and_all_nan(queue, programs, shape):
     program = programs["float", False]
     ids = np.arange(600, dtype=np.int32) + 7
     for values in (np.full(600, 2.0, np.float32), np.full(600, np.nan, np.float32)):
-        got = nearest_chunks_on_device(queue, program, values, ids, 256)
+        got = nearest_chunks_on_device(queue, program, values, ids, 256, shape)
         want = serial_nearest_chunks(values, ids, 256)
         assert got[0].tobytes() == want[0].tobytes()
         np.testing.assert_array_equal(got[1], want[1])

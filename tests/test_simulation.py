@@ -269,3 +269,19 @@ def test_each_step_leaves_the_grid_counts_zero_for_the_next_build(device):
     sim.run(3)
     assert sim.data.read("cell_count").any() == 0
     assert sim.data.read("cell_start")[-1] == sim.scene.n_small  # the grid was built
+
+
+def test_both_kernel_shapes_give_the_same_paper_state(device, monkeypatch):
+    """The scan and the guard's reduction by serial chunks (CPU devices) and by
+    work-groups in local memory (GPUs): the same state, bit for bit, after 5 steps."""
+    from sim_tasks import simulation
+
+    states = []
+    for shape in ("chunks", "blocks"):
+        monkeypatch.setattr(simulation.cl_kernels, "shape_for", lambda dev, s=shape: s)
+        sim = Simulation(load_scene("paper"), cpu_workers=2, device=device)
+        assert sim.shape == shape
+        sim.run(5)
+        states.append({**sim.state(), "nearest_min": sim.data.read("nearest_min").copy()})
+    for k in states[0]:
+        assert states[0][k].tobytes() == states[1][k].tobytes(), k

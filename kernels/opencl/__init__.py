@@ -2,14 +2,19 @@
 
 Sources (concatenated in this order): common.cl (REAL types, cell coordinate,
 pair and wall forces), grid.cl (uniform grid by counting sort: fill_int,
-count_cells, scan_blocks, add_block_offsets, scatter, order_cells; the call
-sequence is documented at the top of grid.cl), small.cl (collide_small,
-integrate_small) and reduce.cl (nearest_chunks).
+count_cells, scan_chunks + add_chunk_offsets or scan_blocks + add_block_offsets,
+scatter, order_cells; the call sequence is documented at the top of grid.cl),
+small.cl (collide_small, integrate_small) and reduce.cl (nearest_chunks or
+nearest_blocks).
 
-Work-group kernels (scan_blocks, add_block_offsets, nearest_chunks) run in groups of
-exactly GROUP_SIZE work items, a build option chosen per device
-(group_size); the element-wise kernels take any local size (local_size gives one
-from the kernel's preferred multiple).
+The scan and the guard's reduction come in two shapes with the same results
+(shape_for picks one per device): "chunks", a serial loop per work item over a
+chunk of the data, with a chunk count that follows the device's compute units
+(chunk_plan), for CPU devices, where a work-group barrier costs more than the
+loop it saves; and "blocks", work-group algorithms in local memory in groups of
+exactly GROUP_SIZE work items (a build option chosen per device: group_size),
+for GPUs. Element-wise kernels take any local size (local_size gives one from
+the kernel's preferred multiple).
 
 Host-side conventions: REAL2 buffers are contiguous (n, 2) numpy arrays of
 float32 (real="float") or float64 (real="double"); int buffers are int32.
@@ -30,6 +35,11 @@ SCAN_ITEMS = 4
 """Cells each work item of scan_blocks sums (grid.cl's SCAN_ITEMS)."""
 MAX_GROUP_SIZE = 256
 """The largest GROUP_SIZE chosen: a block of 1,024 cells per scan group."""
+CHUNKS_PER_UNIT = 32
+"""Chunks of the "chunks" shape per compute unit: 64 on a 2-core CPU device, where
+that beat 16 and 544 chunks (docs/gpus.md)."""
+GROUPS_PER_UNIT = 8
+"""Work-groups per compute unit of a "chunks" launch (its local size follows)."""
 
 _SOURCE_NAMES = ("common.cl", "grid.cl", "small.cl", "reduce.cl")
 _REAL_TYPES = {"float": ("float", "float2"), "double": ("double", "double2")}
@@ -66,6 +76,27 @@ def group_size(devices):
     MAX_GROUP_SIZE that every device takes in one work-group."""
     most = min(MAX_GROUP_SIZE, *(int(d.max_work_group_size) for d in devices))
     return 1 << (most.bit_length() - 1)
+
+
+def shape_for(device):
+    """ "blocks" for a GPU or accelerator (a pyopencl Device), else "chunks"."""
+    if device.type & (cl.device_type.GPU | cl.device_type.ACCELERATOR):
+        return "blocks"
+    return "chunks"
+
+
+def chunk_plan(length, compute_units):
+    """(chunks, chunk): a "chunks" launch over length items, CHUNKS_PER_UNIT chunks
+    per compute unit (fewer when length is small), chunk items each."""
+    chunks = max(1, min(int(length), CHUNKS_PER_UNIT * max(1, int(compute_units))))
+    chunk = -(-int(length) // chunks)
+    return -(-int(length) // chunk), chunk
+
+
+def chunk_local_size(chunks, compute_units):
+    """Local size of a "chunks" launch of chunks work items: GROUPS_PER_UNIT
+    work-groups per compute unit, so that every unit gets work."""
+    return max(1, int(chunks) // (GROUPS_PER_UNIT * max(1, int(compute_units))))
 
 
 def n_scan_blocks(n_cells, group=MAX_GROUP_SIZE):

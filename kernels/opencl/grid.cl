@@ -2,22 +2,29 @@
  *
  * Sequence, all on one in-order queue, with cell_count zero on entry (fill_int
  * once, before the first build: order_cells leaves it zero for the next one):
- *   count_cells(...)                               global size >= n
- *   scan_blocks(cell_count, n_cells, ...)          n_blocks groups of GROUP_SIZE
- *   add_block_offsets(cell_start, ..., block_sum)  n_blocks groups of GROUP_SIZE
- *   scatter(..., scattered)                        global size >= n
- *   order_cells(..., scattered, ..., sorted_idx)   global size >= n
- * with n_blocks = ceil(n_cells / SCAN_BLOCK), SCAN_BLOCK = GROUP_SIZE * SCAN_ITEMS
- * cells (GROUP_SIZE is a build option, a power of two). The result (cell_start
- * (n_cells + 1), sorted_idx (n), each cell's members ascending) does not depend on
- * the order in which the atomics ran, nor on GROUP_SIZE.
+ *   count_cells(...)                                global size >= n
+ *   the scan, by chunks (CPU devices):
+ *     scan_chunks(cell_count, ..., chunk, ...)      global size >= n_chunks
+ *     add_chunk_offsets(cell_start, ..., chunk, ..) global size >= n_chunks
+ *   or by blocks (GPUs):
+ *     scan_blocks(cell_count, n_cells, ...)         n_blocks groups of GROUP_SIZE
+ *     add_block_offsets(cell_start, ..., block_sum) n_blocks groups of GROUP_SIZE
+ *   scatter(..., scattered)                         global size >= n
+ *   order_cells(..., scattered, ..., sorted_idx)    global size >= n
+ * with n_chunks = ceil(n_cells / chunk), n_blocks = ceil(n_cells / SCAN_BLOCK),
+ * SCAN_BLOCK = GROUP_SIZE * SCAN_ITEMS cells (GROUP_SIZE is a build option, a power
+ * of two). The result (cell_start (n_cells + 1), sorted_idx (n), each cell's members
+ * ascending) depends neither on the order in which the atomics ran nor on the
+ * shape, chunk or GROUP_SIZE.
  */
 
 #ifndef GROUP_SIZE
 #define GROUP_SIZE 256
 #endif
 /* Cells per work item of the scan: a block of GROUP_SIZE * SCAN_ITEMS cells per group. */
+#ifndef SCAN_ITEMS
 #define SCAN_ITEMS 4
+#endif
 #define SCAN_BLOCK (GROUP_SIZE * SCAN_ITEMS)
 
 __kernel void fill_int(__global int *a, const int n, const int value)
@@ -42,6 +49,51 @@ __kernel void count_cells(__global const REAL2 *pos, const int n, const REAL inv
                      + cell_coordinate(p.x, inv_cell, grid_w);
     cell_of[gid] = cell;
     rank_in_cell[gid] = atomic_inc(&cell_count[cell]);
+}
+
+/* The scan in two shapes: by chunks (a serial loop per work item, for CPU devices, where
+ * a work-group barrier costs more than the loop it saves) and by blocks (work-group
+ * algorithms in local memory, for GPUs). Both give the same cell_start. */
+
+/* Work item g scans cells [g * chunk, (g + 1) * chunk) serially: cell_start gets
+ * the exclusive prefix within the chunk, chunk_sum[g] the chunk's total. */
+__kernel void scan_chunks(__global const int *cell_count, const int n_cells, const int chunk,
+                          __global int *cell_start, __global int *chunk_sum)
+{
+    const int gid = get_global_id(0);
+    const int n_chunks = (n_cells + chunk - 1) / chunk;
+    if (gid >= n_chunks)
+        return;
+    const int begin = gid * chunk;
+    const int end = min(begin + chunk, n_cells);
+    int running = 0;
+    for (int c = begin; c < end; ++c) {
+        cell_start[c] = running;
+        running += cell_count[c];
+    }
+    chunk_sum[gid] = running;
+}
+
+/* Work item g adds chunk g's offset to its cells: the sum of chunk_sum[0 .. g), which
+ * it adds up itself (a few dozen values: the chunk count follows the device's compute
+ * units), so no kernel scans the chunk sums. The last work item writes the grand total
+ * (the number of discs) to cell_start[n_cells]. */
+__kernel void add_chunk_offsets(__global int *cell_start, const int n_cells, const int chunk,
+                                __global const int *chunk_sum)
+{
+    const int gid = get_global_id(0);
+    const int n_chunks = (n_cells + chunk - 1) / chunk;
+    if (gid >= n_chunks)
+        return;
+    int offset = 0;
+    for (int g = 0; g < gid; ++g)
+        offset += chunk_sum[g];
+    const int begin = gid * chunk;
+    const int end = min(begin + chunk, n_cells);
+    for (int c = begin; c < end; ++c)
+        cell_start[c] += offset;
+    if (gid == n_chunks - 1)
+        cell_start[n_cells] = offset + chunk_sum[gid];
 }
 
 /* Exclusive prefix sum over the work-group, in local memory (Hillis-Steele: log2

@@ -1,15 +1,39 @@
-/* Reductions over the small discs (needs common.cl; GROUP_SIZE from grid.cl). */
+/* Reductions over the small discs (needs common.cl; GROUP_SIZE from grid.cl), in two
+ * shapes with one result: by chunks (a serial loop per work item, for CPU devices) and
+ * by work-groups (a reduction in local memory, for GPUs). */
 
-/* Work-group g finds the smallest of nearest[g * chunk .. (g + 1) * chunk) and whose
- * it is: chunk_min[g], and chunk_disc[g] = ids[slot] of the first slot holding it
- * (n_chunks = ceil(n / chunk) groups of GROUP_SIZE work items). The result is that of
- * a serial loop that keeps the first value and replaces it by any strictly smaller
- * one: a NaN in the first slot gives NaN there, NaNs elsewhere are never chosen. The
- * guard reads these few values instead of every disc's, so it never waits for the
- * big arrays. Work items read consecutive slots (strided by GROUP_SIZE), then the
- * group reduces their candidates in local memory by (value, slot), lowest first. */
+/* Work item g finds the smallest of nearest[g * chunk .. (g + 1) * chunk) and whose it
+ * is: chunk_min[g], and chunk_disc[g] = ids[slot] of the first slot holding it
+ * (n_chunks = ceil(n / chunk) entries). The guard reads these few values instead of
+ * every disc's, so it never waits for the big arrays. */
+__kernel void nearest_chunks(__global const REAL *nearest, __global const int *ids, const int n,
+                             const int chunk, __global REAL *chunk_min, __global int *chunk_disc)
+{
+    const int g = get_global_id(0);
+    const int begin = g * chunk;
+    if (begin >= n)
+        return;
+    const int end = min(begin + chunk, n);
+    REAL best = nearest[begin];
+    int where = begin;
+    for (int i = begin + 1; i < end; ++i) {
+        if (nearest[i] < best) {
+            best = nearest[i];
+            where = i;
+        }
+    }
+    chunk_min[g] = best;
+    chunk_disc[g] = ids[where];
+}
+
+/* nearest_chunks with work-group g doing chunk g (n_chunks groups of GROUP_SIZE work
+ * items). The result is nearest_chunks', the serial loop that keeps the first value and
+ * replaces it by any strictly smaller one: a NaN in the first slot gives NaN there,
+ * NaNs elsewhere are never chosen. Work items read consecutive slots (strided by
+ * GROUP_SIZE), then the group reduces their candidates in local memory by (value,
+ * slot), lowest first. */
 __kernel __attribute__((reqd_work_group_size(GROUP_SIZE, 1, 1)))
-void nearest_chunks(__global const REAL *nearest, __global const int *ids, const int n,
+void nearest_blocks(__global const REAL *nearest, __global const int *ids, const int n,
                     const int chunk, __global REAL *chunk_min, __global int *chunk_disc)
 {
     __local REAL best_value[GROUP_SIZE];
