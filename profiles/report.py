@@ -111,7 +111,8 @@ def _row_label(timeline: Timeline, row: str) -> str:
     clock = timeline.meta.get("clock") or {}
     queue = queue_lane(timeline)
     if queue is not None and row == timeline.lanes[queue] and "residual_ns" in clock:
-        return f"{row}<br>clock ±{clock['residual_ns'] / 1e3:.0f} µs"
+        us = clock["residual_ns"] / 1e3
+        return f"{row}<br>clock ±{us:.1f} µs" if us < 10 else f"{row}<br>clock ±{us:.0f} µs"
     return row
 
 

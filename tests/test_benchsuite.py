@@ -73,7 +73,7 @@ def planted(saved, tmp_path, name, change):
 
 
 # -- the results document ----------------------------------------------------------------
-def test_results_carry_machine_versions_commit_and_every_section(results):
+def test_results_carry_machine_versions_commit_and_every_section(results, device):
     assert results["format"] == bs.FORMAT and results["suite"] == "tiny"
     m = results["machine"]
     assert m["cpu_model"] and m["cores"] >= 1 and m["opencl_device"]
@@ -84,7 +84,10 @@ def test_results_carry_machine_versions_commit_and_every_section(results):
     assert set(results["sections_run"]) == set(bs.SECTIONS)
     assert set(results["load"]) == set(bs.SECTIONS)
     figs = results["figures"]
-    for mode in ("shared", "mapped", "copy"):
+    # which modes ran and through what follows the device's memory, not PoCL's
+    zero_copy, svm = device.zero_copy, device.fine_grain_svm
+    modes = ("shared", "mapped", "copy") if zero_copy else ("mapped", "copy")
+    for mode in modes:
         for key in (
             "step_ms",
             "step_p10_ms",
@@ -100,14 +103,19 @@ def test_results_carry_machine_versions_commit_and_every_section(results):
             assert f"paper.{mode}.{key}" in figs, (mode, key)
         assert figs[f"paper.{mode}.phase.collide_ss_ms"]["value"] > 0
         assert figs[f"paper.{mode}.phase.collide_ss_per_reference"]["value"] > 0
-    memory = {mode: results["paper"][mode]["memory"] for mode in ("shared", "mapped", "copy")}
-    assert memory == {"shared": "svm", "mapped": "shared", "copy": "copy"}  # PoCL has SVM
-    assert figs["paper.shared.launches.maps_per_step"]["value"] == 0
+    memory = {mode: results["paper"][mode]["memory"] for mode in modes}
+    assert memory == {"mapped": "mapped", "copy": "copy"} | (
+        {"shared": "svm" if svm else "mapped"} if zero_copy else {}
+    )
+    if not zero_copy:
+        assert "no host-unified memory" in results["paper"]["shared"]["skipped"]
+    elif svm:
+        assert figs["paper.shared.launches.maps_per_step"]["value"] == 0
     assert figs["paper.mapped.launches.maps_per_step"]["value"] > 0
     assert figs["paper.copy.launches.copies_per_step"]["value"] > 0
-    # grid: count, 3 scan kernels, scatter, in-cell sort; collision, guard's minima,
+    # grid: count, 2 scan kernels, scatter, in-cell sort; collision, guard's minima,
     # integration (the double-buffered state needs no copy kernel)
-    assert figs["paper.shared.launches.kernels_per_step"]["value"] == 9
+    assert figs["paper.copy.launches.kernels_per_step"]["value"] == 8
     for name in (
         "recording.fraction",
         "recording.model_fraction",
@@ -279,16 +287,18 @@ def test_analyse_timeline_on_a_hand_made_step():
 
 # -- the paper scene itself, a few steps --------------------------------------------------
 def test_paper_section_on_the_paper_scene(device):
+    mode = "shared" if device.zero_copy else "copy"
     config = dataclasses.replace(
-        bs.QUICK, modes=("shared",), paper_steps=4, paper_repeats=1, reference_steps=2
+        bs.QUICK, modes=(mode,), paper_steps=4, paper_repeats=1, reference_steps=2
     )
     section, figs = bs.bench_paper(config, device)
     assert section["particles"] == [50_000, 512]
-    # grid: count, 3 scan kernels, scatter, in-cell sort; collision, guard's minima,
+    # grid: count, 2 scan kernels, scatter, in-cell sort; collision, guard's minima,
     # integration (the double-buffered state needs no copy kernel)
-    assert figs["paper.shared.launches.kernels_per_step"]["value"] == 9
-    assert figs["paper.shared.reference_ms"]["value"] > 0
-    assert section["shared"]["critical_path_of_median_step"]
+    assert figs[f"paper.{mode}.launches.kernels_per_step"]["value"] == 8
+    assert figs[f"paper.{mode}.reference_ms"]["value"] > 0
+    assert section[mode]["critical_path_of_median_step"]
+    assert section[mode]["device"] == device.name  # the device it was given
 
 
 # -- asv -------------------------------------------------------------------------------------

@@ -251,3 +251,36 @@ def test_a_second_signal_while_writing_corrupts_nothing(tmp_path):
     with np.load(out / "state.npz") as z:
         assert int(z["step"]) == summary["step_reached"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+def test_devices_lists_each_device_with_its_memory_facts(capsys):
+    assert main(["devices"]) == 0
+    text = capsys.readouterr().out
+    assert "host-unified memory:" in text and "default mode" in text and text.startswith("*")
+    assert main(["devices", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert listed[0]["rank"] == 0 and {"zero_copy", "svm", "fp64"} <= set(listed[0])
+
+
+def test_device_option_reaches_every_command_and_a_wrong_one_is_one_line(tmp_path, capsys):
+    from taskgraph.device import DEVICE_ENV
+
+    before = os.environ.get(DEVICE_ENV)
+    code = main(["graph", "--scene", "pile", "--device", "no-such-gpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and "no OpenCL device matches HETSIM_DEVICE 'no-such-gpu'" in err
+    assert len(err.strip().splitlines()) == 1
+    assert os.environ.get(DEVICE_ENV) == before  # restored
+    for command in ("figure4", "sweep", "bench"):
+        with pytest.raises(SystemExit):
+            main([command, "--device", "x", "--help"])
+        assert "--device" in capsys.readouterr().out
+
+
+def test_run_says_which_memory_mode_and_why(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--scene", "pile", "--steps", "3", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode_reason"].startswith("default: ") and summary["mode_reason"] in text
+    assert summary["mode"] == ("shared" if summary["zero_copy"] else "copy")

@@ -180,3 +180,41 @@ def test_device_times_land_on_the_host_clock(any_device):
         slack = calibration.uncertainty_ns + 50_000  # the calibration's own bound, and drift
         assert t0 - slack <= start <= end <= t1 + slack
     assert np.isfinite(device.clock_offset_ns)
+
+
+def test_the_control_thread_flushes_after_each_gpu_task_that_enqueued(device):
+    """A driver that batches submissions may not start enqueued work until a flush: the
+    control thread flushes once after each GPU task whose function returned events."""
+    import dataclasses
+
+    import pyopencl as cl
+
+    from taskgraph import DataStore, TaskGraph, ThreadedExecutor
+
+    class CountingQueue:
+        def __init__(self, queue):
+            self.queue, self.flushes = queue, 0
+
+        def flush(self):
+            self.flushes += 1
+            self.queue.flush()
+
+        def __getattr__(self, name):
+            return getattr(self.queue, name)
+
+    counting = CountingQueue(device.queue)
+    wrapped = dataclasses.replace(device, queue=counting)
+    scratch = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4)
+
+    def fill(ctx):
+        return cl.enqueue_fill_buffer(device.queue, scratch, np.int32(1), 0, 4)
+
+    g = TaskGraph("flush")
+    g.add_task("a", fill, "gpu", writes=["x"])
+    g.add_task("b", fill, "gpu", reads=["x"], writes=["x"])
+    g.add_task("nothing", lambda ctx: None, "gpu", reads=["x"], writes=["y"])
+    g.add_task("c", lambda ctx: None, "cpu", reads=["x", "y"])
+    ThreadedExecutor(1, wrapped).run(g, DataStore({"x": np.zeros(1), "y": np.zeros(1)}), 3)
+    # 2 a step; 3 where a task that returns no event gets a marker (the scheduler's
+    # branch wt-sched), which is enqueued work too
+    assert 2 * 3 <= counting.flushes <= 3 * 3

@@ -227,3 +227,12 @@ def test_profiles_imports_neither_the_simulation_nor_plotly():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+def test_the_queue_row_shows_the_clock_residual():
+    from profiles.report import _row_label
+
+    tl = Timeline(["gpu-control", "opencl-queue"], meta={"clock": {"residual_ns": 2400}})
+    assert _row_label(tl, "opencl-queue") == "opencl-queue<br>clock ±2.4 µs"
+    assert _row_label(tl, "gpu-control") == "gpu-control"
+    assert _row_label(Timeline(["opencl-queue"]), "opencl-queue") == "opencl-queue"

@@ -300,3 +300,17 @@ def test_double_buffered_steps_compute_the_same_bits_under_every_policy(any_devi
         got_x, got_y = run_double_buffered(device, policy)
         np.testing.assert_array_equal(got_x, x, err_msg=str(policy))
         np.testing.assert_array_equal(got_y, y, err_msg=str(policy))
+
+
+def test_timelines_keep_the_memory_facts_and_the_clock(any_device_or_double):
+    rec = Recorder()
+    device = any_device_or_double
+    run_mixed(device, SharedPolicy, steps=2, observer=rec)
+    meta = rec.timeline().meta
+    assert meta["memory"] == "mapped" and meta["zero_copy"] == device.zero_copy
+    assert meta["device_memory"] == device.facts()
+    clock = meta["clock"]
+    assert clock["start"]["host_ns"] < clock["end"]["host_ns"]
+    assert clock["residual_ns"] == max(
+        clock["start"]["uncertainty_ns"], clock["end"]["uncertainty_ns"]
+    )
