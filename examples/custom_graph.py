@@ -17,7 +17,15 @@ import numba
 import numpy as np
 
 from profiles import Recorder
-from taskgraph import DataStore, TaskGraph, ThreadedExecutor, open_device, part, shared_policy
+from taskgraph import (
+    DataStore,
+    TaskGraph,
+    ThreadedExecutor,
+    open_device,
+    part,
+    policy_for,
+    resolve_mode,
+)
 
 SMOOTH_SOURCE = """
 __kernel void smooth(__global const float* u, __global float* w, const int n) {
@@ -127,7 +135,9 @@ def main(
     """Run the graph and write ``<out>/timeline.json``; returns (data, timeline)."""
     device = open_device()
     data = initial_data(n)
-    data.attach(shared_policy(device))  # SVM where the device has it, else mapped buffers
+    # the device's default mode: zero-copy (SVM or mapped buffers) where its memory is
+    # unified, explicit copies on a discrete GPU
+    data.attach(policy_for(resolve_mode(None, device)[0], device))
     graph = build_graph(device, n)
     recorder = Recorder()
     if executor is None:

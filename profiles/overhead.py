@@ -25,7 +25,14 @@ import time
 
 import numpy as np
 
-from taskgraph import DataStore, TaskGraph, ThreadedExecutor, open_device, shared_policy
+from taskgraph import (
+    DataStore,
+    TaskGraph,
+    ThreadedExecutor,
+    open_device,
+    policy_for,
+    resolve_mode,
+)
 
 from .recorder import Recorder
 
@@ -94,7 +101,7 @@ def per_task_us(graph, data, device, workers, steps, recording, repeats) -> floa
 def measure(width=200, steps=20, repeats=7, workers=1) -> dict[str, float]:
     device = open_device()
     gpu_data = DataStore({"x": np.zeros(1, np.int32)})
-    gpu_data.attach(shared_policy(device))
+    gpu_data.attach(policy_for(resolve_mode(None, device)[0], device))
     cases = {
         "cpu-wide": (cpu_graph(width, chain=False), DataStore(), None),
         "cpu-chain": (cpu_graph(width, chain=True), DataStore({"x": np.zeros(1)}), None),

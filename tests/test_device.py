@@ -46,7 +46,9 @@ def test_the_discrete_double_says_it_has_neither_unified_memory_nor_svm(device):
     assert device.zero_copy == device.facts()["zero_copy"]  # the original is unchanged
 
 
-def test_describe_devices_ranks_the_default_first(any_device):
+def test_describe_devices_ranks_the_default_first(any_device, monkeypatch):
+    monkeypatch.delenv(DEVICE_ENV, raising=False)
+    monkeypatch.delenv(PYOPENCL_ENV, raising=False)
     described = describe_devices()
     assert [d["rank"] for d in described] == list(range(len(described)))
     assert any(d["name"] == any_device.name for d in described)

@@ -218,8 +218,9 @@ def test_shared_mapped_and_copy_modes_give_identical_results(device, scene_fn, s
     """Every mode, and mapped and copy mode on the discrete double (``Device.as_discrete``:
     separate device memory, maps that copy), where a missing map or copy would show."""
     double = device.as_discrete()
-    runs = [(device, "shared"), (device, "mapped"), (device, "copy")]
-    runs += [(double, "mapped"), (double, "copy")]
+    runs = [(device, "copy"), (device, "mapped"), (double, "mapped"), (double, "copy")]
+    if device.zero_copy:  # shared is refused without zero-copy memory
+        runs.append((device, "shared"))
     states = []
     for dev, mode in runs:
         sim = Simulation(scene_fn(), cpu_workers=2, device=dev, mode=mode)
