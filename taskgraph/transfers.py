@@ -4,8 +4,8 @@ A graph's tasks say which handles they read and write; they do not say where the
 live. A memory policy turns the graph into the graph that runs by inserting
 synchronisation tasks, all run by the GPU control thread:
 
-* shared (``SharedPolicy``, one allocation seen by both sides): before a CPU task touches
-  a handle the device may use, ``map:<handle>``; before a GPU task uses a handle that is
+* mapped (``SharedPolicy``, one allocation seen by both sides, or a copy per map on a
+  discrete GPU): before a CPU task touches a handle the device may use, ``map:<handle>``; before a GPU task uses a handle that is
   mapped in a way it may not (written by the host, or about to be written by the device),
   ``unmap:<handle>``. Maps cover whole handles.
 * copy (``CopyPolicy``, a device buffer and a host array): each handle has a host side
