@@ -61,6 +61,11 @@ class Recorder(Observer):
     :meth:`timeline` is to be called on the thread that runs the executor (between steps
     or after the run).
 
+    Device spans in the timeline are moved by the clock drift measured between the
+    calibrations at each run's start and end (``meta["clock"]`` keeps both, the drift and
+    the residual uncertainty); the aggregates and the stream hold them uncorrected (the
+    drift is a few ppm: it moves times, not durations).
+
     Args:
         device_times: read OpenCL profiling times for kernel and copy spans.
         meta: extra metadata for the timeline.
@@ -103,6 +108,7 @@ class Recorder(Observer):
         self._batch: list[tuple[int, int, int]] = []
         self._batch_events: list[tuple] = []
         self._batch_late: list[tuple] = []
+        self._clocks: list[tuple[dict, dict]] = []  # per run: start and end calibrations
 
     # -- observer hooks ------------------------------------------------------------------
     def on_run_start(self, run: RunInfo) -> None:
@@ -147,6 +153,11 @@ class Recorder(Observer):
             self._write(drained)
             self._fh.write(f'{{"step":[{step},{start_ns},{end_ns}]}}\n')
             self._fh.flush()
+
+    def on_clock(self, calibration: dict) -> None:
+        start = self.meta.get("clock")
+        if isinstance(start, dict) and "offset_ns" in start:
+            self._clocks.append((start, calibration))
 
     def on_run_end(self, error: BaseException | None) -> None:
         self.error = error
@@ -258,6 +269,19 @@ class Recorder(Observer):
         """Numbers of the completed steps whose events are kept, in order."""
         return sorted([*self._first, *self._last])
 
+    def _device_time(self, start: int, end: int) -> tuple[int, int]:
+        """A device span moved by the drift its run's two clock calibrations measured
+        (linear between them; spans were converted with the first)."""
+        for first, last in self._clocks:
+            h0, h1 = first["host_ns"], last["host_ns"]
+            if h0 <= start <= h1 and h1 > h0:
+                drift = last["offset_ns"] - first["offset_ns"]
+                return (
+                    start + drift * (start - h0) // (h1 - h0),
+                    end + drift * (end - h0) // (h1 - h0),
+                )
+        return start, end
+
     def timeline(self) -> Timeline:
         """The kept window as a :class:`Timeline`, with the statistics of every step in
         ``aggregates`` (a failed run's included: the events of its unfinished step)."""
@@ -270,10 +294,27 @@ class Recorder(Observer):
             rows += events
         rows += self._open
         value = _KIND_VALUE.get
-        events = [Event(s, lane, t, value(k, k), t0, t1, d) for s, lane, t, k, t0, t1, d in rows]
+        roles = self.meta.get("lane_roles") or {}
+        device_lanes = {i for i, name in enumerate(self.lanes) if roles.get(name) == "queue"}
+        events = []
+        for s, lane, t, k, t0, t1, d in rows:
+            if lane in device_lanes and self._clocks:
+                t0, t1 = self._device_time(t0, t1)
+            events.append(Event(s, lane, t, value(k, k), t0, t1, d))
         events.sort(key=lambda e: (e.start_ns, e.lane))
         steps.sort()
         meta = dict(self.meta)
+        if self._clocks:
+            first, last = self._clocks[-1]
+            span_s = max(last["host_ns"] - first["host_ns"], 1) * 1e-9
+            meta["clock"] = {
+                "start": first,
+                "end": last,
+                "drift_ns": last["offset_ns"] - first["offset_ns"],
+                "drift_ppm": (last["offset_ns"] - first["offset_ns"]) / span_s * 1e-3,
+                # what the correction leaves: the looser of the two calibrations
+                "residual_ns": max(first["uncertainty_ns"], last["uncertainty_ns"]),
+            }
         if self.error is not None:
             meta["error"] = f"{type(self.error).__name__}: {self.error}"
         return Timeline(

@@ -4,8 +4,9 @@ A graph's tasks say which handles they read and write; they do not say where the
 live. A memory policy turns the graph into the graph that runs by inserting
 synchronisation tasks, all run by the GPU control thread:
 
-* shared (``SharedPolicy``, one allocation seen by both sides): before a CPU task touches
-  a handle the device may use, ``map:<handle>``; before a GPU task uses a handle that is
+* mapped (``SharedPolicy``, one allocation seen by both sides, or a copy per map on a
+  discrete GPU): before a CPU task touches a handle the device may use,
+  ``map:<handle>``; before a GPU task uses a handle that is
   mapped in a way it may not (written by the host, or about to be written by the device),
   ``unmap:<handle>``. Maps cover whole handles.
 * copy (``CopyPolicy``, a device buffer and a host array): each handle has a host side
@@ -139,6 +140,21 @@ def row_range(length: int, lo: Fraction, hi: Fraction) -> tuple[int, int]:
     """Rows ``[a, b)`` of an axis of ``length`` for the fraction interval ``[lo, hi)``
     (the split ``taskgraph.part_range`` uses)."""
     return (length * lo.numerator) // lo.denominator, (length * hi.numerator) // hi.denominator
+
+
+def gpu_only_handles(graph: TaskGraph) -> set[str]:
+    """Handles that GPU tasks use and no CPU task does, counting a swapped pair as one
+    (``TaskGraph.swap_after_step``): what ``DataStore.attach(device_only=...)`` may place
+    on the device alone, so that no mode maps, pins or copies them."""
+    gpu: set[str] = set()
+    cpu: set[str] = set()
+    for task in graph:
+        used = {ref.base for ref, _ in _refs(task)}
+        (gpu if task.affinity.value == "gpu" else cpu).update(used)
+    for a, b in graph.swaps:
+        if a in cpu or b in cpu:
+            cpu |= {a, b}
+    return gpu - cpu
 
 
 # -- the planner ----------------------------------------------------------------------

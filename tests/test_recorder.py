@@ -242,3 +242,25 @@ def test_a_stream_is_flushed_each_step_and_a_cut_last_line_is_left_out(tmp_path)
         fh.write("\n")
     with pytest.raises(ValueError, match="line 5 is not JSON"):
         Timeline.load(path)
+
+
+def test_device_spans_are_moved_by_the_drift_between_the_two_clock_calibrations():
+    """Spans were put on the host clock with the offset calibrated at the run's start;
+    the one at its end differs by 1 us, and a span half way through moves by half."""
+    start = {"offset_ns": 5000, "uncertainty_ns": 300, "host_ns": 1_000_000}
+    end = {"offset_ns": 6000, "uncertainty_ns": 700, "host_ns": 3_000_000}
+    rec = Recorder()
+    roles = {"gpu-control": "control", "opencl-queue": "queue"}
+    meta = {"clock": start, "lane_roles": roles}
+    rec.on_run_start(RunInfo("g", ("gpu-control", "opencl-queue"), "threaded", meta))
+    rec.on_span(1, 0, "k", SpanKind.GPU_KERNEL, 2_000_000, 2_100_000)
+    rec.on_span(0, 0, "k", SpanKind.DISPATCH, 2_000_000, 2_100_000)
+    rec.on_clock(end)
+    tl = rec.timeline()
+    kernel = next(e for e in tl.events if e.kind == "gpu_kernel")
+    dispatch = next(e for e in tl.events if e.kind == "dispatch")
+    assert (kernel.start_ns, kernel.end_ns) == (2_000_500, 2_100_550)
+    assert (dispatch.start_ns, dispatch.end_ns) == (2_000_000, 2_100_000)  # host clock
+    clock = tl.meta["clock"]
+    assert clock["drift_ns"] == 1000 and clock["residual_ns"] == 700
+    assert abs(clock["drift_ppm"] - 500.0) < 1e-9

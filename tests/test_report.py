@@ -272,3 +272,12 @@ def test_a_step_that_was_not_kept_is_a_clear_error():
         write_report([("long", tl)], "/nonexistent/never-written.html", step=40)
     with pytest.raises(ValueError, match=r"step 9 is not a completed step .*steps 0-4"):
         shown_step(threaded(), 9)
+
+
+def test_the_queue_row_shows_the_clock_residual():
+    from profiles.report import _row_label
+
+    tl = Timeline(["gpu-control", "opencl-queue"], meta={"clock": {"residual_ns": 2400}})
+    assert _row_label(tl, "opencl-queue") == "opencl-queue<br>clock ±2.4 µs"
+    assert _row_label(tl, "gpu-control") == "gpu-control"
+    assert _row_label(Timeline(["opencl-queue"]), "opencl-queue") == "opencl-queue"
