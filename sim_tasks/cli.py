@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -26,6 +27,24 @@ def _positive(value: str) -> int:
     return n
 
 
+def _non_negative(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 0 or a positive integer, got {value!r}"
+        ) from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or a positive integer, got {n}")
+    return n
+
+
+DEVICE_HELP = (
+    "OpenCL device: a substring of '<platform>: <device>' (default: $HETSIM_DEVICE, then "
+    "$PYOPENCL_CTX, then the best device; 'hetsim devices' lists them)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hetsim", description="Heterogeneous CPU/GPU particle simulation on a task graph."
@@ -40,9 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--mode",
         default=None,
         choices=["shared", "mapped", "copy"],
-        help="memory mode: shared (zero-copy, an APU; fine-grained SVM where the device "
-        "has it; the default), mapped (zero-copy through map/unmap commands) or copy "
-        "(a discrete GPU)",
+        help="memory mode: shared (zero-copy, an APU or PoCL; fine-grained SVM where the "
+        "device has it; refused on a discrete GPU), mapped (buffers mapped for CPU use: "
+        "zero-copy on unified memory, a copy per map on a discrete GPU) or copy (explicit "
+        "copies, pinned host memory). Default: shared where the device has zero-copy "
+        "memory, else copy (the run says which and why)",
     )
     run.add_argument("--steps", type=_positive, default=100)
     run.add_argument(
@@ -57,12 +78,32 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="thread cap of PoCL's CPU device (default: every core)",
     )
-    run.add_argument("--device", default=None, help="OpenCL device name (substring)")
+    run.add_argument("--device", default=None, help=DEVICE_HELP)
     run.add_argument("--out", default="out/run", help="output folder")
     run.add_argument(
         "--force",
         action="store_true",
         help="replace an earlier run's files in --out (other files stay)",
+    )
+    run.add_argument(
+        "--keep-first",
+        type=_non_negative,
+        default=None,
+        metavar="N",
+        help="steps whose every span timeline.json keeps from the start (default 20); "
+        "every step is in its statistics",
+    )
+    run.add_argument(
+        "--keep-last",
+        type=_non_negative,
+        default=None,
+        metavar="N",
+        help="steps kept in full at the end (default 500)",
+    )
+    run.add_argument(
+        "--stream",
+        action="store_true",
+        help="also write every span of every step to OUT/events.jsonl as the run goes",
     )
     run.add_argument(
         "--max-memory",
@@ -101,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--cpu-workers", type=_positive, default=3, help="CPU worker threads (the seed used three)"
     )
     fig.add_argument("--pocl-threads", type=_positive, default=None)
+    fig.add_argument("--device", default=None, help=DEVICE_HELP)
     fig.add_argument("--step", default="median", help="the step to draw: 'median' or a step number")
     fig.add_argument(
         "--extent-ms",
@@ -144,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="contact times to run first so settings start with contacts",
     )
     sw.add_argument("--cost-steps", type=_positive, default=60)
+    sw.add_argument("--device", default=None, help=DEVICE_HELP)
 
     rep = sub.add_parser("report", help="the timeline report of any recorded run")
     rep.add_argument("timeline", help="a timeline.json")
@@ -159,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--title", default=None)
     rep.add_argument("--out", required=True, help="the HTML file to write")
 
-    add_bench_parser(sub)
+    add_bench_parser(sub).add_argument("--device", default=None, help=DEVICE_HELP)
     add_replay_parser(sub)
 
     graph = sub.add_parser("graph", help="write a scene's step graph (Mermaid or DOT)")
@@ -173,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="draw the graph with a memory mode's inserted tasks",
     )
     graph.add_argument("--out", default="-", help="file, or - for standard output")
+    graph.add_argument("--device", default=None, help=DEVICE_HELP)
+    add_devices_parser(sub)
     return parser
 
 
@@ -184,9 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "run":
         args.mode_given = args.mode is not None
-        args.mode = args.mode or "shared"
     previous_showwarning = warnings.showwarning
     warnings.showwarning = _warn_in_one_line
+    restore_device = _device_env(getattr(args, "device", None))
     try:
         return COMMANDS[args.command](args)
     except (SceneError, GraphError, DeviceError, OutputError) as exc:
@@ -200,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     finally:
         warnings.showwarning = previous_showwarning
+        restore_device()
 
 
 def cmd_run(args) -> int:
@@ -235,6 +281,9 @@ def cmd_run(args) -> int:
                 progress=False if args.no_progress else None,
                 checkpoint_every=args.checkpoint_every,
                 resume=args.resume,
+                keep_first=args.keep_first,
+                keep_last=args.keep_last,
+                stream=args.stream,
                 interrupt=interrupt,
                 log=lambda line: print(line, file=sys.stderr),
             )
@@ -272,8 +321,6 @@ def cmd_figure4(args) -> int:
 
     _check_extent(args.extent_ms)
     step = _step_arg(args.step)
-    if isinstance(step, int) and not 0 <= step < args.steps:
-        raise SceneError(f"--step {step}: figure4 runs steps 0 to {args.steps - 1}")
     for mode in FIGURE4_MODES:  # each mode's run has a folder of its own
         prepare_out(Path(args.out) / mode, force=args.force)
     summary = run_figure4(
@@ -358,12 +405,9 @@ def _load_timeline(path: str):
 
 
 def _check_step(step, path: str, timeline) -> None:
-    """``--step N`` must name a step the timeline holds."""
-    if isinstance(step, int):
-        held = sorted({s for s, _, _ in timeline.steps})
-        if step not in held:
-            span = f"steps {held[0]} to {held[-1]}" if held else "no steps"
-            raise SceneError(f"--step {step}: {path} holds {span}")
+    """``--step N`` must name a step the timeline keeps."""
+    if isinstance(step, int) and step not in {s for s, _, _ in timeline.steps}:
+        raise SceneError(f"--step {step}: {path} keeps steps {timeline.kept_steps_text()}")
 
 
 def _check_extent(extent_ms: float | None) -> None:
@@ -393,6 +437,8 @@ def cmd_report(args) -> int:
         )
     except OSError as exc:
         raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
+    except ValueError as exc:  # a step or extent the timelines cannot draw
+        raise SceneError(str(exc)) from None
     print(f"wrote {out}")
     return 0
 
@@ -416,7 +462,68 @@ COMMANDS = {
     "replay": cmd_replay,
     "report": cmd_report,
     "graph": cmd_graph,
+    "devices": lambda args: cmd_devices(args),
 }
+
+
+# -- devices (issue 14): the device every command opens, and `hetsim devices` ------------------
+def _device_env(name: str | None):
+    """Make ``--device NAME`` the device of everything the command opens, through
+    ``HETSIM_DEVICE`` (``taskgraph.open_device`` reads it); returns the undo."""
+    from taskgraph.device import DEVICE_ENV
+
+    if not name:
+        return lambda: None
+    previous = os.environ.get(DEVICE_ENV)
+    os.environ[DEVICE_ENV] = name
+
+    def restore() -> None:
+        if previous is None:
+            os.environ.pop(DEVICE_ENV, None)
+        else:
+            os.environ[DEVICE_ENV] = previous
+
+    return restore
+
+
+def add_devices_parser(sub) -> None:
+    devices = sub.add_parser(
+        "devices", help="list OpenCL platforms and devices with their memory facts"
+    )
+    devices.add_argument("--json", action="store_true", help="print the facts as JSON")
+
+
+def format_devices(described: list[dict]) -> str:
+    """One block per device, the default (what a command opens) first."""
+    lines = []
+    for d in described:
+        svm = ", ".join(k for k, v in d["svm"].items() if v) or "none"
+        mode = "shared (zero-copy)" if d["zero_copy"] else "copy (no zero-copy memory)"
+        lines += [
+            f"{'*' if d['rank'] == 0 else ' '} {d['name']}",
+            f"    type {d['type']}; {d['version']}; driver {d['driver']}",
+            f"    host-unified memory: {'yes' if d['host_unified_memory'] else 'no'}; "
+            f"SVM: {svm}; fp64: {'yes' if d['fp64'] else 'no'}",
+            f"    {d['compute_units']} compute units, work-groups up to "
+            f"{d['max_work_group_size']}, {d['global_mem_mib']} MiB; default mode {mode}",
+        ]
+    lines.append("* the default device (--device, $HETSIM_DEVICE or $PYOPENCL_CTX choose another)")
+    return "\n".join(lines)
+
+
+def cmd_devices(args) -> int:
+    import json
+
+    from taskgraph import describe_devices
+    from taskgraph.device import missing_gpu_note
+
+    described = describe_devices()
+    print(json.dumps(described, indent=1) if args.json else format_devices(described))
+    note = missing_gpu_note()
+    if note is not None:
+        print(f"hetsim devices: warning: {note}", file=sys.stderr)
+    return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

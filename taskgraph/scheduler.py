@@ -406,6 +406,7 @@ class _Executor:
             memory_plan.graph.validate(initial=memory_plan.initial)
             graph = memory_plan.graph
         plan = Plan(graph)
+        self._plan = plan
         for a, b in plan.swaps:
             data.check_swappable(a, b)
         if plan.gpu_tasks and self.device is None:
@@ -425,6 +426,13 @@ class _Executor:
             info["cpu_workers"] = sum(r == "worker" for r in self._lane_roles())
             info["graph"] = described
             info.setdefault("memory", policy.name if policy is not None else "host")
+            if policy is not None:
+                info.setdefault("zero_copy", policy.zero_copy)
+            if self.device is not None and hasattr(self.device, "facts"):
+                info.setdefault("device_memory", self.device.facts())
+            if self.device is not None and plan.gpu_tasks:
+                # Calibrated again at the run's end (on_clock) to correct the drift.
+                info["clock"] = self.device.calibrate_clock().as_dict()
             if memory_plan is not None:
                 info["inserted"] = [
                     [s.name, s.kind, s.handle, s.before] for s in memory_plan.inserted
@@ -458,6 +466,11 @@ class _Executor:
         return total * 1e-9
 
     def _finish(self, error: BaseException | None) -> None:
+        if self.observer is not None and self.device is not None and self._plan.gpu_tasks:
+            try:
+                self.observer.on_clock(self.device.calibrate_clock().as_dict())
+            except Exception:  # a failed device: the run's own outcome is what matters
+                pass
         if self.observer is not None:
             try:
                 self.observer.on_run_end(error)
@@ -541,6 +554,10 @@ class ThreadedExecutor(_Executor):
         self._failure: tuple[str, int, str, BaseException] | None = None
         self._closing = False
         self._step_bounds: dict[int, tuple[int, int]] = {}
+        # Per lane, the last step a worker has reported all its idle time for: bounds of
+        # steps every worker has reported are dropped, so the dict stays a few steps long.
+        self._accounted = [first_step - 1] * len(lanes)
+        self._pruned = first_step
         workers = [
             threading.Thread(
                 target=self._worker,
@@ -663,6 +680,10 @@ class ThreadedExecutor(_Executor):
             step_end = now_ns()
             with cond:
                 self._step_bounds[step] = (step_start, step_end)
+                low = min(self._accounted[1:queue_lane], default=step) if obs else step
+                for old in range(self._pruned, low + 1):
+                    self._step_bounds.pop(old, None)
+                self._pruned = max(self._pruned, low + 1)
             self.durations.update(measured)
             if obs is not None:
                 obs.on_step_end(step, step_start, step_end)
@@ -677,6 +698,9 @@ class ThreadedExecutor(_Executor):
         t0 = now_ns()
         try:
             events = _completion_events(self._plan.fn[name](ctx), name, ctx.queue)
+            # Submit now: a driver that batches commands may otherwise hold them until
+            # the control thread's next wait.
+            ctx.queue.flush()
         except BaseException as exc:
             self._fail(name, GPU_LANE_NAME, exc)
             return
@@ -743,6 +767,7 @@ class ThreadedExecutor(_Executor):
         last_step = None
         while True:
             closing = False
+            caught_up = None
             with cond:
                 idle_from = None
                 while True:
@@ -752,22 +777,34 @@ class ThreadedExecutor(_Executor):
                     state = self._state
                     if state is not None and state.ready_cpu:
                         break
+                    if obs is not None and state is not None:
+                        done = state.step - 1  # the last completed step
+                        reported = last_step if last_step is not None else self._accounted[lane]
+                        if done > reported:
+                            caught_up = (done, self._step_bounds[done][1])
+                            break
                     if idle_from is None:
                         idle_from = now_ns()
                     self._work.wait()
-                if not closing:
-                    assert state is not None  # the wait ended on a ready task
+                if not closing and caught_up is None:
                     name = state.pop_cpu()
                     step_start = self._step_start
             if closing:
                 if obs is not None and self._failure is None:
                     self._idle_until(lane, last_step, last_end, None)
                 return
-            assert state is not None  # not closing (see above)
+            if caught_up is not None:
+                # A whole step passed without a task here: report its idle time now, so
+                # that the control thread can forget its bounds.
+                self._idle_until(lane, last_step, last_end, caught_up[0] + 1)
+                last_step, last_end = caught_up
+                self._accounted[lane] = last_step
+                continue
             t0 = now_ns()
             if obs is not None:
                 if state.step != last_step:
                     self._idle_until(lane, last_step, last_end, state.step)
+                    self._accounted[lane] = state.step - 1
                     idle_from, last_end = step_start, step_start
                 if idle_from is not None:
                     cause = state.released_by.get(name, "")

@@ -25,8 +25,12 @@ def test_run_writes_summary_and_timeline(tmp_path, capsys):
         == 0
     )
     text = capsys.readouterr().out
-    assert "step  median" in text and "build_grid" in text
     summary = json.loads((out / "summary.json").read_text())
+    # the table lists the costliest phases (which ones depends on the machine's timing)
+    assert (
+        "step  median" in text and max(summary["phases_ms"], key=summary["phases_ms"].get) in text
+    )
+    assert "build_grid" in summary["phases_ms"]
     for key in (
         "scene",
         "mode",
@@ -164,7 +168,7 @@ def test_report_bad_arguments_are_one_line_each(tmp_path, capsys, recorded):
         assert expected in err and "Traceback" not in err, (argv, err)
         assert len(err) < 300, err
     assert main(["report", str(recorded), "--out", "r.html", "--step", "99"]) == 2
-    assert "holds steps 0 to 4" in capsys.readouterr().err
+    assert "keeps steps 0-4" in capsys.readouterr().err
     assert not (tmp_path / "r.html").exists()
 
 
@@ -180,7 +184,7 @@ def test_figure4_bad_arguments_are_refused_before_running(tmp_path, capsys):
     assert main([*base, "--extent-ms", "0"]) == 2
     assert "--extent-ms must be a positive number" in capsys.readouterr().err
     assert main([*base, "--step", "5"]) == 2
-    assert "--step 5: figure4 runs steps 0 to 4" in capsys.readouterr().err
+    assert "--step 5: of 5 steps a mode, the runs keep steps 0-4" in capsys.readouterr().err
 
 
 # -- interrupts -----------------------------------------------------------------------------
@@ -331,3 +335,51 @@ def test_a_scene_too_big_for_memory_is_refused_by_field(tmp_path, capsys):
     assert "needs" in capsys.readouterr().err
     assert run_pile_scene(tmp_path / "out", "pile", "--max-memory", "lots") == 2
     assert "--max-memory must be bytes or a size like 2G" in capsys.readouterr().err
+
+
+def test_a_long_run_keeps_a_window_and_streams_every_span(tmp_path, capsys):
+    argv = ["--keep-first", "2", "--keep-last", "3", "--stream"]
+    assert main(["run", "--scene", "pile", "--steps", "12", "--no-progress",
+                 "--out", str(tmp_path), *argv]) == 0  # fmt: skip
+    tl = Timeline.load(tmp_path / "timeline.json")
+    assert [s for s, _, _ in tl.steps] == [0, 1, 9, 10, 11]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps_kept"] == "0-1, 9-11" and summary["steps_measured"] == 11
+    streamed = Timeline.load(tmp_path / "events.jsonl")
+    assert sorted({e.step for e in streamed.events}) == list(range(12))
+    assert "events.jsonl" in capsys.readouterr().out
+    assert run_pile(tmp_path / "b", "--keep-first", "0") == 2
+    assert "--keep-first must keep the 1 warm-up step(s), got 0" in capsys.readouterr().err
+
+
+def test_devices_lists_each_device_with_its_memory_facts(capsys):
+    assert main(["devices"]) == 0
+    text = capsys.readouterr().out
+    assert "host-unified memory:" in text and "default mode" in text and text.startswith("*")
+    assert main(["devices", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert listed[0]["rank"] == 0 and {"zero_copy", "svm", "fp64"} <= set(listed[0])
+
+
+def test_device_option_reaches_every_command_and_a_wrong_one_is_one_line(tmp_path, capsys):
+    from taskgraph.device import DEVICE_ENV
+
+    before = os.environ.get(DEVICE_ENV)
+    code = main(["graph", "--scene", "pile", "--device", "no-such-gpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and "no OpenCL device matches HETSIM_DEVICE 'no-such-gpu'" in err
+    assert len(err.strip().splitlines()) == 1
+    assert os.environ.get(DEVICE_ENV) == before  # restored
+    for command in ("figure4", "sweep", "bench"):
+        with pytest.raises(SystemExit):
+            main([command, "--device", "x", "--help"])
+        assert "--device" in capsys.readouterr().out
+
+
+def test_run_says_which_memory_mode_and_why(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "--scene", "pile", "--steps", "3", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode_reason"].startswith("default: ") and summary["mode_reason"] in text
+    assert summary["mode"] == ("shared" if summary["zero_copy"] else "copy")
