@@ -26,7 +26,7 @@ import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from .errors import DeviceError
 from .observer import now_ns
@@ -91,7 +91,8 @@ def _query(obj: Any, attr: str, default: Any = None) -> Any:
 def _type_name(cl_device: Any) -> str:
     import pyopencl as cl
 
-    return cl.device_type.to_string(cl_device.type)
+    # pyopencl's stub reads to_string as an enum member
+    return cl.device_type.to_string(cl_device.type)  # type: ignore[operator]
 
 
 def _kind_rank(cl_device: Any) -> int:
@@ -429,7 +430,9 @@ def missing_gpu_note(candidates: list[tuple[Any, Any]] | None = None) -> str | N
     )
 
 
-def open_device(name: str | None = None, pocl_threads: int | str | None = "auto") -> Device:
+def open_device(
+    name: str | None = None, pocl_threads: int | Literal["auto"] | None = "auto"
+) -> Device:
     """Open an OpenCL device: the one named, else the best one (module docstring).
 
     Args:

@@ -29,7 +29,7 @@ buffers and the inserted tasks differ.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -373,7 +373,8 @@ class SharedPolicy(MemoryPolicy):
             event = cl.enqueue_copy(queue, array, store.buffer(name), is_blocking=blocking)
             self._maps[name] = (None, writable)
             return event
-        flags = cl.map_flags.READ | (cl.map_flags.WRITE if writable else 0)
+        # pyopencl types the flags as an IntEnum; their union is a plain int.
+        flags = cast("cl.map_flags", cl.map_flags.READ | (cl.map_flags.WRITE if writable else 0))
         mapped, event = cl.enqueue_map_buffer(
             queue, store.buffer(name), flags, 0, array.shape, array.dtype, is_blocking=blocking
         )
@@ -492,7 +493,10 @@ class SVMPolicy(MemoryPolicy):
 
         if device_only:
             return array, self.device_buffer(array)
-        flags = cl.svm_mem_flags.READ_WRITE | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
+        # pyopencl types the flags as an IntEnum; their union is a plain int.
+        flags = cast(
+            "cl.svm_mem_flags", cl.svm_mem_flags.READ_WRITE | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
+        )
         # A zero-sized allocation is not allowed; empty handles get one spare byte.
         raw = cl.svm_empty(
             self.device.context,
@@ -621,7 +625,9 @@ class CopyPolicy(MemoryPolicy):
         host, _ = cl.enqueue_map_buffer(
             self.device.queue,
             staging,
-            cl.map_flags.READ | cl.map_flags.WRITE,
+            cast(
+                "cl.map_flags", cl.map_flags.READ | cl.map_flags.WRITE
+            ),  # IntEnum | IntEnum: an int
             0,
             array.shape,
             array.dtype,

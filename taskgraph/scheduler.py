@@ -695,6 +695,7 @@ class ThreadedExecutor(_Executor):
 
     def _dispatch(self, state: StepState, ctx: TaskContext, name: str, measured) -> None:
         ctx.task = name
+        assert ctx.queue is not None  # GPU tasks run only with a device (see _prepare)
         t0 = now_ns()
         try:
             events = _completion_events(self._plan.fn[name](ctx), name, ctx.queue)
@@ -787,6 +788,7 @@ class ThreadedExecutor(_Executor):
                         idle_from = now_ns()
                     self._work.wait()
                 if not closing and caught_up is None:
+                    assert state is not None  # the wait ended on a ready task
                     name = state.pop_cpu()
                     step_start = self._step_start
             if closing:
@@ -800,6 +802,7 @@ class ThreadedExecutor(_Executor):
                 last_step, last_end = caught_up
                 self._accounted[lane] = last_step
                 continue
+            assert state is not None  # neither closing nor catching up (see above)
             t0 = now_ns()
             if obs is not None:
                 if state.step != last_step:
