@@ -158,6 +158,7 @@ class Histogram:
         upper = _middle(self.kind, int(np.searchsorted(cumulative, min(below + 1, self.n - 1) + 1)))
         value = lower + (upper - lower) * (rank - below)
         if self.lo is not None:
+            assert self.hi is not None  # set with lo
             value = min(max(value, self.lo), self.hi)
         return float(value)
 
@@ -477,7 +478,9 @@ class RunAggregates:
         group = self._idle_groups
         for key in set(keys).difference(group):
             lane, kind, task, detail = key
-            group[key] = (len(group), lane, idle_cause(kind, task, detail))
+            cause = idle_cause(kind, task, detail)
+            assert cause is not None  # the events are idle and wait spans
+            group[key] = (len(group), lane, cause)
         ids = np.fromiter((group[k][0] for k in keys), np.int64, count=len(keys))
         sums = np.bincount(ids, weights=dur, minlength=len(group))
         for key in set(keys):
@@ -513,7 +516,7 @@ class RunAggregates:
         sums = np.bincount(key, weights=dur, minlength=size).astype(np.int64)
         present = np.flatnonzero(np.bincount(key, minlength=size))
         task_rows = present % n_tasks
-        known = seen.any(axis=1)
+        known = np.any(seen, axis=1)  # numpy's stub types the method's result a scalar too
         if add:
             new = ~known[rows]
             if new.any():  # in order of the task's first span (start, lane)

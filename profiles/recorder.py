@@ -7,7 +7,7 @@ import json
 from collections import OrderedDict, deque
 from operator import itemgetter
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, TextIO, overload
 
 from taskgraph import QUEUE_LANE_NAME
 from taskgraph.observer import Observer, RunInfo, SpanKind
@@ -29,6 +29,10 @@ _STEP = itemgetter(0)
 _JSON_CACHE_LIMIT = 4096
 
 
+@overload
+def _count(name: str, value: Any, allow_none: Literal[False] = False) -> int: ...
+@overload
+def _count(name: str, value: Any, allow_none: bool) -> int | None: ...
 def _count(name: str, value: Any, allow_none: bool = False) -> int | None:
     if value is None and allow_none:
         return None
@@ -101,7 +105,7 @@ class Recorder(Observer):
         self._last: OrderedDict[int, tuple[tuple[int, int, int], list[tuple]]] = OrderedDict()
         self._origin: int | None = None  # the first recorded step
         self._done: int | None = None  # the last completed step
-        self._fh = None
+        self._fh: TextIO | None = None
         self._runs = 0
         self._json: dict[str, str] = {}
         # Steps, their events and late events waiting to be folded into the aggregates.
@@ -230,6 +234,7 @@ class Recorder(Observer):
 
     # -- the stream ----------------------------------------------------------------------
     def _open_stream(self, run: RunInfo) -> None:
+        assert self.stream is not None  # called only with a stream
         if self._runs == 0:
             self.stream.parent.mkdir(parents=True, exist_ok=True)
             self._fh = open(self.stream, "w", encoding="utf-8")
@@ -249,6 +254,7 @@ class Recorder(Observer):
         return quoted
 
     def _write(self, drained: list[tuple]) -> None:
+        assert self._fh is not None  # called only while the stream is open
         q = self._quote
         self._fh.write(
             "".join(
@@ -289,9 +295,9 @@ class Recorder(Observer):
         self._fold()
         rows: list[tuple] = list(self._incomplete)
         steps = []
-        for bounds, events in [*self._first.values(), *self._last.values()]:
+        for bounds, kept in [*self._first.values(), *self._last.values()]:
             steps.append(bounds)
-            rows += events
+            rows += kept
         rows += self._open
         value = _KIND_VALUE.get
         roles = self.meta.get("lane_roles") or {}

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import html
 import operator
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -168,6 +168,7 @@ def shown_step(timeline: Timeline, step: str | int = "median") -> int:
         raise ValueError(f"step must be 'median' or a step number, got {step!r}") from None
     if step not in {s for s, _, _ in timeline.steps}:
         if timeline.trimmed:
+            assert timeline.aggregates is not None  # trimmed implies it
             raise ValueError(
                 f"step {step} is not kept in this timeline: of the run's "
                 f"{timeline.aggregates['steps']} steps the recorder kept the events of steps "
@@ -363,7 +364,7 @@ def run_stats(tl: Timeline) -> tuple[RunAggregates | None, str]:
     return agg, note
 
 
-def _task_rows(stats: dict[str, dict[str, Any]]) -> list[list[Any]]:
+def _task_rows(stats: Mapping[str, Mapping[str, Any]]) -> list[list[Any]]:
     return [
         [t, ", ".join(s["lanes"]), s["median_ms"], s["p90_ms"], s["steps"]]
         for t, s in stats.items()
@@ -397,6 +398,7 @@ def timeline_tables(label: str, timeline: Timeline, step: int) -> str:
     header = ["steps", "steps measured", "warm-up left out", "median", "p10", "p90"]
     rows = [["kept", count, skipped, p["median"], p["p10"], p["p90"]]]
     if agg is not None:
+        assert tl.aggregates is not None  # agg comes from them
         whole = agg.step_ms()
         left = tl.aggregates["steps"] - agg.steps
         rows.insert(0, ["whole run", agg.steps, left, whole["median"], whole["p10"], whole["p90"]])

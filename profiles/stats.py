@@ -95,6 +95,7 @@ def whole_run(timeline: Timeline, skip_steps: int = 0) -> RunAggregates:
     agg = RunAggregates.from_dict(timeline.aggregates)
     if agg.first_step is None or skip_steps <= agg.first_step:
         return agg
+    assert agg.last_step is not None  # set with first_step
     leave_out = range(agg.first_step, min(skip_steps, agg.last_step + 1))
     bounds = {s: (start, end) for s, start, end in timeline.steps}
     missing = [s for s in leave_out if s not in bounds]
@@ -114,7 +115,7 @@ def whole_run(timeline: Timeline, skip_steps: int = 0) -> RunAggregates:
     return agg
 
 
-def step_summary(timeline: Timeline, skip_steps: int = 0) -> dict[str, object]:
+def step_summary(timeline: Timeline, skip_steps: int = 0) -> StepSummary:
     """``step_ms`` percentiles, ``phases_ms`` (median per task) and ``steps_measured``
     (how many completed steps numbered ``skip_steps`` or more the run had).
 

@@ -247,7 +247,13 @@ def read_stream(path: str | Path, steps: tuple[int, int] | None = None) -> Timel
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{path}: line {number} is not JSON ({exc})") from None
             if isinstance(row, list):
-                if lo is not None and isinstance(row[0], int) and not lo <= row[0] <= hi:
+                # lo and hi are both set or both None
+                if (
+                    lo is not None
+                    and hi is not None
+                    and isinstance(row[0], int)
+                    and not lo <= row[0] <= hi
+                ):
                     continue
                 events.append(_event(number, row, len(lanes), f"{path}: line"))
             elif isinstance(row, dict) and "step" in row:

@@ -170,7 +170,7 @@ def chrome_trace(timeline: Timeline) -> dict[str, Any]:
                     "steps_kept": timeline.kept_steps_text(),
                     "run_steps": timeline.aggregates["steps"],
                 }
-                if timeline.trimmed
+                if timeline.trimmed and timeline.aggregates is not None  # trimmed implies it
                 else {}
             ),
         },
