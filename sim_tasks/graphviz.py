@@ -47,5 +47,7 @@ def step_graph_text(
     from .simulation import Simulation
 
     sim = Simulation(scene, cpu_workers=cpu_workers, mode=None if mode == "none" else mode)
-    graph = sim.graph if mode == "none" else sim.data.policy.plan(sim.graph, sim.data).graph
+    policy = sim.data.policy
+    assert policy is not None  # a Simulation always attaches one
+    graph = sim.graph if mode == "none" else policy.plan(sim.graph, sim.data).graph
     return graph_text(graph, fmt)

@@ -146,7 +146,10 @@ def run_scene(
         if log is not None:
             log(f"resumed from {resume} after {step} steps")
     warmup = (1 if steps > 2 else 0) if warmup is None else warmup
-    window = {"keep_first": DEFAULT_KEEP_FIRST if keep_first is None else keep_first}
+    # Recorder keyword arguments (ints); Any, as ** could name any of its parameters.
+    window: dict[str, Any] = {
+        "keep_first": DEFAULT_KEEP_FIRST if keep_first is None else keep_first
+    }
     if keep_last is not None:
         window["keep_last"] = keep_last
     if window["keep_first"] < warmup:
@@ -158,7 +161,7 @@ def run_scene(
     try:
         recorder = Recorder(
             meta={"dt_s": sim.dt, "precision": scene.precision},
-            stream=out / "events.jsonl" if stream else None,
+            stream=out / "events.jsonl" if stream and out is not None else None,
             **window,
         )
     except ValueError as exc:

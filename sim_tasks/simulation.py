@@ -467,6 +467,7 @@ class _Launch:
 
         if self.swapped is None:
             self._bind(ctx)
+        assert self.swapped is not None  # _bind sets it
         for k, (index, handle, bound) in enumerate(self.swapped):
             current = ctx.buffer(handle)
             if current is not bound:
@@ -598,7 +599,7 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
         # so the big kernel never waits for it. Each minimum's disc is stored as its scene
         # index, read before the integration re-sorts the slots.
         n_chunks = len(sim.data["nearest_min"])
-        args = ("nearest_s", "ids_s", np.int32(n), np.int32(NEAREST_CHUNK))
+        args: tuple[Any, ...] = ("nearest_s", "ids_s", np.int32(n), np.int32(NEAREST_CHUNK))
         args += ("nearest_min", "nearest_disc")
         if sim.shape == "chunks":
             local = cl_kernels.chunk_local_size(n_chunks, sim.compute_units)
