@@ -271,11 +271,14 @@ class Recorder(Observer):
 
     def _device_time(self, start: int, end: int) -> tuple[int, int]:
         """A device span moved by the drift its run's two clock calibrations measured
-        (linear between them; spans were converted with the first)."""
+        (linear between them; spans were converted with the first). A drift within the
+        calibrations' uncertainty is not applied."""
         for first, last in self._clocks:
             h0, h1 = first["host_ns"], last["host_ns"]
+            drift = last["offset_ns"] - first["offset_ns"]
+            if abs(drift) <= max(first["uncertainty_ns"], last["uncertainty_ns"]):
+                continue  # not measurable: moving spans by it would only add noise
             if h0 <= start <= h1 and h1 > h0:
-                drift = last["offset_ns"] - first["offset_ns"]
                 return (
                     start + drift * (start - h0) // (h1 - h0),
                     end + drift * (end - h0) // (h1 - h0),

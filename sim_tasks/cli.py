@@ -317,10 +317,11 @@ def _step_arg(value: str):
 
 def cmd_figure4(args) -> int:
     from .figure4 import MODES as FIGURE4_MODES
-    from .figure4 import format_figure4, run_figure4
+    from .figure4 import check_step, format_figure4, run_figure4
 
     _check_extent(args.extent_ms)
     step = _step_arg(args.step)
+    check_step(step, args.steps)  # before any folder is made
     for mode in FIGURE4_MODES:  # each mode's run has a folder of its own
         prepare_out(Path(args.out) / mode, force=args.force)
     summary = run_figure4(

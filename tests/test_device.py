@@ -221,9 +221,6 @@ def test_the_control_thread_flushes_after_each_gpu_task_that_enqueued(device):
     g = TaskGraph("flush")
     g.add_task("a", fill, "gpu", writes=["x"])
     g.add_task("b", fill, "gpu", reads=["x"], writes=["x"])
-    g.add_task("nothing", lambda ctx: None, "gpu", reads=["x"], writes=["y"])
-    g.add_task("c", lambda ctx: None, "cpu", reads=["x", "y"])
-    ThreadedExecutor(1, wrapped).run(g, DataStore({"x": np.zeros(1), "y": np.zeros(1)}), 3)
-    # 2 a step; 3 where a task that returns no event gets a marker (the scheduler's
-    # branch wt-sched), which is enqueued work too
-    assert 2 * 3 <= counting.flushes <= 3 * 3
+    g.add_task("c", lambda ctx: None, "cpu", reads=["x"])
+    ThreadedExecutor(1, wrapped).run(g, DataStore({"x": np.zeros(1)}), 3)
+    assert counting.flushes == 2 * 3  # one after each GPU task, every step

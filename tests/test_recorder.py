@@ -1,5 +1,6 @@
 import math
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -215,8 +216,20 @@ def test_a_stream_reads_back_as_every_event_and_matches_a_trimmed_summary(tmp_pa
     assert tl.trimmed and not back.trimmed
     assert [s for s, _, _ in back.steps] == list(range(150))
     kept = {s for s, _, _ in tl.steps}
-    assert [e for e in back.events if e.step in kept] == tl.events
-    assert back.aggregates == tl.aggregates and back.meta == tl.meta
+    streamed = [e for e in back.events if e.step in kept]
+    # The stream holds device spans as converted at the run's start; the timeline moves
+    # them by the clock drift measured at its end (a few ns here), nothing else.
+    drift = abs(tl.meta.get("clock", {}).get("drift_ns", 0))
+    assert len(streamed) == len(tl.events)
+    for a, b in zip(streamed, tl.events, strict=True):
+        assert replace(a, start_ns=0, end_ns=0) == replace(b, start_ns=0, end_ns=0)
+        assert abs(a.start_ns - b.start_ns) <= drift and abs(a.end_ns - b.end_ns) <= drift
+    assert back.aggregates == tl.aggregates
+
+    def unclocked(meta):  # the stream knows the start calibration, not the end one
+        return {k: v for k, v in meta.items() if k != "clock"}
+
+    assert unclocked(back.meta) == unclocked(tl.meta)
     trimmed, exact = step_summary(tl, 1), step_summary(back, 1)
     assert trimmed["steps_measured"] == exact["steps_measured"] == 149
     assert all(close(trimmed["step_ms"][k], v) for k, v in exact["step_ms"].items())
