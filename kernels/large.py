@@ -5,6 +5,14 @@ float64, positions relative to the box origin (length), velocities
 (length/time), forces (force); radii and masses (n,) (length, mass). Arithmetic
 is float64 whatever the storage type. All kernels are single-threaded and
 release the GIL, so a caller may run disjoint ranges on several threads.
+
+A position is the pair ``pos + pos_lo`` (both (n, 2), same dtype): with float32
+storage ``pos_lo`` holds the rounding error of ``pos`` (|pos_lo| <= ulp(pos) / 2),
+so slow motion far from the box corner is not lost; with float64 storage it is
+zero. Kernels read ``float64(pos) + float64(pos_lo)``; ``integrate_large`` writes
+both when asked to compensate. numba's ``fastmath`` stays off: the split relies on
+IEEE rounding. Conversions are ``np.float64(...)``: numba types ``float()`` of a
+float32 as float32, which would do the arithmetic in float32.
 """
 
 import numba
@@ -24,10 +32,12 @@ def collide_large_small(
     lo,
     hi,
     pos_L,
+    pos_L_lo,
     vel_L,
     rad_L,
     mass_L,
     pos_s,
+    pos_s_lo,
     vel_s,
     radius_s,
     mass_s,
@@ -49,8 +59,8 @@ def collide_large_small(
     each large disc it scans the cells under its bounding box grown by the
     small radius (clamped to the grid), row by row, members in cell order.
 
-    pos_L, vel_L (n_large, 2); rad_L, mass_L (n_large,); pos_s, vel_s
-    (n_small, 2); radius_s, mass_s scalars; k (force/length), zeta damping ratio
+    pos_L, pos_L_lo, vel_L (n_large, 2); rad_L, mass_L (n_large,); pos_s, pos_s_lo,
+    vel_s (n_small, 2); radius_s, mass_s scalars; k (force/length), zeta damping ratio
     (c = 2 zeta sqrt(k m*) per pair), k_t viscous shear (force/speed, 0 = off).
 
     Output: force_s_local (n_small, 2) is zeroed entirely, then receives +F on
@@ -61,10 +71,10 @@ def collide_large_small(
     force_s_local[:, :] = 0.0
     deepest = 0.0
     for b in range(lo, hi):
-        x_L = float(pos_L[b, 0])
-        y_L = float(pos_L[b, 1])
-        vx_L = float(vel_L[b, 0])
-        vy_L = float(vel_L[b, 1])
+        x_L = np.float64(pos_L[b, 0]) + np.float64(pos_L_lo[b, 0])
+        y_L = np.float64(pos_L[b, 1]) + np.float64(pos_L_lo[b, 1])
+        vx_L = np.float64(vel_L[b, 0])
+        vy_L = np.float64(vel_L[b, 1])
         contact_distance = rad_L[b] + radius_s
         c = damping_coefficient(k, zeta, reduced_mass(mass_L[b], mass_s))
         cx_lo = cell_coordinate((x_L - contact_distance) * inv_cell - _CELL_MARGIN, 1.0, grid_w)
@@ -78,18 +88,20 @@ def collide_large_small(
             # Cells cx_lo..cx_hi of one row are contiguous in sorted_idx.
             for p in range(cell_start[row + cx_lo], cell_start[row + cx_hi + 1]):
                 j = sorted_idx[p]
-                dx = float(pos_s[j, 0]) - x_L
-                dy = float(pos_s[j, 1]) - y_L
+                x_s = np.float64(pos_s[j, 0]) + np.float64(pos_s_lo[j, 0])
+                y_s = np.float64(pos_s[j, 1]) + np.float64(pos_s_lo[j, 1])
+                dx = x_s - x_L
+                dy = y_s - y_L
                 d2 = dx * dx + dy * dy
                 if d2 < contact_distance * contact_distance:
                     deepest = max(deepest, contact_distance - np.sqrt(d2))
                 fx, fy = pair_force(
-                    float(pos_s[j, 0]),
-                    float(pos_s[j, 1]),
+                    x_s,
+                    y_s,
                     x_L,
                     y_L,
-                    float(vel_s[j, 0]),
-                    float(vel_s[j, 1]),
+                    np.float64(vel_s[j, 0]),
+                    np.float64(vel_s[j, 1]),
                     vx_L,
                     vy_L,
                     contact_distance,
@@ -126,10 +138,10 @@ def merge_local_forces(local, lo, hi, out):
 
 
 @numba.njit(nogil=True, cache=True)
-def collide_large_large(pos_L, vel_L, rad_L, mass_L, k, zeta, k_t, force_L):
+def collide_large_large(pos_L, pos_L_lo, vel_L, rad_L, mass_L, k, zeta, k_t, force_L):
     """Contact forces among the large discs by sort and sweep on x.
 
-    pos_L, vel_L (n, 2) (length, length/time), rad_L, mass_L (n,) (length,
+    pos_L, pos_L_lo, vel_L (n, 2) (length, length/time), rad_L, mass_L (n,) (length,
     mass); k (force/length), zeta damping ratio, k_t viscous shear (force/speed,
     0 = off). force_L (n, 2) is overwritten. Discs are swept in stable order of
     their left edge x - r, so the summation order (and result) is fixed; every
@@ -139,14 +151,18 @@ def collide_large_large(pos_L, vel_L, rad_L, mass_L, k, zeta, k_t, force_L):
     n = pos_L.shape[0]
     force_L[:, :] = 0.0
     deepest = 0.0
+    x = np.empty(n, np.float64)
+    y = np.empty(n, np.float64)
     left = np.empty(n, np.float64)
     for i in range(n):
-        left[i] = pos_L[i, 0] - rad_L[i]
+        x[i] = np.float64(pos_L[i, 0]) + np.float64(pos_L_lo[i, 0])
+        y[i] = np.float64(pos_L[i, 1]) + np.float64(pos_L_lo[i, 1])
+        left[i] = x[i] - rad_L[i]
     order = np.argsort(left, kind="mergesort")
     for a in range(n):
         i = order[a]
-        x_i = float(pos_L[i, 0])
-        y_i = float(pos_L[i, 1])
+        x_i = x[i]
+        y_i = y[i]
         right_i = x_i + rad_L[i]
         for b in range(a + 1, n):
             j = order[b]
@@ -154,10 +170,10 @@ def collide_large_large(pos_L, vel_L, rad_L, mass_L, k, zeta, k_t, force_L):
             if left[j] >= right_i:
                 break
             contact_distance = rad_L[i] + rad_L[j]
-            if abs(pos_L[j, 1] - y_i) >= contact_distance:
+            if abs(y[j] - y_i) >= contact_distance:
                 continue
-            dx = float(pos_L[j, 0]) - x_i
-            dy = float(pos_L[j, 1]) - y_i
+            dx = x[j] - x_i
+            dy = y[j] - y_i
             d2 = dx * dx + dy * dy
             if d2 < contact_distance * contact_distance:
                 deepest = max(deepest, contact_distance - np.sqrt(d2))
@@ -165,12 +181,12 @@ def collide_large_large(pos_L, vel_L, rad_L, mass_L, k, zeta, k_t, force_L):
             fx, fy = pair_force(
                 x_i,
                 y_i,
-                float(pos_L[j, 0]),
-                float(pos_L[j, 1]),
-                float(vel_L[i, 0]),
-                float(vel_L[i, 1]),
-                float(vel_L[j, 0]),
-                float(vel_L[j, 1]),
+                x[j],
+                y[j],
+                np.float64(vel_L[i, 0]),
+                np.float64(vel_L[i, 1]),
+                np.float64(vel_L[j, 0]),
+                np.float64(vel_L[j, 1]),
                 contact_distance,
                 k,
                 c,
@@ -185,21 +201,38 @@ def collide_large_large(pos_L, vel_L, rad_L, mass_L, k, zeta, k_t, force_L):
 
 @numba.njit(nogil=True, cache=True)
 def integrate_large(
-    pos_L, vel_L, force_a, force_b, mass_L, rad_L, dt, gx, gy, box_w, box_h, k, zeta
+    pos_L,
+    pos_L_lo,
+    vel_L,
+    force_a,
+    force_b,
+    mass_L,
+    rad_L,
+    dt,
+    gx,
+    gy,
+    box_w,
+    box_h,
+    k,
+    zeta,
+    compensate,
 ):
     """Symplectic Euler step of the large discs, in place.
 
     F = force_a + force_b + wall force (force_a: large-large, force_b: the
     large part of large-small; (n, 2), force). Walls damp with
-    c_wall = 2 zeta sqrt(k m). Then v += dt (F / m + g), x += dt v (new v).
-    pos_L, vel_L (n, 2) updated; mass_L, rad_L (n,); dt (time); gx, gy
-    (length/time^2); box_w, box_h (length); k (force/length).
+    c_wall = 2 zeta sqrt(k m). Then v += dt (F / m + g), x += dt v (new v), all in
+    float64 from x = pos_L + pos_L_lo. pos_L, pos_L_lo, vel_L (n, 2) updated;
+    mass_L, rad_L (n,); dt (time); gx, gy (length/time^2); box_w, box_h (length);
+    k (force/length). compensate (bool): store the new x as pos_L = x rounded to
+    pos_L's dtype and pos_L_lo = the rest (so the pair keeps about 48 bits in
+    float32); else pos_L = x and pos_L_lo is left as it is (zero, by the caller).
     """
     for i in range(pos_L.shape[0]):
-        x = float(pos_L[i, 0])
-        y = float(pos_L[i, 1])
-        vx = float(vel_L[i, 0])
-        vy = float(vel_L[i, 1])
+        x = np.float64(pos_L[i, 0]) + np.float64(pos_L_lo[i, 0])
+        y = np.float64(pos_L[i, 1]) + np.float64(pos_L_lo[i, 1])
+        vx = np.float64(vel_L[i, 0])
+        vy = np.float64(vel_L[i, 1])
         mass = mass_L[i]
         c_wall = damping_coefficient(k, zeta, mass)
         wx, wy = wall_force(x, y, vx, vy, rad_L[i], box_w, box_h, k, c_wall)
@@ -209,5 +242,11 @@ def integrate_large(
         vy += dt * (fy / mass + gy)
         vel_L[i, 0] = vx
         vel_L[i, 1] = vy
-        pos_L[i, 0] = x + dt * vx
-        pos_L[i, 1] = y + dt * vy
+        x += dt * vx
+        y += dt * vy
+        pos_L[i, 0] = x
+        pos_L[i, 1] = y
+        if compensate:
+            # x - (x rounded) is exact in float64; only its own float32 rounding is lost.
+            pos_L_lo[i, 0] = x - np.float64(pos_L[i, 0])
+            pos_L_lo[i, 1] = y - np.float64(pos_L[i, 1])

@@ -17,6 +17,12 @@ The step follows the seed's Figure 3 (Figure 2 is the same graph with one worker
 
 Only the phases a scene needs are built: no large discs, no large-disc tasks; sorting
 off, no sort tasks; no shear, no shear term compiled.
+
+In float32 every position is a compensated pair: ``pos_s`` + ``pos_s_lo`` (and
+``pos_L`` + ``pos_L_lo``), the float32 value and the rounding error it carries, so a
+step far under an ulp of the coordinate (6e-8 m at 0.6 m) is kept, not lost. Grid cells
+and sort keys come from the value alone; contacts, walls and the integration use both.
+In float64 the low parts stay zero and no kernel reads them.
 """
 
 from __future__ import annotations
@@ -58,7 +64,7 @@ from .model import time_step
 from .scene import Scene, SceneError
 
 #: The handles that carry a simulation from one step to the next: a checkpoint.
-STATE_HANDLES = ("pos_s", "vel_s", "ids_s", "pos_L", "vel_L")
+STATE_HANDLES = ("pos_s", "pos_s_lo", "vel_s", "ids_s", "pos_L", "pos_L_lo", "vel_L")
 
 #: Memory modes and the policy each gives a device. ``shared`` is the seed's APU mode by
 #: the best mechanism the device has (fine-grained SVM, else mapped buffers); ``mapped``
@@ -83,12 +89,19 @@ class Simulation:
             fine-grained SVM where the device offers it, else buffers mapped for CPU
             access), ``mapped`` (zero-copy through maps, whatever the device offers) or
             ``copy`` (device buffers and explicit copies: a discrete GPU).
+        compensate: in float32, carry each position's rounding error (the ``*_lo``
+            handles; see the module docstring). ``False`` gives the plain float32 path
+            of before, kept to measure what the compensation costs. No effect in
+            float64.
 
     Attributes:
         data: the ``DataStore``: small discs ``pos_s``, ``vel_s`` (n, 2) in m and m/s
             relative to the box origin, ``ids_s`` (n,) the scene index of each slot; large
-            discs ``pos_L``, ``vel_L`` (n_large, 2), ``rad_L``, ``mass_L``; grid and force
-            buffers.
+            discs ``pos_L``, ``vel_L`` (n_large, 2), ``rad_L``, ``mass_L``; the positions'
+            low parts ``pos_s_lo``, ``pos_L_lo`` (same shapes, m; zero unless
+            ``compensated``); grid and force buffers.
+        compensated: whether positions are compensated pairs (float32 and
+            ``compensate``).
         graph: the step's ``TaskGraph``.
         dt: time step in s.
         steps_done: completed steps.
@@ -100,6 +113,7 @@ class Simulation:
         cpu_workers: int | None = None,
         device: Any = None,
         mode: str = "shared",
+        compensate: bool = True,
     ):
         if mode not in MODES:
             raise GraphError(f"mode must be one of {sorted(MODES)}, got {mode!r}")
@@ -110,6 +124,7 @@ class Simulation:
         self.mode = mode
         self.cpu_workers = workers
         self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
+        self.compensated = bool(compensate) and self.real == np.float32
         self.dt = time_step(scene)
         self.zeta = damping_ratio_from_restitution(scene.material.restitution)
         if device is None and scene.n_small:
@@ -143,8 +158,15 @@ class Simulation:
             order = np.argsort(keys, kind="stable")
             pos_s, vel_s, ids = pos_s[order], vel_s[order], ids[order]
         n, n_l = s.n_small, s.n_large
+        pos_s, pos_s_lo = self._split(pos_s)
+        pos_L, pos_L_lo = self._split(s.large_pos - origin)
+        # Radii and masses live on the CPU only: float64 when compensating, since a
+        # float32 radius alone is off by 1.9e-10 m at 4 mm, 0.2% of a stiff resting
+        # overlap.
+        body = np.float64 if self.compensated else real
         arrays = {
-            "pos_s": pos_s.astype(real),
+            "pos_s": pos_s,
+            "pos_s_lo": pos_s_lo,
             "vel_s": vel_s.astype(real),
             "ids_s": ids,
             "pos_s_next": np.zeros((n, 2), real),
@@ -167,30 +189,43 @@ class Simulation:
             "force_ls": np.zeros((n, 2), real),
             # One group writes the merged force directly; several need local buffers.
             "ls_local": np.zeros((self.groups if self.groups > 1 else 0, n, 2), real),
-            "pos_L": (s.large_pos - origin).astype(real),
+            "pos_L": pos_L,
+            "pos_L_lo": pos_L_lo,
             "vel_L": s.large_vel.astype(real),
-            "rad_L": s.large_radii.astype(real),
-            "mass_L": s.large_masses.astype(real),
+            "rad_L": s.large_radii.astype(body),
+            "mass_L": s.large_masses.astype(body),
             "force_LL": np.zeros((n_l, 2), real),
             "force_LS_L": np.zeros((n_l, 2), real),
             "deepest_ls": np.zeros(self.groups, np.float64),
             "deepest_ll": np.zeros(1, np.float64),
         }
+        if self.compensated:
+            arrays["pos_s_lo_next"] = np.zeros((n, 2), real)
         return DataStore(arrays)
+
+    def _split(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Float64 positions (n, 2) as the stored pair ``(pos, pos_lo)``: the value in the
+        run's precision and, when compensated, what it misses of ``pos`` (else zeros)."""
+        hi = pos.astype(self.real)
+        if not self.compensated:
+            return hi, np.zeros_like(hi)
+        return hi, (pos - hi).astype(self.real)
 
     def state(self) -> dict[str, np.ndarray]:
         """Positions and velocities in float64, absolute, in the scene's disc order:
-        ``small_pos``, ``small_vel`` (n, 2), ``large_pos``, ``large_vel`` (n_large, 2)."""
+        ``small_pos``, ``small_vel`` (n, 2), ``large_pos``, ``large_vel`` (n_large, 2).
+        Positions are value plus low part (``pos_s + pos_s_lo``), summed in float64."""
         read, origin = self.data.read, np.asarray(self.scene.box_origin)
         small_pos = np.empty((self.scene.n_small, 2))
         small_vel = np.empty((self.scene.n_small, 2))
         ids = read("ids_s")
-        small_pos[ids] = read("pos_s")
+        small_pos[ids] = read("pos_s").astype(np.float64) + read("pos_s_lo")
         small_vel[ids] = read("vel_s")
+        large_pos = read("pos_L").astype(np.float64) + read("pos_L_lo")
         return {
             "small_pos": small_pos + origin,
             "small_vel": small_vel,
-            "large_pos": read("pos_L").astype(np.float64) + origin,
+            "large_pos": large_pos + origin,
             "large_vel": read("vel_L").astype(np.float64),
         }
 
@@ -204,6 +239,7 @@ class Simulation:
             "n_large": s.n_large,
             "dt": self.dt,
             "precision": s.precision,
+            "compensated": self.compensated,
             "box": [*s.box_size, *s.box_origin],
             "gravity": list(s.gravity),
             "material": [
@@ -366,17 +402,25 @@ def build_step_graph(sim: Simulation) -> TaskGraph:
 # -- GPU tasks ---------------------------------------------------------------------------
 #: The small discs' state is double-buffered: the integration writes the ``_next``
 #: handles and the executor swaps them in between steps, so no copy kernel runs.
+#: The positions' low parts swap too when compensated (:data:`LOW_PART_SWAP`).
 SMALL_STATE_SWAPS = (("pos_s", "pos_s_next"), ("vel_s", "vel_s_next"), ("ids_s", "ids_s_next"))
-_SWAPPED = {h for pair in SMALL_STATE_SWAPS for h in pair}
+LOW_PART_SWAP = ("pos_s_lo", "pos_s_lo_next")
+_SWAPPED = {h for pair in (*SMALL_STATE_SWAPS, LOW_PART_SWAP) for h in pair}
 
 
 def _program(sim: Simulation):
     real = "float" if sim.real == np.float32 else "double"
     shear = sim.scene.material.shear > 0
+    comp = sim.compensated
     return sim.device.program(
-        ("hetsim", real, shear),
-        lambda ctx: cl_kernels.build_program(ctx, real=real, shear=shear),
+        ("hetsim", real, shear, comp),
+        lambda ctx: cl_kernels.build_program(ctx, real=real, shear=shear, compensated=comp),
     )
+
+
+def _low_parts(sim: Simulation, *handles: str) -> list[str]:
+    """``handles`` where the positions' low parts are in play, else none."""
+    return list(handles) if sim.compensated else []
 
 
 class _Launch:
@@ -504,6 +548,7 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
         "collide_small",
         _global(n),
         "pos_s",
+        "pos_s_lo",
         "vel_s",
         np.int32(n),
         "cell_start",
@@ -522,7 +567,7 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
         "collide_ss",
         _enqueue_all([collide]),
         "gpu",
-        reads=["pos_s", "vel_s", "cell_start", "sorted_idx"],
+        reads=["pos_s", *_low_parts(sim, "pos_s_lo"), "vel_s", "cell_start", "sorted_idx"],
         writes=["force_ss", "nearest_s"],
         cost_hint=2e-3,
     )
@@ -556,11 +601,16 @@ def _add_integrate_small(sim: Simulation, g: TaskGraph) -> None:
     s, r, n = sim.scene, sim.real.type, sim.scene.n_small
     m = s.small_mass
     c_wall = 2.0 * sim.zeta * np.sqrt(s.material.stiffness * m)
+    if sim.compensated:
+        lows = cl_kernels.wall_lows(s.small_radius, *s.box_size)
+    else:
+        lows = (r(0.0),) * 3
     integrate = _Launch(
         sim,
         "integrate_small",
         _global(n),
         "pos_s",
+        "pos_s_lo",
         "vel_s",
         "force_ss",
         "force_ls",
@@ -573,9 +623,12 @@ def _add_integrate_small(sim: Simulation, g: TaskGraph) -> None:
         r(s.box_size[0]),
         r(s.box_size[1]),
         r(s.small_radius),
+        *lows,
         r(s.material.stiffness),
         r(c_wall),
         "pos_s_next",
+        # ignored by the plain kernel, which has no pos_s_lo_next
+        "pos_s_lo_next" if sim.compensated else "pos_s_lo",
         "vel_s_next",
         "ids_s",
         "ids_s_next",
@@ -584,11 +637,12 @@ def _add_integrate_small(sim: Simulation, g: TaskGraph) -> None:
         "integrate_small",
         _enqueue_all([integrate]),
         "gpu",
-        reads=["pos_s", "vel_s", "force_ss", "force_ls", "perm", "ids_s"],
-        writes=["pos_s_next", "vel_s_next", "ids_s_next"],
+        reads=["pos_s", *_low_parts(sim, "pos_s_lo"), "vel_s", "force_ss", "force_ls", "perm"]
+        + ["ids_s"],
+        writes=["pos_s_next", *_low_parts(sim, "pos_s_lo_next"), "vel_s_next", "ids_s_next"],
         cost_hint=3e-4,
     )
-    for a, b in SMALL_STATE_SWAPS:
+    for a, b in SMALL_STATE_SWAPS + ((LOW_PART_SWAP,) if sim.compensated else ()):
         g.swap_after_step(a, b)
 
 
@@ -658,10 +712,12 @@ def _add_large_small(sim: Simulation, g: TaskGraph) -> None:
                 lo,
                 hi,
                 ctx["pos_L"],
+                ctx["pos_L_lo"],
                 ctx["vel_L"],
                 ctx["rad_L"],
                 ctx["mass_L"],
                 ctx["pos_s"],
+                ctx["pos_s_lo"],
                 ctx["vel_s"],
                 rs,
                 ms,
@@ -683,10 +739,12 @@ def _add_large_small(sim: Simulation, g: TaskGraph) -> None:
             "cpu",
             reads=[
                 "pos_L",
+                *_low_parts(sim, "pos_L_lo"),
                 "vel_L",
                 "rad_L",
                 "mass_L",
                 "pos_s",
+                *_low_parts(sim, "pos_s_lo"),
                 "vel_s",
                 "cell_start",
                 "sorted_idx",
@@ -702,14 +760,22 @@ def _add_large_large(sim: Simulation, g: TaskGraph) -> None:
 
     def collide(ctx):
         ctx["deepest_ll"][0] = large_k.collide_large_large(
-            ctx["pos_L"], ctx["vel_L"], ctx["rad_L"], ctx["mass_L"], k, zeta, kt, ctx["force_LL"]
+            ctx["pos_L"],
+            ctx["pos_L_lo"],
+            ctx["vel_L"],
+            ctx["rad_L"],
+            ctx["mass_L"],
+            k,
+            zeta,
+            kt,
+            ctx["force_LL"],
         )
 
     g.add_task(
         "collide_ll",
         collide,
         "cpu",
-        reads=["pos_L", "vel_L", "rad_L", "mass_L"],
+        reads=["pos_L", *_low_parts(sim, "pos_L_lo"), "vel_L", "rad_L", "mass_L"],
         writes=["force_LL", "deepest_ll"],
         cost_hint=2e-4,
     )
@@ -739,10 +805,12 @@ def _add_integrate_large(sim: Simulation, g: TaskGraph) -> None:
     (gx, gy), (bw, bh) = s.gravity, s.box_size
     has_ll = s.n_large >= 2
     has_ls = s.n_small > 0
+    compensate = sim.compensated
 
     def integrate(ctx):
         large_k.integrate_large(
             ctx["pos_L"],
+            ctx["pos_L_lo"],
             ctx["vel_L"],
             ctx["force_LL"],
             ctx["force_LS_L"],
@@ -755,14 +823,14 @@ def _add_integrate_large(sim: Simulation, g: TaskGraph) -> None:
             bh,
             k,
             zeta,
+            compensate,
         )
 
-    reads = ["pos_L", "vel_L", "mass_L", "rad_L"]
+    reads = ["pos_L", *_low_parts(sim, "pos_L_lo"), "vel_L", "mass_L", "rad_L"]
     reads += ["force_LL"] if has_ll else []
     reads += ["force_LS_L"] if has_ls else []
-    g.add_task(
-        "integrate_large", integrate, "cpu", reads=reads, writes=["pos_L", "vel_L"], cost_hint=5e-5
-    )
+    writes = ["pos_L", *_low_parts(sim, "pos_L_lo"), "vel_L"]
+    g.add_task("integrate_large", integrate, "cpu", reads=reads, writes=writes, cost_hint=5e-5)
 
 
 def guard_check(sim: Simulation, arrays, step: int) -> None:

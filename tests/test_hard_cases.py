@@ -59,8 +59,10 @@ def resting_disc(dt_factor):
     m = 1.0 * math.pi * R**2
     zeta = scene({"positions": [[0.02, R]]}).material.damping_ratio
     dt = dt_factor * critical_dt(1000.0, m, zeta)
+    # 1e-8 m off the rest position: the perturbation an unstable step amplifies (compensated
+    # float32, like float64, holds the exact rest position too finely to seed it).
     return scene(
-        {"positions": [[0.02, R - m * 9.81 / 1000.0]]},
+        {"positions": [[0.02, R - m * 9.81 / 1000.0 + 1e-8]]},
         gravity=(0, -9.81),
         time={"dt": dt, "allow_unsafe_dt": True},
     )
@@ -78,9 +80,10 @@ def test_dt_over_the_stability_bound_is_refused_naming_the_pair_type():
 
 def test_dt_just_under_the_single_contact_limit_rests_and_just_over_it_does_not(device):
     """Symplectic Euler's limit for one damped contact is omega dt < 2 (sqrt(1 + zeta^2) -
-    zeta). A disc resting on the floor at 0.9 of it stays at rest (within 1e-3 r; measured
-    3e-8 r); at 1.1 the integrator feeds the contact energy until the disc jumps off the
-    floor (measured 8% of r high). A one-sided contact cannot blow up, since it lets go;
+    zeta). A disc 1e-8 m off its rest on the floor at 0.9 of it stays at rest (within 1e-3 r;
+    measured 1.1e-5 r); at 1.1 the integrator feeds the contact energy until the disc jumps
+    off the floor (measured 15% of r high; 12% without the float32 compensation, 36% in
+    float64: the bouncing is chaotic). A one-sided contact cannot blow up, since it lets go;
     a packing at such a dt does blow up, and the guard stops it (``test_runner``)."""
     heights = {}
     for factor in (0.9, 1.1):

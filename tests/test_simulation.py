@@ -229,10 +229,12 @@ def test_copy_mode_inserts_the_seed_transfers(device):
     sim = Simulation(load_scene("pile"), cpu_workers=2, device=device, mode="copy")
     plan = sim.data.policy.plan(sim.graph, sim.data)
     moved = {(s.kind, s.handle) for s in plan.inserted}
-    # small-disc state and grid down for the CPU side, the merged force and the
-    # permutation up for the integration, and the contact depths down for the guard
+    # small-disc state (the positions' low parts too, float32) and grid down for the CPU
+    # side, the merged force and the permutation up for the integration, and the contact
+    # depths down for the guard
     assert moved == {
         ("d2h", "pos_s"),
+        ("d2h", "pos_s_lo"),
         ("d2h", "vel_s"),
         ("d2h", "cell_start"),
         ("d2h", "sorted_idx"),
@@ -244,8 +246,9 @@ def test_copy_mode_inserts_the_seed_transfers(device):
 
 
 def test_no_shear_compiles_no_shear_term():
-    """Programs are cached per (precision, shear): on a fresh context, a scene without
-    shear builds the kernels without -DWITH_SHEAR, one with shear builds the other."""
+    """Programs are cached per (precision, shear, compensated): on a fresh context, a
+    scene without shear builds the kernels without -DWITH_SHEAR, one with shear builds
+    the other."""
     from kernels.opencl import build_options
     from taskgraph import open_device
 
@@ -253,9 +256,10 @@ def test_no_shear_compiles_no_shear_term():
     assert "-DWITH_SHEAR" in build_options("float", shear=True)
     fresh = open_device(pocl_threads=None)
     Simulation(dense_scene(), cpu_workers=1, device=fresh)  # shear = 0
-    assert {k for k in fresh.programs if k[0] == "hetsim"} == {("hetsim", "float", False)}
+    plain, sheared = ("hetsim", "float", False, True), ("hetsim", "float", True, True)
+    assert {k for k in fresh.programs if k[0] == "hetsim"} == {plain}
     Simulation(gas_scene(shear=0.01), cpu_workers=1, device=fresh)
-    assert {("hetsim", "float", False), ("hetsim", "float", True)} <= set(fresh.programs)
+    assert {plain, sheared} <= set(fresh.programs)
 
 
 def test_each_step_leaves_the_grid_counts_zero_for_the_next_build(device):

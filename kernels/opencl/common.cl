@@ -3,6 +3,13 @@
  * REAL / REAL2 are float / float2 or double / double2 (set by build_program);
  * a REAL2 buffer has the memory layout of a contiguous (n, 2) numpy array.
  * Positions are relative to the box origin: the box is [0, box_w] x [0, box_h].
+ *
+ * Built with COMPENSATED (float only), a position is the pair pos + pos_lo: pos the
+ * float32 value, pos_lo the rounding error it carries (|pos_lo| <= ulp(pos) / 2), so
+ * steps far under an ulp of pos still add up. Cells come from pos alone; relative
+ * positions, wall overlaps and the integration use both. Without it, pos_lo arguments
+ * are ignored. The pair arithmetic needs IEEE rounding without re-association: never
+ * build with -cl-fast-relaxed-math or -cl-unsafe-math-optimizations.
  */
 #ifdef REAL_IS_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
@@ -28,14 +35,23 @@ inline int cell_coordinate(const REAL coord, const REAL inv_cell, const int cell
     return (int)scaled;
 }
 
+/* Knuth's TwoSum: returns s = fl(a + b) and sets *err so that s + *err == a + b
+ * exactly (round to nearest, no overflow; any magnitudes). */
+inline REAL2 two_sum(const REAL2 a, const REAL2 b, REAL2 *err)
+{
+    const REAL2 s = a + b;
+    const REAL2 b_virtual = s - a;
+    *err = (a - (s - b_virtual)) + (b - b_virtual);
+    return s;
+}
+
 /* Linear spring-dashpot force on disc i from disc j (zero when not touching):
  * F_i = -(k delta - c vn) n [+ k_t (v_ij - vn n) under WITH_SHEAR], with
- * r_ij = x_j - x_i, n = r_ij / |r_ij|, delta = contact_distance - |r_ij|,
+ * r = r_ij = x_j - x_i (length), n = r_ij / |r_ij|, delta = contact_distance - |r_ij|,
  * v_ij = v_j - v_i, vn = v_ij . n. The normal part is not clipped at zero. */
-inline REAL2 pair_force(const REAL2 x_i, const REAL2 v_i, const REAL2 x_j, const REAL2 v_j,
+inline REAL2 pair_force(const REAL2 r, const REAL2 v_i, const REAL2 v_j,
                         const REAL contact_distance, const REAL k, const REAL c, const REAL k_t)
 {
-    const REAL2 r = x_j - x_i;
     const REAL dist2 = dot(r, r);
     /* Coincident centres have no normal: no contact rather than NaN. */
     if (dist2 >= contact_distance * contact_distance || dist2 == (REAL)0)
@@ -69,3 +85,46 @@ inline REAL2 wall_force(const REAL2 x, const REAL2 v, const REAL radius, const R
         f.y -= k * (x.y - (box_h - radius)) + c_wall * v.y;
     return f;
 }
+
+#ifdef COMPENSATED
+/* wall_force for the position x + x_lo against walls given as pairs too: the float32
+ * radius alone is off by up to ulp(radius) / 2 (4.7e-11 m at 1 mm), a percent of a
+ * stiff resting overlap. radius + radius_lo is the disc radius, box_w - radius +
+ * right_lo and box_h - radius + top_lo (box_w - radius rounded in float, as here) the
+ * centre's limits. Overlaps are formed from the hi parts first (exact near a wall, by
+ * Sterbenz), then the small parts are added. A test on the hi part, with a relative
+ * slack far wider than the low parts, skips the walls a disc is nowhere near (most
+ * discs, most steps: a third of the kernel's time without it). */
+inline REAL2 wall_force_compensated(const REAL2 x, const REAL2 x_lo, const REAL2 v,
+                                    const REAL radius, const REAL radius_lo, const REAL box_w,
+                                    const REAL box_h, const REAL right_lo, const REAL top_lo,
+                                    const REAL k, const REAL c_wall)
+{
+    const REAL slack = (REAL)1e-6;
+    const REAL near_low = radius * ((REAL)1 + slack);
+    const REAL right = box_w - radius;
+    const REAL top = box_h - radius;
+    REAL2 f = (REAL2)((REAL)0, (REAL)0);
+    if (x.x < near_low) {
+        const REAL overlap = ((radius - x.x) + radius_lo) - x_lo.x;
+        if (overlap > (REAL)0)
+            f.x += k * overlap - c_wall * v.x;
+    }
+    if (x.x > right * ((REAL)1 - slack)) {
+        const REAL overlap = ((x.x - right) + x_lo.x) - right_lo;
+        if (overlap > (REAL)0)
+            f.x -= k * overlap + c_wall * v.x;
+    }
+    if (x.y < near_low) {
+        const REAL overlap = ((radius - x.y) + radius_lo) - x_lo.y;
+        if (overlap > (REAL)0)
+            f.y += k * overlap - c_wall * v.y;
+    }
+    if (x.y > top * ((REAL)1 - slack)) {
+        const REAL overlap = ((x.y - top) + x_lo.y) - top_lo;
+        if (overlap > (REAL)0)
+            f.y -= k * overlap + c_wall * v.y;
+    }
+    return f;
+}
+#endif

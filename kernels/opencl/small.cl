@@ -6,11 +6,14 @@
  * order, members in sorted_idx order: bit for bit repeatable.
  * nearest[i] = distance to the closest of those discs (3 radii when none is
  * nearer): the guard reads the deepest overlap from it at no extra pass.
- * pos, vel, force: (n) REAL2; nearest: (n) REAL; radius (length); k
+ * pos, pos_lo, vel, force: (n) REAL2; nearest: (n) REAL; radius (length); k
  * (force/length); c_ss normal damping for the small-small reduced mass
  * (force/speed); k_t viscous shear (force/speed), used only when built
- * WITH_SHEAR. */
-__kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *vel, const int n,
+ * WITH_SHEAR. Under COMPENSATED the relative position is
+ * (pos[j] - pos[i]) + (pos_lo[j] - pos_lo[i]): the first difference is exact for
+ * neighbours (Sterbenz), so it keeps the digits the distance from the corner cost. */
+__kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *pos_lo,
+                            __global const REAL2 *vel, const int n,
                             __global const int *cell_start, __global const int *sorted_idx,
                             const REAL inv_cell, const int grid_w, const int grid_h,
                             const REAL radius, const REAL k, const REAL c_ss, const REAL k_t,
@@ -28,6 +31,9 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *vel
     const REAL contact_distance = radius + radius;
     REAL2 f = (REAL2)((REAL)0, (REAL)0);
     REAL nearest2 = (REAL)9 * radius * radius;
+#ifdef COMPENSATED
+    const REAL2 lo_i = pos_lo[i];
+#endif
     for (int y = max(cy - 1, 0); y <= min(cy + 1, grid_h - 1); ++y) {
         const int row = y * grid_w;
         /* Cells cx_lo..cx_hi of one row are contiguous in sorted_idx. */
@@ -36,12 +42,17 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *vel
             const int j = sorted_idx[p];
             if (j == i)
                 continue;
-            const REAL2 x_j = pos[j];
-            const REAL2 r = x_j - x_i;
+#ifdef COMPENSATED
+            /* Every candidate, not only those near contact: a branch on the distance
+             * cost more than the load in dense packings (measured). */
+            const REAL2 r = (pos[j] - x_i) + (pos_lo[j] - lo_i);
+#else
+            const REAL2 r = pos[j] - x_i;
+#endif
             const REAL d2 = dot(r, r);
             if (d2 < nearest2)  /* not fmin(): PoCL's is a library call */
                 nearest2 = d2;
-            f += pair_force(x_i, v_i, x_j, vel[j], contact_distance, k, c_ss, k_t);
+            f += pair_force(r, v_i, vel[j], contact_distance, k, c_ss, k_t);
         }
     }
     force[i] = f;
@@ -50,16 +61,23 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *vel
 
 /* Symplectic Euler with the Z-order reordering fused in: output slot q takes
  * disc i = perm[q]; F = force_ss[i] + force_ls[i] + walls(pos[i], vel[i]);
- * v = vel[i] + dt (F / mass + g); x = pos[i] + dt v. pos_out, vel_out, ids_out
- * must not alias the inputs. With perm = identity it is plain integration.
+ * v = vel[i] + dt (F / mass + g); x = pos[i] + dt v. pos_out, pos_lo_out, vel_out,
+ * ids_out must not alias the inputs. With perm = identity it is plain integration.
  * mass (mass), dt (time), gx, gy (length/time^2), box_w, box_h, radius
- * (length), k (force/length), c_wall = 2 zeta sqrt(k mass) (force/speed). */
-__kernel void integrate_small(__global const REAL2 *pos, __global const REAL2 *vel,
-                              __global const REAL2 *force_ss, __global const REAL2 *force_ls,
-                              __global const int *perm, const int n, const REAL mass,
-                              const REAL dt, const REAL gx, const REAL gy, const REAL box_w,
-                              const REAL box_h, const REAL radius, const REAL k,
-                              const REAL c_wall, __global REAL2 *pos_out,
+ * (length), k (force/length), c_wall = 2 zeta sqrt(k mass) (force/speed).
+ * Under COMPENSATED the position is the pair pos + pos_lo: x + dt v is split by
+ * TwoSum into pos_out (the rounded sum) and pos_lo_out (its exact rounding error),
+ * and the walls see the pair and the radius as radius + radius_lo (right_lo, top_lo:
+ * see wall_force_compensated). Without it, pos_lo, pos_lo_out and the *_lo scalars
+ * are ignored. */
+__kernel void integrate_small(__global const REAL2 *pos, __global const REAL2 *pos_lo,
+                              __global const REAL2 *vel, __global const REAL2 *force_ss,
+                              __global const REAL2 *force_ls, __global const int *perm,
+                              const int n, const REAL mass, const REAL dt, const REAL gx,
+                              const REAL gy, const REAL box_w, const REAL box_h,
+                              const REAL radius, const REAL radius_lo, const REAL right_lo,
+                              const REAL top_lo, const REAL k, const REAL c_wall,
+                              __global REAL2 *pos_out, __global REAL2 *pos_lo_out,
                               __global REAL2 *vel_out, __global const int *ids,
                               __global int *ids_out)
 {
@@ -69,11 +87,24 @@ __kernel void integrate_small(__global const REAL2 *pos, __global const REAL2 *v
     const int i = perm[q];
     const REAL2 x = pos[i];
     const REAL2 v = vel[i];
+#ifdef COMPENSATED
+    const REAL2 x_lo = pos_lo[i];
+    const REAL2 f = force_ss[i] + force_ls[i]
+                    + wall_force_compensated(x, x_lo, v, radius, radius_lo, box_w, box_h,
+                                             right_lo, top_lo, k, c_wall);
+    const REAL2 v_new = v + dt * (f / mass + (REAL2)(gx, gy));
+    vel_out[q] = v_new;
+    /* The carried error joins this step's displacement before the hi part sees it. */
+    REAL2 err;
+    pos_out[q] = two_sum(x, dt * v_new + x_lo, &err);
+    pos_lo_out[q] = err;
+#else
     const REAL2 f = force_ss[i] + force_ls[i]
                     + wall_force(x, v, radius, box_w, box_h, k, c_wall);
     const REAL2 v_new = v + dt * (f / mass + (REAL2)(gx, gy));
     vel_out[q] = v_new;
     pos_out[q] = x + dt * v_new;
+#endif
     ids_out[q] = ids[i];
 }
 
