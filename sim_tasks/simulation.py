@@ -418,6 +418,13 @@ def _program(sim: Simulation):
     )
 
 
+def _radius_lo(sim: Simulation):
+    """What the small radius in the run's precision misses (0 unless compensated)."""
+    if not sim.compensated:
+        return sim.real.type(0.0)
+    return cl_kernels.wall_lows(sim.scene.small_radius, *sim.scene.box_size)[0]
+
+
 def _low_parts(sim: Simulation, *handles: str) -> list[str]:
     """``handles`` where the positions' low parts are in play, else none."""
     return list(handles) if sim.compensated else []
@@ -557,6 +564,7 @@ def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
         np.int32(sim.grid_w),
         np.int32(sim.grid_h),
         r(s.small_radius),
+        _radius_lo(sim),
         r(s.material.stiffness),
         r(c_ss),
         r(s.material.shear),

@@ -118,14 +118,14 @@ def grid_on_device(queue, program, pos, chunk=64, box=(BOX_W, BOX_H)):
     )
 
 
-def collide_on_device(queue, program, pos, vel, k_t=K_T, pos_lo=None):
+def collide_on_device(queue, program, pos, vel, k_t=K_T, pos_lo=None, radius_lo=0.0):
     """Small-small forces on the device (n, 2)."""
-    return collide_with_nearest(queue, program, pos, vel, k_t, pos_lo)[0]
+    return collide_with_nearest(queue, program, pos, vel, k_t, pos_lo, radius_lo)[0]
 
 
-def collide_with_nearest(queue, program, pos, vel, k_t=K_T, pos_lo=None):
+def collide_with_nearest(queue, program, pos, vel, k_t=K_T, pos_lo=None, radius_lo=0.0):
     """Forces (n, 2) and each disc's nearest-neighbour distance (n,) on the device;
-    pos_lo: the positions' low parts (zeros when None)."""
+    pos_lo: the positions' low parts (zeros when None); radius_lo: the radius's."""
     real = pos.dtype.type
     n = len(pos)
     grid_w, grid_h = grid_dims(BOX_W, BOX_H, CELL)
@@ -139,8 +139,8 @@ def collide_with_nearest(queue, program, pos, vel, k_t=K_T, pos_lo=None):
     program.collide_small(
         queue, (n,), None, pos_buf, lo_buf, vel_buf, np.int32(n), cell_start, sorted_idx,
         real(1.0 / CELL),
-        np.int32(grid_w), np.int32(grid_h), real(RADIUS), real(K), real(C_SS), real(k_t), force_buf,
-        nearest_buf,
+        np.int32(grid_w), np.int32(grid_h), real(RADIUS), real(radius_lo), real(K), real(C_SS),
+        real(k_t), force_buf, nearest_buf,
     )  # fmt: skip
     return (
         from_device(queue, force_buf, pos.shape, pos.dtype),
@@ -481,12 +481,44 @@ def test_compensated_collide_small_reads_the_low_parts(queue, programs):
     hi, lo = split32(pos)
     expected, n_contacts = brute_small_forces(pos, vel32.astype(np.float64), 0.0)
     assert n_contacts > 2 * len(pos)
-    compensated = collide_on_device(queue, programs["float+c", False], hi, vel32, 0.0, lo)
+    radius_lo = wall_lows(RADIUS, BOX_W, BOX_H)[0]
+    program = programs["float+c", False]
+    compensated = collide_on_device(queue, program, hi, vel32, 0.0, lo, radius_lo)
     plain = collide_on_device(queue, programs["float", False], hi, vel32, 0.0, lo)
-    # measured 1.8e-7 and 5.1e-6 k d
+    # measured 3.1e-8 and 5.1e-6 k d
     err_c = np.abs(compensated - expected).max() / (K * 2 * RADIUS)
     err_p = np.abs(plain - expected).max() / (K * 2 * RADIUS)
-    assert err_c < 3e-7 and err_p > 10 * err_c
+    assert err_c < 1e-7 and err_p > 30 * err_c
+
+
+def test_compensated_collide_small_resolves_nanometre_overlaps(queue, programs):
+    """Pairs at rest across (0.3-0.75, 0.2-0.65) m overlapping by 1e-10 to 1e-8 m in
+    random directions (a stiff pile's resting contacts): the compensated force is
+    k delta to an overlap of 1e-13 m (measured 4.6e-14 m, the pairs' own 48 bits), touching
+    pairs all found; a float |r| resolves an overlap to ulp(2 r) only (1.9e-9 m here) and
+    the plain kernel also loses each position's rounding: measured 4.4e-8 m."""
+    rng = np.random.default_rng(13)
+    n_pairs = 100  # on a 10 x 10 lattice of centres 5 radii apart
+    delta = 10 ** rng.uniform(-10, -8, n_pairs)
+    angle = rng.uniform(0, 2 * np.pi, n_pairs)
+    lattice = np.stack(np.meshgrid(np.arange(10), np.arange(10)), -1).reshape(-1, 2)
+    centre = np.array([0.3, 0.2]) + 0.05 * lattice
+    half = (2 * RADIUS - delta) / 2
+    offset = np.stack([np.cos(angle), np.sin(angle)], 1) * half[:, None]
+    pos = np.concatenate([centre - offset, centre + offset])
+    vel = np.zeros((2 * n_pairs, 2), np.float32)
+    hi, lo = split32(pos)
+    radius_lo = wall_lows(RADIUS, BOX_W, BOX_H)[0]
+    f_c = collide_on_device(queue, programs["float+c", False], hi, vel, 0.0, lo, radius_lo)
+    f_p = collide_on_device(queue, programs["float", False], hi, vel, 0.0, lo)
+    expected = K * delta
+    # the force on the first disc of each pair pushes it away from the second: along -offset
+    unit = offset / half[:, None]
+    got_c = -(f_c[:n_pairs] * unit).sum(1)
+    got_p = -(f_p[:n_pairs] * unit).sum(1)
+    err_c = np.abs(got_c - expected).max() / K  # as an overlap, m
+    err_p = np.abs(got_p - expected).max() / K
+    assert err_c < 1e-13 and err_p > 1e-10
 
 
 def test_compensated_integrate_small_keeps_sub_ulp_steps(queue, programs):

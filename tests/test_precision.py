@@ -144,6 +144,66 @@ def test_resting_overlap_on_the_floor_is_m_g_over_k(device, body):
     assert abs(overlaps["float32"] / rest - 1) < 5e-4
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("body", BODIES)
+def test_resting_overlap_between_stacked_discs_is_m_g_over_k(device, body):
+    """k = 5000 N/m: two discs stacked on the floor settle with the contact between them
+    at m g / k and the floor's at 2 m g / k within 0.05% (measured 9e-8 small, 3e-8
+    large; plain float32: 3.3% and 1.9% off). Between two small discs that takes the
+    overlap formed in float pairs: a float |r| near 2 mm is resolved to 2.3e-10 m, 4% of
+    the 6.2e-9 m overlap; and near the floor hi_j - hi_i is not exact (0.003 and 0.001
+    are not within a factor 2), which left a 1e-10 m oscillation undamped until its
+    error went into the pair too."""
+    radius = R if body == "small" else R_LARGE
+    rest = math.pi * radius**2 * 9.81 / 5000.0
+    low = radius - rest  # half the rest overlaps, to settle from
+    discs = [(AT[0], low, 0.0, 0.0), (AT[0], low + 2 * radius - 0.5 * rest, 0.0, 0.0)]
+    steps = 2000 if body == "small" else 10000
+    sim = run("float32", discs, body, steps, device, gravity=(0.0, -9.81), stiffness=5000.0)
+    y = positions(sim, body)[:, 1]
+    assert abs((radius - y[0]) / (2 * rest) - 1) < 5e-4
+    assert abs((2 * radius - (y[1] - y[0])) / rest - 1) < 5e-4
+
+
+@pytest.mark.slow
+def test_column_slow_mode_follows_float64(device):
+    """A column of 30 small discs resting on the floor at x = 0.6 m (k = 1000 N/m),
+    released stretched 1e-8 m along its slowest mode (3e-10 m a contact): over 3,000
+    steps the top disc follows the float64 run within 1% of the amplitude (measured
+    2e-4). The plain float32 path does not move it at all, and float overlaps (resolved
+    to 2.3e-10 m) damped the mode to 1% of its amplitude in 20,000 steps where float64
+    keeps 66%."""
+    n, k, g = 30, 1000.0, 9.81
+    weight = math.pi * R**2 * g
+    rest = [R - n * weight / k]
+    for i in range(1, n):  # contact i carries the n - i discs above it
+        rest.append(rest[-1] + 2 * R - (n - i) * weight / k)
+    start = np.array(rest) + 1e-8 * np.arange(1, n + 1) / n
+    tops = {}
+    for precision in ("float32", "float64"):
+        s = scene_from_dict(
+            {
+                "name": "column",
+                "gravity": [0.0, -g],
+                "precision": precision,
+                "box": {"width": 0.8, "height": 0.7},
+                "material": {"stiffness": k, "restitution": 0.5, "density": 1.0},
+                "small": {"radius": R, "positions": [[AT[0], y] for y in start]},
+                "time": {"dt": DT},
+                "sort": {"enabled": False},
+            }
+        )
+        sim = Simulation(s, cpu_workers=1, device=device)
+        top = []
+        sim.run(
+            3000, on_step_end=lambda _, sim=sim, top=top: top.append(positions(sim, "small")[-1, 1])
+        )
+        tops[precision] = np.array(top)
+    amplitude = np.abs(tops["float64"] - rest[-1]).max()
+    assert amplitude > 5e-9
+    assert np.abs(tops["float32"] - tops["float64"]).max() < 0.01 * amplitude
+
+
 # -- repeatability, memory modes, checkpoints ------------------------------------------------
 def slow_heap(precision="float32", sort=None):
     """A large disc on the floor with small discs settling onto it and beside it, and slow

@@ -68,6 +68,64 @@ inline REAL2 pair_force(const REAL2 r, const REAL2 v_i, const REAL2 v_j,
     return f;
 }
 
+#ifdef COMPENSATED
+/* pair_force for discs at x_i + lo_i and x_j + lo_j (pairs of float) with the contact
+ * distance contact_distance + contact_lo: they touch when that overlap is positive.
+ * r = (x_j - x_i) + (lo_j - lo_i), rounded to float, serves the first test, the normal
+ * and nothing finer. A float |r| near 2 mm is resolved to 2.3e-10 m only, which
+ * quantises a resting overlap of a few nm and damps a pile's slow modes, so the overlap
+ * is formed in float pairs: r_hi + r_lo = x_j - x_i + lo_j - lo_i with r_hi = x_j - x_i
+ * rounded and its error by TwoSum (x_j - x_i is exact only when the two are within a
+ * factor 2, not near the box corner); |r|^2 = |r_hi|^2 (its rounding error exact by a
+ * fused multiply-add) + (2 r_hi + r_lo) . r_lo; its square root dist + dist_lo, dist_lo
+ * from the residual s - dist^2 (fused too); overlap = ((contact_distance - dist) -
+ * dist_lo) + contact_lo, the first difference exact near contact (Sterbenz).
+ *
+ * The exact products are written a * b - p and rely on the compiler fusing them
+ * (FP_CONTRACT ON, the OpenCL default; PoCL fuses them into one instruction, while its
+ * fma() builtin is a library call that slowed the kernel by 40% even with no contact).
+ * A compiler that does not fuse gets 0 for those errors: overlaps then keep float
+ * resolution, still independent of the box size
+ * (tests/test_kernels_opencl.py::test_compensated_collide_small_resolves_nanometre_overlaps
+ * tells). */
+inline REAL2 pair_force_compensated(const REAL2 x_i, const REAL2 lo_i, const REAL2 x_j,
+                                    const REAL2 lo_j, const REAL2 r, const REAL2 v_i,
+                                    const REAL2 v_j, const REAL contact_distance,
+                                    const REAL contact_lo, const REAL k, const REAL c,
+                                    const REAL k_t)
+{
+#pragma OPENCL FP_CONTRACT ON
+    const REAL dist2 = dot(r, r);
+    /* A first test on the rounded r with room for its rounding (1e-7 relative); the
+     * overlap then decides. Coincident centres have no normal: no contact, not NaN. */
+    const REAL reach = contact_distance * (REAL)1.000001;
+    if (dist2 >= reach * reach || dist2 == (REAL)0)
+        return (REAL2)((REAL)0, (REAL)0);
+    REAL2 r_err;
+    const REAL2 r_hi = two_sum(x_j, -x_i, &r_err);
+    const REAL2 r_lo = (lo_j - lo_i) + r_err;
+    const REAL2 sq = r_hi * r_hi;
+    const REAL2 sq_err = r_hi * r_hi - sq;
+    const REAL s = sq.x + sq.y;
+    const REAL s_err = (sq.x - (s - (s - sq.x))) + (sq.y - (s - sq.x));
+    const REAL s_lo = ((s_err + sq_err.x) + sq_err.y) + dot((REAL)2 * r_hi + r_lo, r_lo);
+    const REAL dist = sqrt(s);
+    const REAL inv = (REAL)1 / dist;
+    const REAL dist_lo = ((s - dist * dist) + s_lo) * ((REAL)0.5 * inv);
+    const REAL overlap = ((contact_distance - dist) - dist_lo) + contact_lo;
+    if (!(overlap > (REAL)0))
+        return (REAL2)((REAL)0, (REAL)0);
+    const REAL2 nrm = r * (inv * ((REAL)1 - dist_lo * inv));
+    const REAL2 w = v_j - v_i;
+    const REAL vn = dot(w, nrm);
+    REAL2 f = -(k * overlap - c * vn) * nrm;
+#ifdef WITH_SHEAR
+    f += k_t * (w - vn * nrm);
+#endif
+    return f;
+}
+#endif
+
 /* Force of the four box walls on one disc: k * overlap along the inward
  * normal minus c_wall times the velocity component along that normal axis,
  * only while touching. c_wall = 2 zeta sqrt(k m). */

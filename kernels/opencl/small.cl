@@ -9,15 +9,18 @@
  * pos, pos_lo, vel, force: (n) REAL2; nearest: (n) REAL; radius (length); k
  * (force/length); c_ss normal damping for the small-small reduced mass
  * (force/speed); k_t viscous shear (force/speed), used only when built
- * WITH_SHEAR. Under COMPENSATED the relative position is
- * (pos[j] - pos[i]) + (pos_lo[j] - pos_lo[i]): the first difference is exact for
- * neighbours (Sterbenz), so it keeps the digits the distance from the corner cost. */
+ * WITH_SHEAR. Under COMPENSATED positions are pos + pos_lo: the relative position
+ * (pos[j] - pos[i]) + (pos_lo[j] - pos_lo[i]) keeps the digits the distance from the
+ * corner cost, and a contact's overlap is formed in float pairs
+ * (pair_force_compensated) against the contact distance 2 (radius + radius_lo),
+ * radius_lo what the float radius misses. */
 __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *pos_lo,
                             __global const REAL2 *vel, const int n,
                             __global const int *cell_start, __global const int *sorted_idx,
                             const REAL inv_cell, const int grid_w, const int grid_h,
-                            const REAL radius, const REAL k, const REAL c_ss, const REAL k_t,
-                            __global REAL2 *force, __global REAL *nearest)
+                            const REAL radius, const REAL radius_lo, const REAL k,
+                            const REAL c_ss, const REAL k_t, __global REAL2 *force,
+                            __global REAL *nearest)
 {
     const int i = get_global_id(0);
     if (i >= n)
@@ -33,6 +36,7 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *pos
     REAL nearest2 = (REAL)9 * radius * radius;
 #ifdef COMPENSATED
     const REAL2 lo_i = pos_lo[i];
+    const REAL contact_lo = radius_lo + radius_lo;
 #endif
     for (int y = max(cy - 1, 0); y <= min(cy + 1, grid_h - 1); ++y) {
         const int row = y * grid_w;
@@ -45,14 +49,21 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *pos
 #ifdef COMPENSATED
             /* Every candidate, not only those near contact: a branch on the distance
              * cost more than the load in dense packings (measured). */
-            const REAL2 r = (pos[j] - x_i) + (pos_lo[j] - lo_i);
+            const REAL2 x_j = pos[j];
+            const REAL2 lo_j = pos_lo[j];
+            const REAL2 r = (x_j - x_i) + (lo_j - lo_i);
 #else
             const REAL2 r = pos[j] - x_i;
 #endif
             const REAL d2 = dot(r, r);
             if (d2 < nearest2)  /* not fmin(): PoCL's is a library call */
                 nearest2 = d2;
+#ifdef COMPENSATED
+            f += pair_force_compensated(x_i, lo_i, x_j, lo_j, r, v_i, vel[j],
+                                        contact_distance, contact_lo, k, c_ss, k_t);
+#else
             f += pair_force(r, v_i, vel[j], contact_distance, k, c_ss, k_t);
+#endif
         }
     }
     force[i] = f;
