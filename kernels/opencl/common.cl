@@ -89,10 +89,10 @@ inline REAL2 pair_force(const REAL2 r, const REAL2 v_i, const REAL2 v_j,
  * (tests/test_kernels_opencl.py::test_compensated_collide_small_resolves_nanometre_overlaps
  * tells). */
 inline REAL2 pair_force_compensated(const REAL2 x_i, const REAL2 lo_i, const REAL2 x_j,
-                                    const REAL2 lo_j, const REAL2 r, const REAL2 v_i,
-                                    const REAL2 v_j, const REAL contact_distance,
-                                    const REAL contact_lo, const REAL k, const REAL c,
-                                    const REAL k_t)
+                                    const REAL2 lo_j, const REAL2 r, const bool exact_diff,
+                                    const REAL2 v_i, const REAL2 v_j,
+                                    const REAL contact_distance, const REAL contact_lo,
+                                    const REAL k, const REAL c, const REAL k_t)
 {
 #pragma OPENCL FP_CONTRACT ON
     const REAL dist2 = dot(r, r);
@@ -101,9 +101,13 @@ inline REAL2 pair_force_compensated(const REAL2 x_i, const REAL2 lo_i, const REA
     const REAL reach = contact_distance * (REAL)1.000001;
     if (dist2 >= reach * reach || dist2 == (REAL)0)
         return (REAL2)((REAL)0, (REAL)0);
-    REAL2 r_err;
-    const REAL2 r_hi = two_sum(x_j, -x_i, &r_err);
-    const REAL2 r_lo = (lo_j - lo_i) + r_err;
+    const REAL2 r_hi = x_j - x_i;
+    REAL2 r_lo = lo_j - lo_i;
+    if (!exact_diff) {
+        REAL2 r_err;
+        two_sum(x_j, -x_i, &r_err);
+        r_lo += r_err;
+    }
     const REAL2 sq = r_hi * r_hi;
     const REAL2 sq_err = r_hi * r_hi - sq;
     const REAL s = sq.x + sq.y;

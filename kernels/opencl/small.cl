@@ -37,6 +37,10 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *pos
 #ifdef COMPENSATED
     const REAL2 lo_i = pos_lo[i];
     const REAL contact_lo = radius_lo + radius_lo;
+    /* Two or more contact distances from the corner, a touching neighbour's coordinates
+     * are within a factor 2 of this disc's: pos[j] - pos[i] is exact (Sterbenz). */
+    const REAL far = (REAL)2 * contact_distance;
+    const bool exact_diff = x_i.x >= far && x_i.y >= far;
 #endif
     for (int y = max(cy - 1, 0); y <= min(cy + 1, grid_h - 1); ++y) {
         const int row = y * grid_w;
@@ -59,7 +63,7 @@ __kernel void collide_small(__global const REAL2 *pos, __global const REAL2 *pos
             if (d2 < nearest2)  /* not fmin(): PoCL's is a library call */
                 nearest2 = d2;
 #ifdef COMPENSATED
-            f += pair_force_compensated(x_i, lo_i, x_j, lo_j, r, v_i, vel[j],
+            f += pair_force_compensated(x_i, lo_i, x_j, lo_j, r, exact_diff, v_i, vel[j],
                                         contact_distance, contact_lo, k, c_ss, k_t);
 #else
             f += pair_force(r, v_i, vel[j], contact_distance, k, c_ss, k_t);
