@@ -65,8 +65,10 @@ def resting_disc(dt_factor, guard=True):
     m = 1.0 * math.pi * R**2
     zeta = scene({"positions": [[0.02, R]]}).material.damping_ratio
     dt = dt_factor * critical_dt(1000.0, m, zeta)
+    # 1e-8 m off the rest position: the perturbation an unstable step amplifies (compensated
+    # float32, like float64, holds the exact rest position too finely to seed it).
     return scene(
-        {"positions": [[0.02, R - m * 9.81 / 1000.0]]},
+        {"positions": [[0.02, R - m * 9.81 / 1000.0 + 1e-8]]},
         gravity=(0, -9.81),
         time={"dt": dt, "allow_unsafe_dt": True},
         checks={"guard": guard},
@@ -185,12 +187,11 @@ def test_explicit_shear_amplifies_past_its_critical_step(device, rate, grows):
 
 def test_dt_just_under_the_single_contact_limit_rests_and_just_over_it_does_not(device):
     """Symplectic Euler's limit for one damped contact is omega dt < 2 (sqrt(1 + zeta^2) -
-    zeta). A disc resting on the floor at 0.9 of it stays at rest (within 1e-3 r; measured
-    3e-8 r), and the guard stays quiet; at 1.1 the integrator feeds the contact energy
-    until the disc jumps off the floor (measured 8% of r high, guard off). A one-sided
-    contact cannot blow up, since it lets go, so no overlap check fires; the guard's
-    energy check stops it (the jump is 8% of the energy of lifting the disc one radius,
-    over the 2% tolerance)."""
+    zeta). A disc 1e-8 m off its rest on the floor at 0.9 of it stays at rest (within 1e-3 r;
+    measured 1.1e-5 r), and the guard stays quiet; at 1.1 the integrator feeds the contact
+    energy until the disc jumps off the floor (measured 15% of r high with the float32
+    compensation, guard off; the bouncing is chaotic). A one-sided contact cannot blow up,
+    since it lets go, so no overlap check fires; the guard's energy check stops it."""
     heights = {}
     for factor in (0.9, 1.1):
         sim = Simulation(resting_disc(factor, guard=factor < 1), cpu_workers=1, device=device)
