@@ -39,10 +39,9 @@ from pathlib import Path
 HOST_ALIGNMENT = 4096
 #: ``sim_tasks.simulation.NEAREST_CHUNK``: discs per entry of the guard's reduction.
 NEAREST_CHUNK = 1024
-#: ``kernels.opencl.DEFAULT_SCAN_CHUNK``: cells per entry of the scan's chunk sums.
-SCAN_CHUNK = 256
-#: Arrays in ``Simulation._initial_data`` (each carries ``HOST_ALIGNMENT`` padding).
-SIMULATION_ARRAYS = 29
+#: Arrays in ``Simulation._initial_data`` (each carries ``HOST_ALIGNMENT`` padding), in
+#: float64 and plain float32; compensated float32 adds ``pos_s_lo_next``.
+SIMULATION_ARRAYS = 31
 #: Sites generated at a time when the small discs fill a lattice.
 LATTICE_CHUNK = 1 << 16
 #: Bytes of Python objects per byte of TOML text, an upper bound for data-like files.
@@ -112,15 +111,22 @@ def footprint(size: SceneSize, cpu_workers: int | None = None) -> dict[str, int]
     n, n_l, c, real = size.n_small, size.n_large, size.n_cells, size.real_bytes
     groups = min(workers, max(n_l, 1))
     nearest = -(-n // NEAREST_CHUNK)
-    # pos_s, vel_s, force_ss, force_ls (n, 2) reals; nearest_s (n,); ids_s, perm, zkeys,
-    # cell_of, rank_in_cell, scattered_idx, sorted_idx (n,) 4-byte ints.
-    per_disc = n * (4 * 2 * real + real + 7 * 4) + nearest * (real + 4)
-    double_buffers = n * (2 * 2 * real + 4)  # pos_s_next, vel_s_next, ids_s_next
+    # float32 positions are compensated pairs (the *_lo handles; float64 keeps zeros).
+    compensated = real == 4
+    # pos_s, pos_s_lo, vel_s, force_ss, force_ls (n, 2) reals; nearest_s (n,); ids_s,
+    # perm, zkeys, cell_of, rank_in_cell, scattered_idx, sorted_idx (n,) 4-byte ints.
+    per_disc = n * (5 * 2 * real + real + 7 * 4) + nearest * (real + 4)
+    # pos_s_next, vel_s_next, ids_s_next; pos_s_lo_next when compensated
+    double_buffers = n * ((3 if compensated else 2) * 2 * real + 4)
     local_buffers = (groups if groups > 1 else 0) * n * 2 * real  # ls_local
-    per_cell = 4 * c + 4 * (c + 1) + 4 * -(-c // SCAN_CHUNK)  # cell_count, cell_start, chunk_sum
-    # pos_L, vel_L, force_LL, force_LS_L (n_l, 2); rad_L, mass_L (n_l,); deepest_*.
-    large_discs = n_l * (4 * 2 * real + 2 * real) + 8 * groups + 8
-    alignment = SIMULATION_ARRAYS * HOST_ALIGNMENT
+    # cell_count, cell_start; scan_sum has one entry per scanned chunk or block, a number
+    # the device chooses (kernels.opencl.chunk_plan, n_scan_blocks) and never over c.
+    per_cell = 4 * c + 4 * (c + 1) + 4 * c
+    # pos_L, pos_L_lo, vel_L, force_LL, force_LS_L (n_l, 2); rad_L, mass_L (n_l,), in
+    # float64 when compensated; deepest_*.
+    body = 8 if compensated else real
+    large_discs = n_l * (5 * 2 * real + 2 * body) + 8 * groups + 8
+    alignment = (SIMULATION_ARRAYS + compensated) * HOST_ALIGNMENT
     simulation = per_disc + double_buffers + local_buffers + per_cell + large_discs + alignment
     # The arrays once more before the store copies them; the sort's float64 copies of
     # positions and velocities, keys, order and gathered copies (per disc).

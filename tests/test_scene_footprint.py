@@ -45,14 +45,12 @@ def spec(**changes):
 
 
 def test_constants_match_their_sources():
-    from kernels.opencl import DEFAULT_SCAN_CHUNK
     from sim_tasks import simulation
     from taskgraph import default_cpu_workers
     from taskgraph.memory import HOST_ALIGNMENT
 
     assert footprint.HOST_ALIGNMENT == HOST_ALIGNMENT
     assert footprint.NEAREST_CHUNK == simulation.NEAREST_CHUNK
-    assert footprint.SCAN_CHUNK == DEFAULT_SCAN_CHUNK
     assert footprint.default_workers() == default_cpu_workers()
 
 
@@ -69,8 +67,10 @@ def test_constants_match_their_sources():
     ],
 )
 def test_estimate_is_the_simulations_data(device, make, workers):
-    """Array by array: the parts sum to the DataStore's bytes exactly, one page of
-    alignment per array on top, and the build peak is bounded by simulation_build."""
+    """Array by array: the parts sum to the DataStore's bytes, exactly but for the
+    scan's partial sums (bounded by one entry per cell: their number is the device's
+    choice), one page of alignment per array on top, and the build peak is bounded by
+    simulation_build."""
     from sim_tasks.simulation import Simulation
 
     scene = make()
@@ -83,10 +83,11 @@ def test_estimate_is_the_simulations_data(device, make, workers):
     finally:
         tracemalloc.stop()
     arrays = [sim.data[name] for name in sim.data]
-    assert len(arrays) == footprint.SIMULATION_ARRAYS
+    assert len(arrays) == footprint.SIMULATION_ARRAYS + sim.compensated
     actual = sum(a.nbytes for a in arrays)
-    assert sum(est[p] for p in SIMULATION_PARTS) == actual
-    padded = actual + footprint.HOST_ALIGNMENT * len(arrays)
+    scan_bound = 4 * sim.n_cells - sim.data["scan_sum"].nbytes
+    assert sum(est[p] for p in SIMULATION_PARTS) == actual + scan_bound
+    padded = actual + scan_bound + footprint.HOST_ALIGNMENT * len(arrays)
     assert actual <= est["simulation"] <= padded
     # The store, the arrays it copies from, the sort's temporaries.
     assert build_peak <= est["simulation"] + est["simulation_build"]
