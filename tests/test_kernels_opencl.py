@@ -1,6 +1,7 @@
 """OpenCL small-disc kernels on every OpenCL device found (``tests/devices.py``: PoCL's
 CPU device, and a GPU where there is one). Round-off bounds are widened per device kind
-(``devices.ulp_factor``); float64 tests skip on a device without ``cl_khr_fp64``."""
+(``devicekinds.ulp_factor``); float64 tests skip on a device without ``cl_khr_fp64``.
+The ``compensated`` tests check float32 positions held as pairs pos + pos_lo (common.cl)."""
 
 import math
 
@@ -22,6 +23,7 @@ from kernels.opencl import (
     n_scan_blocks,
     shape_for,
     source_files,
+    wall_lows,
 )
 from kernels.reference import reference_step
 
@@ -60,7 +62,8 @@ class KernelSet:
 
 class Programs:
     """``programs[real, shear]``: the kernels built for one device, each variant built on
-    first use; a float64 variant skips the test on a device without fp64."""
+    first use; real "float+c" is float with compensated positions. A float64 variant
+    skips the test on a device without fp64."""
 
     def __init__(self, device):
         self.device = device
@@ -71,7 +74,10 @@ class Programs:
         if real == "double":
             need_fp64(self.device)
         if key not in self.built:
-            self.built[key] = KernelSet(build_program(self.device.context, real, shear))
+            compensated = real == "float+c"
+            real = "float" if compensated else real
+            program = build_program(self.device.context, real, shear, compensated=compensated)
+            self.built[key] = KernelSet(program)
         return self.built[key]
 
 
@@ -160,26 +166,29 @@ def grid_on_device(queue, program, pos, cell=CELL, box=(BOX_W, BOX_H), shape=Non
     )
 
 
-def collide_on_device(queue, program, pos, vel, k_t=K_T):
+def collide_on_device(queue, program, pos, vel, k_t=K_T, pos_lo=None, radius_lo=0.0):
     """Small-small forces on the device (n, 2)."""
-    return collide_with_nearest(queue, program, pos, vel, k_t)[0]
+    return collide_with_nearest(queue, program, pos, vel, k_t, pos_lo, radius_lo)[0]
 
 
-def collide_with_nearest(queue, program, pos, vel, k_t=K_T):
-    """Forces (n, 2) and each disc's nearest-neighbour distance (n,) on the device."""
+def collide_with_nearest(queue, program, pos, vel, k_t=K_T, pos_lo=None, radius_lo=0.0):
+    """Forces (n, 2) and each disc's nearest-neighbour distance (n,) on the device;
+    pos_lo: the positions' low parts (zeros when None; a plain program ignores them);
+    radius_lo: the radius's (likewise)."""
     real = pos.dtype.type
     n = len(pos)
     grid_w, grid_h = grid_dims(BOX_W, BOX_H, CELL)
     pos_buf, vel_buf = to_device(queue, pos), to_device(queue, vel)
+    lo_buf = to_device(queue, np.zeros_like(pos) if pos_lo is None else pos_lo)
     cell_start, sorted_idx = device_grid(
         queue, program, pos_buf, n, real, 1.0 / CELL, grid_w, grid_h
     )
     force_buf = cl.Buffer(queue.context, MF.READ_WRITE, pos.nbytes)
     nearest_buf = cl.Buffer(queue.context, MF.READ_WRITE, pos.nbytes // 2)
     program.collide_small(
-        queue, (n,), None, pos_buf, vel_buf, np.int32(n), cell_start, sorted_idx, real(1.0 / CELL),
-        np.int32(grid_w), np.int32(grid_h), real(RADIUS), real(K), real(C_SS), real(k_t), force_buf,
-        nearest_buf,
+        queue, (n,), None, pos_buf, lo_buf, vel_buf, np.int32(n), cell_start, sorted_idx,
+        real(1.0 / CELL), np.int32(grid_w), np.int32(grid_h), real(RADIUS), real(radius_lo),
+        real(K), real(C_SS), real(k_t), force_buf, nearest_buf,
     )  # fmt: skip
     return (
         from_device(queue, force_buf, pos.shape, pos.dtype),
@@ -197,6 +206,12 @@ def packed_small(rng, n_target=1200, spacing=1.9 * RADIUS):
     pos += rng.normal(0.0, 0.08 * RADIUS, size=pos.shape)
     vel = rng.normal(0.0, 0.1, size=pos.shape)
     return pos, vel
+
+
+def split32(pos):
+    """float64 positions as a float32 pair (hi, lo), hi + lo = pos to ~1e-15 pos."""
+    hi = pos.astype(np.float32)
+    return hi, (pos - hi).astype(np.float32)
 
 
 def brute_small_forces(pos, vel, k_t):
@@ -227,6 +242,13 @@ def test_sources_and_options():
         build_options("half")
     with pytest.raises(ValueError, match="power of two"):
         build_options("float", group=96)
+    assert build_options("float", compensated=True)[-1] == "-DCOMPENSATED"
+    with pytest.raises(ValueError, match="compensated positions are for real='float' only"):
+        build_options("double", compensated=True)
+    # The compensated pair needs IEEE arithmetic the compiler does not re-associate.
+    for real, shear, comp in (("float", True, True), ("double", True, False)):
+        for option in build_options(real, shear, compensated=comp):
+            assert not any(w in option for w in ("fast", "unsafe", "finite", "mad")), option
 
 
 def test_chunk_plans_cover_the_length_with_a_few_chunks_per_compute_unit():
@@ -375,32 +397,46 @@ def test_collide_small_collapsed_cluster(any_device, queue, programs):
     )
 
 
-def test_grid_and_collide_repeat_bit_for_bit(queue, programs):
+@pytest.mark.parametrize("real", ["float", "float+c"])
+def test_grid_and_collide_repeat_bit_for_bit(queue, programs, real):
     rng = np.random.default_rng(6)
     pos, vel = packed_small(rng, n_target=3000)
-    pos32, vel32 = pos.astype(np.float32), vel.astype(np.float32)
-    first = collide_on_device(queue, programs["float", True], pos32, vel32)
-    second = collide_on_device(queue, programs["float", True], pos32, vel32)
+    pos32, lo = split32(pos)  # the plain kernel ignores lo
+    vel32 = vel.astype(np.float32)
+    radius_lo = wall_lows(RADIUS, BOX_W, BOX_H)[0]
+    first, second = (
+        collide_on_device(queue, programs[real, True], pos32, vel32, K_T, lo, radius_lo)
+        for _ in range(2)
+    )
     assert first.tobytes() == second.tobytes()
 
 
-def integrate_on_device(queue, program, pos, vel, force_ss, force_ls, perm, ids, dt, g):
+def integrate_on_device(
+    queue, program, pos, vel, force_ss, force_ls, perm, ids, dt, g, pos_lo=None, lows=None
+):
+    """(pos, vel, ids) after one step; with ``pos_lo`` given (a compensated program),
+    (pos, pos_lo, vel, ids). lows: the wall scalars (wall_lows, or zeros)."""
     real = pos.dtype.type
     n = len(pos)
-    out = [cl.Buffer(queue.context, MF.READ_WRITE, pos.nbytes) for _ in range(2)]
+    out = [cl.Buffer(queue.context, MF.READ_WRITE, pos.nbytes) for _ in range(3)]
     ids_out = cl.Buffer(queue.context, MF.READ_WRITE, 4 * n)
+    lo_in = to_device(queue, np.zeros_like(pos) if pos_lo is None else pos_lo)
+    lows = (real(0.0),) * 3 if lows is None else lows
     program.integrate_small(
-        queue, (n,), None, to_device(queue, pos), to_device(queue, vel),
+        queue, (n,), None, to_device(queue, pos), lo_in, to_device(queue, vel),
         to_device(queue, force_ss), to_device(queue, force_ls),
         to_device(queue, perm.astype(np.int32)), np.int32(n), real(MASS), real(dt), real(g[0]),
-        real(g[1]), real(BOX_W), real(BOX_H), real(RADIUS), real(K), real(C_WALL),
-        out[0], out[1], to_device(queue, ids.astype(np.int32)), ids_out,
+        real(g[1]), real(BOX_W), real(BOX_H), real(RADIUS), *lows, real(K), real(C_WALL),
+        out[0], out[2], out[1], to_device(queue, ids.astype(np.int32)), ids_out,
     )  # fmt: skip
-    return (
+    result = [
         from_device(queue, out[0], pos.shape, pos.dtype),
         from_device(queue, out[1], pos.shape, pos.dtype),
         from_device(queue, ids_out, n, np.int32),
-    )
+    ]
+    if pos_lo is not None:
+        result.insert(1, from_device(queue, out[2], pos.shape, pos.dtype))
+    return tuple(result)
 
 
 @pytest.mark.parametrize("real", ["float", "double"])
@@ -542,6 +578,7 @@ def test_coupled_steps_track_float64_reference(any_device, queue, programs, real
 
     ref = [a.astype(np.float64) for a in (pos_s, vel_s, pos_L, vel_L)]
     pL, vL = pos_L.copy(), vel_L.copy()
+    zL, zs = np.zeros_like(pL), np.zeros_like(pos_s)  # the plain path's low parts: zero
     force_ll = np.zeros((3, 2))
     force_lb = np.zeros((3, 2))
     force_s_ls = np.zeros((n, 2))
@@ -553,11 +590,13 @@ def test_coupled_steps_track_float64_reference(any_device, queue, programs, real
         force_ss = collide_on_device(queue, program, pos_s, vel_s)
         cell_start, sorted_idx = build_grid_cpu(pos_s, inv_cell, grid_w, grid_h)
         collide_large_small(
-            0, 3, pL, vL, rad_L, mass_L, pos_s, vel_s, RADIUS, MASS, cell_start, sorted_idx,
-            inv_cell, grid_w, grid_h, K, ZETA, K_T, force_s_ls, force_lb,
+            0, 3, pL, zL, vL, rad_L, mass_L, pos_s, zs, vel_s, RADIUS, MASS, cell_start,
+            sorted_idx, inv_cell, grid_w, grid_h, K, ZETA, K_T, force_s_ls, force_lb,
         )  # fmt: skip
-        collide_large_large(pL, vL, rad_L, mass_L, K, ZETA, K_T, force_ll)
-        integrate_large(pL, vL, force_ll, force_lb, mass_L, rad_L, dt, *g, BOX_W, BOX_H, K, ZETA)
+        collide_large_large(pL, zL, vL, rad_L, mass_L, K, ZETA, K_T, force_ll)
+        integrate_large(
+            pL, zL, vL, force_ll, force_lb, mass_L, rad_L, dt, *g, BOX_W, BOX_H, K, ZETA, False
+        )
         pos_s, vel_s, _ = integrate_on_device(
             queue, program, pos_s, vel_s, force_ss, force_s_ls.astype(dtype), ids, ids, dt, g
         )
@@ -576,3 +615,125 @@ def test_coupled_steps_track_float64_reference(any_device, queue, programs, real
     np.testing.assert_allclose(vel_s, ref[1], rtol=0, atol=vel_tol)
     np.testing.assert_allclose(pL, ref[2], rtol=0, atol=pos_L_tol)
     np.testing.assert_allclose(vL, ref[3], rtol=0, atol=vel_L_tol)
+
+
+def test_compensated_collide_small_reads_the_low_parts(any_device, queue, programs):
+    """Positions across the box (up to 0.88 m, ulp 6e-8 m) as float32 pairs: the
+    compensated kernel gives the float64 forces of the exact positions to float32
+    round-off of the overlaps; the plain kernel on the rounded positions misses up to
+    ulp / 2 of each and is an order of magnitude further off."""
+    rng = np.random.default_rng(10)
+    pos, vel = packed_small(rng)
+    vel32 = vel.astype(np.float32)
+    hi, lo = split32(pos)
+    expected, n_contacts = brute_small_forces(pos, vel32.astype(np.float64), 0.0)
+    assert n_contacts > 2 * len(pos)
+    radius_lo = wall_lows(RADIUS, BOX_W, BOX_H)[0]
+    program = programs["float+c", False]
+    compensated = collide_on_device(queue, program, hi, vel32, 0.0, lo, radius_lo)
+    plain = collide_on_device(queue, programs["float", False], hi, vel32, 0.0, lo)
+    # measured 3.1e-8 and 5.1e-6 k d on PoCL: the compensated bound 1e-7 k d counts
+    # float32 round-off of the overlaps, so it takes the device kind's ulp factor; the
+    # plain error (the positions' rounding, no round-off) stays 30 times that.
+    err_c = np.abs(compensated - expected).max() / (K * 2 * RADIUS)
+    err_p = np.abs(plain - expected).max() / (K * 2 * RADIUS)
+    assert err_c < 1e-7 * ulp_factor(any_device) and err_p > 30 * err_c
+
+
+def test_compensated_collide_small_resolves_nanometre_overlaps(any_device, queue, programs):
+    """Pairs at rest across (0.3-0.75, 0.2-0.65) m overlapping by 1e-10 to 1e-8 m in
+    random directions (a stiff pile's resting contacts): the compensated force is
+    k delta to an overlap of 1e-13 m (measured 4.6e-14 m on PoCL, the pairs' own 48 bits),
+    touching pairs all found; a float |r| resolves an overlap to ulp(2 r) only (1.9e-9 m
+    here) and the plain kernel also loses each position's rounding: measured 4.4e-8 m.
+    A compiler that does not fuse the exact products (common.cl) fails the first bound."""
+    rng = np.random.default_rng(13)
+    n_pairs = 100  # on a 10 x 10 lattice of centres 5 radii apart
+    delta = 10 ** rng.uniform(-10, -8, n_pairs)
+    angle = rng.uniform(0, 2 * np.pi, n_pairs)
+    lattice = np.stack(np.meshgrid(np.arange(10), np.arange(10)), -1).reshape(-1, 2)
+    centre = np.array([0.3, 0.2]) + 0.05 * lattice
+    half = (2 * RADIUS - delta) / 2
+    offset = np.stack([np.cos(angle), np.sin(angle)], 1) * half[:, None]
+    pos = np.concatenate([centre - offset, centre + offset])
+    vel = np.zeros((2 * n_pairs, 2), np.float32)
+    hi, lo = split32(pos)
+    radius_lo = wall_lows(RADIUS, BOX_W, BOX_H)[0]
+    f_c = collide_on_device(queue, programs["float+c", False], hi, vel, 0.0, lo, radius_lo)
+    f_p = collide_on_device(queue, programs["float", False], hi, vel, 0.0, lo)
+    expected = K * delta
+    # the force on the first disc of each pair pushes it away from the second: along -offset
+    unit = offset / half[:, None]
+    got_c = -(f_c[:n_pairs] * unit).sum(1)
+    got_p = -(f_p[:n_pairs] * unit).sum(1)
+    err_c = np.abs(got_c - expected).max() / K  # as an overlap, m
+    err_p = np.abs(got_p - expected).max() / K
+    # 1e-13 m counts the pairs' round-off (the device kind's factor: 3e-13 m on a GPU,
+    # still four orders under float resolution); the plain bound is no round-off count.
+    assert err_c < 1e-13 * ulp_factor(any_device) and err_p > 1e-10
+
+
+def test_compensated_integrate_small_keeps_sub_ulp_steps(any_device, queue, programs):
+    """3,000 steps of up to 5e-9 m (a twelfth of an ulp at 0.6 m), no force: the
+    compensated pair follows the float64 sum to 1e-11 m (measured 1.6e-12 m on PoCL, the
+    low part's own rounding); the plain kernel never moves a disc (each step is under
+    half an ulp, rounded away with or without a fused multiply-add)."""
+    rng = np.random.default_rng(11)
+    n, dt = 500, 2.55e-6
+    start = rng.uniform(0.3, 0.65, (n, 2))  # clear of the walls (box 0.9 x 0.7)
+    vel = rng.uniform(-2e-3, 2e-3, (n, 2)).astype(np.float32)
+    none, ids = np.zeros((n, 2), np.float32), np.arange(n)
+    lows = wall_lows(RADIUS, BOX_W, BOX_H)
+    hi, lo = split32(start)
+    plain = hi.copy()
+    for _ in range(3000):
+        hi, lo, _, _ = integrate_on_device(
+            queue, programs["float+c", False], hi, vel, none, none, ids, ids, dt, (0, 0), lo, lows
+        )
+    for _ in range(100):
+        plain, _, _ = integrate_on_device(
+            queue, programs["float", False], plain, vel, none, none, ids, ids, dt, (0, 0)
+        )
+    x64 = start + 3000 * dt * vel.astype(np.float64)
+    err = np.abs(hi.astype(np.float64) + lo - x64).max()
+    assert err < 1e-11 * ulp_factor(any_device)  # a round-off count: the kind's factor
+    assert np.array_equal(plain, start.astype(np.float32))
+
+
+def test_compensated_walls_see_the_exact_radius_and_position(any_device, queue, programs):
+    """Discs at rest 1e-9 to 1e-7 m into each of the four walls (stiff resting contacts),
+    one step: the compensated kernel's velocity change is the float64 one of the exact
+    positions and radius within 1e-5 (measured 3e-7 on PoCL); the plain kernel, which
+    rounds both to float32 (ulp / 2 up to 3e-8 m), is off by up to twice the force
+    (measured 2.2)."""
+    rng = np.random.default_rng(12)
+    n, dt = 400, 1e-6
+    depth = rng.uniform(1e-9, 1e-7, n)
+    along = rng.uniform(0.1, 0.6, n)
+    wall = np.arange(n) % 4  # left, right, bottom, top
+    pos = np.empty((n, 2))
+    pos[:, 0] = np.select([wall == 0, wall == 1], [RADIUS - depth, BOX_W - RADIUS + depth], along)
+    pos[:, 1] = np.select([wall == 2, wall == 3], [RADIUS - depth, BOX_H - RADIUS + depth], along)
+    vel = np.zeros((n, 2), np.float32)  # at rest: the change is the spring's alone
+    none, ids = np.zeros((n, 2), np.float32), np.arange(n)
+    u = vel.astype(np.float64)
+    sign = np.select([wall == 0, wall == 1, wall == 2], [1.0, -1.0, 1.0], -1.0)
+    axis = (wall >= 2).astype(int)
+    expected = np.zeros((n, 2))
+    rows = np.arange(n)
+    expected[rows, axis] = sign * K * depth - C_WALL * u[rows, axis]
+    expected = dt * expected / np.float32(MASS)
+    hi, lo = split32(pos)
+    lows = wall_lows(RADIUS, BOX_W, BOX_H)
+    _, _, v_c, _ = integrate_on_device(
+        queue, programs["float+c", False], hi, vel, none, none, ids, ids, dt, (0, 0), lo, lows
+    )
+    _, v_p, _ = integrate_on_device(
+        queue, programs["float", False], hi, vel, none, none, ids, ids, dt, (0, 0)
+    )
+    scale = np.abs(expected).max(axis=1)
+    err_c = (np.abs(v_c - u - expected).max(axis=1) / scale).max()
+    err_p = (np.abs(v_p - u - expected).max(axis=1) / scale).max()
+    # 1e-5 is a round-off bound (the kind's factor); the plain one is the rounding of the
+    # positions and radius themselves, a fixed 0.1.
+    assert err_c < 1e-5 * ulp_factor(any_device) and err_p > 0.1
