@@ -7,7 +7,7 @@ is float64 whatever the storage type. All kernels are single-threaded and
 release the GIL, so a caller may run disjoint ranges on several threads.
 
 A position is the pair ``pos + pos_lo`` (both (n, 2), same dtype): with float32
-storage ``pos_lo`` holds the rounding error of ``pos`` (|pos_lo| <= ulp(pos) / 2),
+storage ``pos_lo`` holds the rounding error of ``pos`` (``|pos_lo| <= ulp(pos) / 2``),
 so slow motion far from the box corner is not lost; with float64 storage it is
 zero. Kernels read ``float64(pos) + float64(pos_lo)``; ``integrate_large`` writes
 both when asked to compensate. numba's ``fastmath`` stays off: the split relies on

@@ -20,7 +20,7 @@ Host-side conventions: REAL2 buffers are contiguous (n, 2) numpy arrays of
 float32 (real="float") or float64 (real="double"); int buffers are int32.
 collide_small and integrate_small take a position's low part (pos_lo, REAL2) beside
 it, used when built compensated and ignored otherwise (pass any REAL2 buffer of
-the same size, e.g. zeros); their *_lo scalars likewise (:func:`wall_lows` computes
+the same size, e.g. zeros); their ``*_lo`` scalars likewise (:func:`wall_lows` computes
 them: radius_lo for both, right_lo and top_lo for integrate_small).
 Scalar arguments must be passed as numpy scalars of the kernel's type
 (numpy.int32 for int, numpy.float32 / numpy.float64 for REAL), or fixed once
