@@ -225,10 +225,13 @@ def test_a_column_just_over_its_critical_step_is_stopped_by_the_energy_check(dev
     single floor contact's 1.93 / sqrt(k / m)). The integrator pumps energy in slowly and
     the discs bounce, but no contact ever gets deep: without the energy check the guard
     stayed silent for 20,000 steps at 1.05 (the energy grew by 77%, discs jumped 10 r),
-    and at 1.2 caught a wall depth only after 1,873 steps. The energy check stops both
-    (measured: after step 6,975 at 1.05, 447 at 1.2), naming the step and the bound."""
+    and at 1.2 caught a wall depth only after 1,873 steps (plain float32). The energy
+    check stops both, naming the step and the bound. With compensated float32 positions
+    the column tracks float64 and 1.05 pumps more slowly, chaotically: measured stopped
+    after step 23,039 at 1.05 (8,447 to over 30,000 for start offsets of 1e-8 to 1e-6 m),
+    after 63 at 1.2; hence 40,000 steps."""
     sim = Simulation(column(factor), cpu_workers=1, device=device)
-    err = guard_failure(lambda: sim.run(9000))
+    err = guard_failure(lambda: sim.run(40_000))
     assert err.quantity == "energy" and err.value > err.limit
     assert err.limit == pytest.approx(sim.energy_budget.bound)
     assert f"after step {err.step}: kinetic + gravitational energy" in str(err)
