@@ -23,6 +23,7 @@ from profiles import (
     write_report,
 )
 from profiles.recorder import DEFAULT_KEEP_FIRST, DEFAULT_KEEP_LAST
+from taskgraph import open_device
 
 from .runner import run_scene, write_json
 from .scene import Scene, SceneError
@@ -90,6 +91,13 @@ def run_figure4(
     and ``out/summary.json``; returns the summary.
     """
     check_step(step, steps)
+    device = open_device() if scene.n_small else None
+    if device is not None and not device.zero_copy:
+        raise SceneError(
+            f"figure4 compares zero-copy shared memory with copies, and {device.name} has "
+            "no zero-copy memory: compare `hetsim run --mode mapped` (maps that copy) and "
+            "`--mode copy` with `hetsim report A/timeline.json --vs B/timeline.json`"
+        )
     out = Path(out)
     summary: dict[str, Any] = {
         "scene": scene.name,

@@ -131,6 +131,11 @@ class Simulation:
         if device is None and scene.n_small:
             device = open_device()
         self.device = device
+        if device is not None and self.real == np.float64 and not device.fp64:
+            raise SceneError(
+                f"precision = 'float64' needs cl_khr_fp64, which {device.name} lacks: "
+                "use float32, or another device ('hetsim devices' lists them)"
+            )
         self.mode, self.mode_reason = resolve_mode(mode, device)
         # The scan's and the guard reduction's shape (kernels.opencl.shape_for): serial
         # chunks on a CPU device, work-groups in local memory on a GPU.

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from profiles import Recorder, step_summary
+from taskgraph import open_device
 
 from . import metrics
 from .impact import probe_speeds, scene_probe_errors
@@ -193,6 +194,13 @@ def run_sweep(
             setting starts from a state with contacts; 0 starts from the scene's state.
         phases: contact phases per impact probe (evenly spaced over one step).
     """
+    if device is None and scene.n_small:
+        device = open_device()
+    if device is not None and not device.fp64:
+        raise SceneError(
+            f"the sweep measures against a float64 reference, and {device.name} lacks "
+            "cl_khr_fp64: choose a device with it (--device; 'hetsim devices' lists them)"
+        )
     t_c = min(contact_times(scene).values())
     probe_scene = scene  # the probes take the box, material and speeds, not the state
     if warmup > 0:

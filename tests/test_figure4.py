@@ -80,3 +80,14 @@ def test_a_step_the_runs_will_not_keep_is_refused_before_running(tmp_path, capsy
     assert main(argv) == 2
     assert "--step 7: of 5 steps a mode" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing ran
+
+
+def test_figure4_on_a_device_without_zero_copy_memory_says_what_to_run(
+    tmp_path, device, monkeypatch
+):
+    from sim_tasks import figure4
+
+    monkeypatch.setattr(figure4, "open_device", lambda: device.as_discrete())
+    with pytest.raises(SceneError, match="has no zero-copy memory: compare `hetsim run --mode"):
+        figure4.run_figure4(load_scene("pile"), tmp_path, steps=4)
+    assert not any(tmp_path.iterdir())
