@@ -398,10 +398,14 @@ def _load_timeline(path: str):
     except OSError as exc:
         raise SceneError(f"{path!r} cannot be read: {exc.strerror}") from None
     except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
-        detail = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+        if isinstance(exc, ValueError):
+            detail = f": {str(exc)[:200]}"
+        elif isinstance(exc, KeyError):
+            detail = f": no {exc.args[0]!r}" if exc.args else ""
+        else:
+            detail = ""  # a JSON value of another shape: its traceback says nothing useful
         raise SceneError(
-            f"{path!r} is not a hetsim timeline (an object with lanes, events and steps): "
-            f"{detail[:200]}"
+            f"{path!r} is not a hetsim timeline (an object with lanes, events and steps){detail}"
         ) from None
 
 
