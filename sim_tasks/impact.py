@@ -301,12 +301,24 @@ def pair_impact_scene(
         large = dict(
             large_radii=np.array([ra]), large_pos=xa[None, :], large_vel=np.array([[va, 0.0]])
         )
-    probe = scene.with_(
-        name=f"{scene.name}-{pair}-at-{at[0]:.4g},{at[1]:.4g}-v{speed:.3g}-phase{phase:g}",
+    return _isolated_probe(
+        scene,
+        f"{scene.name}-{pair}-at-{at[0]:.4g},{at[1]:.4g}-v{speed:.3g}-phase{phase:g}",
+        dt,
+        precision,
         gravity=(0.0, 0.0),
         small_pos=small_pos,
         small_vel=small_vel,
         **large,
+    )
+
+
+def _isolated_probe(scene: Scene, name: str, dt: float, precision: str, **state) -> Scene:
+    """``scene``'s box and material with only ``state``'s discs, at ``dt`` and
+    ``precision``, with no sort and no accuracy targets (a probe measures one contact)."""
+    probe = scene.with_(
+        name=name,
+        **state,
         dt=dt,
         precision=precision,
         sort=SortOptions(enabled=False),
@@ -418,21 +430,17 @@ def resting_scene(scene: Scene, dt: float, precision: str) -> Scene:
     pos = np.empty(2)
     pos[axis] = r if toward < 0 else size[axis] - r
     pos[1 - axis] = size[1 - axis] - 3 * r
-    probe = scene.with_(
-        name=f"{scene.name}-resting",
+    return _isolated_probe(
+        scene,
+        f"{scene.name}-resting",
+        dt,
+        precision,
         small_pos=(pos + np.asarray(scene.box_origin))[None, :],
         small_vel=np.zeros((1, 2)),
         large_radii=np.zeros(0),
         large_pos=np.zeros((0, 2)),
         large_vel=np.zeros((0, 2)),
-        dt=dt,
-        precision=precision,
-        sort=SortOptions(enabled=False),
-        accuracy={},
-        accuracy_sweep=None,
     )
-    validate_state(probe)
-    return probe
 
 
 def measure_resting(probe: Scene, device=None) -> Resting:

@@ -317,14 +317,7 @@ def _build_scene(
         density=r.positive("material.density", mat.get("density")),
         shear=r.non_negative("material.shear", mat.get("shear", 0.0)),
     )
-    small = r.table("small")
-    radius = r.positive("small.radius", small.get("radius"))
-    large = data.get("large", {})
-    if not isinstance(large, dict):
-        raise SceneError(f"{r.where}: [large] must be a table, got {large!r}")
-    precision = data.get("precision", "float32")
-    if precision not in ("float32", "float64"):
-        raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
+    small, radius, large, precision = _small_large_precision(r, data)
     # Nothing is allocated before the scene is known to fit.
     _refuse_box_sizes(r.where, (width, height), radius)
     _refuse_lattice_overflow(r, small, (width, height), radius)
@@ -474,12 +467,11 @@ def _refuse_box_sizes(where: str, box_size: tuple[float, float], radius: float) 
         )
 
 
-def _spec_size(r: _Reader, data: dict[str, Any], text_size: tuple[int, int]) -> SceneSize:
-    """The sizes of a parsed scene file, read without building anything; ``text_size``:
-    the file's bytes and its longest number-like token (0, 0 for a dict)."""
-    box = r.table("box")
-    width = r.positive("box.width", box.get("width"))
-    height = r.positive("box.height", box.get("height"))
+def _small_large_precision(
+    r: _Reader, data: dict[str, Any]
+) -> tuple[dict[str, Any], float, dict[str, Any], str]:
+    """The ``[small]`` table and its radius (m), the ``[large]`` table and the precision,
+    as both readers of a scene file (full, and sizes only) need them first."""
     small = r.table("small")
     radius = r.positive("small.radius", small.get("radius"))
     large = data.get("large", {})
@@ -488,6 +480,16 @@ def _spec_size(r: _Reader, data: dict[str, Any], text_size: tuple[int, int]) -> 
     precision = data.get("precision", "float32")
     if precision not in ("float32", "float64"):
         raise SceneError(f"{r.where}: precision must be 'float32' or 'float64', got {precision!r}")
+    return small, radius, large, precision
+
+
+def _spec_size(r: _Reader, data: dict[str, Any], text_size: tuple[int, int]) -> SceneSize:
+    """The sizes of a parsed scene file, read without building anything; ``text_size``:
+    the file's bytes and its longest number-like token (0, 0 for a dict)."""
+    box = r.table("box")
+    width = r.positive("box.width", box.get("width"))
+    height = r.positive("box.height", box.get("height"))
+    small, radius, large, precision = _small_large_precision(r, data)
     _refuse_box_sizes(r.where, (width, height), radius)  # and so keep the sizes finite
     # Fields of the wrong type count as 0 here; the full reading names them.
     sites = 0
