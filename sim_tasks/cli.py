@@ -8,13 +8,14 @@ import sys
 import warnings
 from pathlib import Path
 
-from taskgraph import DeviceError, GraphError, TaskFailed
+from taskgraph import HetsimError, RunFailure
 
 from .benchsuite import add_bench_parser, cmd_bench
+from .errors import CheckpointError, InputFileError, OptionError, OutputError
 from .footprint import parse_size
-from .outputs import OutputError, atomic_write, describe_files, prepare_out
+from .outputs import atomic_write, describe_files, prepare_out
 from .replay import add_replay_parser, cmd_replay
-from .scene import SceneError, check_memory, load_scene, preset_names
+from .scene import check_memory, load_scene, preset_names
 
 
 def _positive(value: str) -> int:
@@ -234,12 +235,12 @@ def main(argv: list[str] | None = None) -> int:
     restore_device = _device_env(getattr(args, "device", None))
     try:
         return COMMANDS[args.command](args)
-    except (SceneError, GraphError, DeviceError, OutputError) as exc:
+    except HetsimError as exc:  # one line, no traceback: the message names what is wrong
+        if isinstance(exc, RunFailure):  # the work failed while running
+            print(f"hetsim {args.command}: {exc}", file=sys.stderr)
+            return 1
         print(f"hetsim {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except TaskFailed as exc:
-        print(f"hetsim {args.command}: {exc}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print(f"hetsim {args.command}: interrupted", file=sys.stderr)
         return 130
@@ -253,10 +254,10 @@ def cmd_run(args) -> int:
     from .runner import RunFailed, format_summary, run_scene
 
     if args.checkpoint_every < 0:
-        raise SceneError(f"--checkpoint-every must be 0 or more, got {args.checkpoint_every}")
+        raise OptionError(f"--checkpoint-every must be 0 or more, got {args.checkpoint_every}")
     out = prepare_out(args.out, force=args.force, resume=args.resume)  # before any compute
     if args.resume is not None and not Path(args.resume).is_file():
-        raise SceneError(f"--resume {args.resume!r}: no such checkpoint file")
+        raise CheckpointError(f"--resume {args.resume!r}: no such checkpoint file")
     limit = parse_size(args.max_memory, "--max-memory") if args.max_memory else None
     scene = load_scene(args.scene, memory_limit_bytes=limit, cpu_workers=args.cpu_workers)
     if scene.accuracy:
@@ -312,7 +313,7 @@ def _step_arg(value: str):
     try:
         return int(value)
     except ValueError:
-        raise SceneError(f"--step must be 'median' or a step number, got {value!r}") from None
+        raise OptionError(f"--step must be 'median' or a step number, got {value!r}") from None
 
 
 def cmd_figure4(args) -> int:
@@ -355,9 +356,9 @@ def _list(value: str, name: str, parse=str, allowed=None) -> list:
     try:
         out = [parse(v) for v in items]
     except ValueError:
-        raise SceneError(f"--{name} must be a comma-separated list, got {value!r}") from None
+        raise OptionError(f"--{name} must be a comma-separated list, got {value!r}") from None
     if not out or (allowed is not None and any(v not in allowed for v in out)):
-        raise SceneError(f"--{name}: expected values from {sorted(allowed or [])}, got {value!r}")
+        raise OptionError(f"--{name}: expected values from {sorted(allowed or [])}, got {value!r}")
     return out
 
 
@@ -388,15 +389,15 @@ def _load_timeline(path: str):
     from profiles import Timeline
 
     if not Path(path).exists():
-        raise SceneError(f"timeline file {path!r} does not exist")
+        raise InputFileError(f"timeline file {path!r} does not exist")
     if Path(path).is_dir():
-        raise SceneError(f"{path!r} is a folder; give its timeline.json")
+        raise InputFileError(f"{path!r} is a folder; give its timeline.json")
     try:
         return Timeline.load(path)
     except UnicodeDecodeError:
-        raise SceneError(f"{path!r} is not a hetsim timeline (not UTF-8 text)") from None
+        raise InputFileError(f"{path!r} is not a hetsim timeline (not UTF-8 text)") from None
     except OSError as exc:
-        raise SceneError(f"{path!r} cannot be read: {exc.strerror}") from None
+        raise InputFileError(f"{path!r} cannot be read: {exc.strerror}") from None
     except (ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
         if isinstance(exc, ValueError):
             detail = f": {str(exc)[:200]}"
@@ -404,7 +405,7 @@ def _load_timeline(path: str):
             detail = f": no {exc.args[0]!r}" if exc.args else ""
         else:
             detail = ""  # a JSON value of another shape: its traceback says nothing useful
-        raise SceneError(
+        raise InputFileError(
             f"{path!r} is not a hetsim timeline (an object with lanes, events and steps){detail}"
         ) from None
 
@@ -412,12 +413,12 @@ def _load_timeline(path: str):
 def _check_step(step, path: str, timeline) -> None:
     """``--step N`` must name a step the timeline keeps."""
     if isinstance(step, int) and step not in {s for s, _, _ in timeline.steps}:
-        raise SceneError(f"--step {step}: {path} keeps steps {timeline.kept_steps_text()}")
+        raise OptionError(f"--step {step}: {path} keeps steps {timeline.kept_steps_text()}")
 
 
 def _check_extent(extent_ms: float | None) -> None:
     if extent_ms is not None and not extent_ms > 0:
-        raise SceneError(f"--extent-ms must be a positive number of ms, got {extent_ms}")
+        raise OptionError(f"--extent-ms must be a positive number of ms, got {extent_ms}")
 
 
 def cmd_report(args) -> int:
@@ -443,7 +444,7 @@ def cmd_report(args) -> int:
     except OSError as exc:
         raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
     except ValueError as exc:  # a step or extent the timelines cannot draw
-        raise SceneError(str(exc)) from None
+        raise OptionError(str(exc)) from None
     print(f"wrote {out}")
     return 0
 

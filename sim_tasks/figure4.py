@@ -23,10 +23,11 @@ from profiles import (
     write_report,
 )
 from profiles.recorder import DEFAULT_KEEP_FIRST, DEFAULT_KEEP_LAST
-from taskgraph import open_device
+from taskgraph import DeviceError, open_device
 
+from .errors import OptionError
 from .runner import run_scene, write_json
-from .scene import Scene, SceneError
+from .scene import Scene
 
 MODES = ("shared", "copy")
 
@@ -60,8 +61,8 @@ def timeline_stats(tl: Timeline, skip_steps: int) -> dict[str, Any]:
 
 
 def check_step(step: str | int, steps: int) -> None:
-    """Raise :class:`SceneError` before running when ``step`` (a step number) is not one
-    the runs will keep: ``0 .. steps - 1``, among the recorder's first
+    """Raise :class:`~sim_tasks.errors.OptionError` before running when ``step`` (a step
+    number) is not one the runs will keep: ``0 .. steps - 1``, among the recorder's first
     :data:`DEFAULT_KEEP_FIRST` or last :data:`DEFAULT_KEEP_LAST`."""
     if not isinstance(step, int) or isinstance(step, bool):
         return
@@ -71,7 +72,7 @@ def check_step(step: str | int, steps: int) -> None:
     kept = f"0-{min(DEFAULT_KEEP_FIRST, steps) - 1}"
     if last_from < steps:
         kept += f" and {last_from}-{steps - 1}"
-    raise SceneError(f"--step {step}: of {steps} steps a mode, the runs keep steps {kept}")
+    raise OptionError(f"--step {step}: of {steps} steps a mode, the runs keep steps {kept}")
 
 
 def run_figure4(
@@ -93,7 +94,7 @@ def run_figure4(
     check_step(step, steps)
     device = open_device() if scene.n_small else None
     if device is not None and not device.zero_copy:
-        raise SceneError(
+        raise DeviceError(
             f"figure4 compares zero-copy shared memory with copies, and {device.name} has "
             "no zero-copy memory: compare `hetsim run --mode mapped` (maps that copy) and "
             "`--mode copy` with `hetsim report A/timeline.json --vs B/timeline.json`"

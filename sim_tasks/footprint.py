@@ -35,6 +35,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from .errors import OptionError
+
 #: ``taskgraph.memory.HOST_ALIGNMENT``: every host array carries up to this much padding.
 HOST_ALIGNMENT = 4096
 #: ``sim_tasks.simulation.NEAREST_CHUNK``: discs per entry of the guard's reduction.
@@ -173,15 +175,15 @@ def longest_token(raw: bytes) -> int:
 
 def parse_size(text: str, name: str = MEMORY_ENV) -> int:
     """Bytes from ``"2147483648"``, ``"2G"``, ``"500M"``, ``"1.5GiB"`` (K, M, G, T are
-    powers of 1024); a SceneError naming ``name`` and the value otherwise."""
-    from .scene import SceneError
+    powers of 1024); an :class:`~sim_tasks.errors.OptionError` naming ``name`` and the
+    value otherwise."""
 
     match = _SIZE.match(text)
     if match is None:
-        raise SceneError(f"{name} must be bytes or a size like 2G or 500M, got {text!r}")
+        raise OptionError(f"{name} must be bytes or a size like 2G or 500M, got {text!r}")
     value = int(float(match.group(1)) * _UNITS[match.group(2).lower()])
     if value <= 0:
-        raise SceneError(f"{name} must be more than 0 bytes, got {text!r}")
+        raise OptionError(f"{name} must be more than 0 bytes, got {text!r}")
     return value
 
 
@@ -207,7 +209,6 @@ def memory_limit(memory_limit_bytes: int | None = None) -> tuple[int | None, str
     """``(bytes, what it is)``: the least of the memory available, ``memory_limit_bytes``
     and ``HETSIM_MAX_MEMORY`` (the keyword replaces the variable). ``None`` bytes: no
     limit is known."""
-    from .scene import SceneError
 
     limit, source = available_memory()
     user, user_source = None, ""
@@ -217,7 +218,7 @@ def memory_limit(memory_limit_bytes: int | None = None) -> tuple[int | None, str
             or not isinstance(memory_limit_bytes, int)
             or memory_limit_bytes <= 0
         ):
-            raise SceneError(
+            raise OptionError(
                 f"memory_limit_bytes must be a positive integer, got {memory_limit_bytes!r}"
             )
         user, user_source = memory_limit_bytes, "allowed by the memory limit given (--max-memory)"

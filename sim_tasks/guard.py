@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kernels import guard as guard_k
+from taskgraph.errors import RunFailure
 
 from . import metrics
 from .scene import Scene
@@ -37,7 +38,7 @@ from .scene import Scene
 ENERGY_CHECK_EVERY = 64
 
 
-class GuardError(RuntimeError):
+class GuardError(RunFailure):
     """A step left the state unusable.
 
     Attributes:

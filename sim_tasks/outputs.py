@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import OutputError
+
 #: The files a run may leave in its folder, and what each holds.
 RESULT_FILES = {
     "summary.json": "the run's summary",
@@ -30,10 +32,6 @@ RESULT_FILES = {
     "events.jsonl": "the streamed event record",
     "trace.json": "the Chrome trace (Perfetto)",
 }
-
-
-class OutputError(ValueError):
-    """An output path that cannot take a run's results; the message names it."""
 
 
 def hetsim_files(out: Path) -> list[Path]:

@@ -59,6 +59,7 @@ from taskgraph.replay import (
 )
 from taskgraph.scheduler import describe_graph
 
+from .errors import InputFileError, OptionError
 from .scene import Scene, SceneError, load_scene
 
 #: The 2-core development machine's copies (PoCL's CPU device: a memcpy within one DRAM),
@@ -177,7 +178,7 @@ def preset_names() -> list[str]:
 
 def load_machine(name_or_path: str | Path | Machine) -> Machine:
     """A preset by name or a machine file (``.json`` / ``.toml``); raises
-    :class:`~sim_tasks.scene.SceneError` naming the bad preset, file, field or value."""
+    :class:`~taskgraph.errors.MachineError` naming the bad preset, file, field or value."""
     if isinstance(name_or_path, Machine):
         return name_or_path
     known = presets()
@@ -185,14 +186,11 @@ def load_machine(name_or_path: str | Path | Machine) -> Machine:
         return known[str(name_or_path)]
     path = Path(name_or_path)
     if path.suffix not in (".json", ".toml"):
-        raise SceneError(
+        raise MachineError(
             f"no machine {str(name_or_path)!r}: not a preset ({', '.join(known)}) "
             "and not a .json or .toml file"
         )
-    try:
-        return Machine.load(path)
-    except MachineError as exc:
-        raise SceneError(str(exc)) from None
+    return Machine.load(path)
 
 
 def recorded_on(timeline: Timeline) -> Machine:
@@ -308,7 +306,7 @@ def replay_timeline(
     machine = load_machine(machine)
     meta = timeline.meta
     if "graph" not in meta or "tasks" not in meta:
-        raise SceneError(
+        raise InputFileError(
             "the timeline has no meta['graph']: it was recorded before timelines carried "
             "their graph; record it again"
         )
@@ -332,9 +330,9 @@ def replay_timeline(
             stacklevel=2,
         )
     if mode not in MEMORY_MODES:
-        raise SceneError(f"mode must be one of {', '.join(MEMORY_MODES)}, got {mode!r}")
+        raise OptionError(f"mode must be one of {', '.join(MEMORY_MODES)}, got {mode!r}")
     if mode in ZERO_COPY_MODES and not machine.zero_copy:
-        raise SceneError(
+        raise MachineError(
             f"machine {machine.name!r} has no zero-copy memory (zero_copy = false): "
             "replay it in copy mode"
         )
@@ -342,7 +340,7 @@ def replay_timeline(
         try:
             costs = fit_timeline(timeline, variability, seed)
         except ValueError as exc:
-            raise SceneError(f"cannot fit a cost model to the timeline: {exc}") from None
+            raise InputFileError(f"cannot fit a cost model to the timeline: {exc}") from None
     recorded_workers = int(meta.get("cpu_workers") or 1)
     workers = cpu_workers or machine.cpu_workers or recorded_workers
     machine = replace(machine, cpu_workers=workers)
@@ -393,21 +391,17 @@ def replay_timeline(
             },
         }
     )
-    try:
-        executor.run(
-            plan.graph, steps=len(timeline.steps) if steps is None else steps, meta=run_meta
-        )
-    except MachineError as exc:
-        raise SceneError(str(exc)) from None
+    executor.run(plan.graph, steps=len(timeline.steps) if steps is None else steps, meta=run_meta)
     out = recorder.timeline()
     out.meta["replay"]["unmodelled"] = dict(executor.unmodelled)
     return out
 
 
 def _check_same_graph(recorded: dict, rebuilt: dict) -> None:
-    """Raise :class:`SceneError` when this hetsim builds another step graph for the
-    recorded scene and worker count than the one recorded (a recording from another
-    version): the graph for a new worker count would not be the recorded run's."""
+    """Raise :class:`~sim_tasks.errors.InputFileError` when this hetsim builds another
+    step graph for the recorded scene and worker count than the one recorded (a recording
+    from another version): the graph for a new worker count would not be the recorded
+    run's."""
     keys = ("name", "affinity", "reads", "writes", "after")
 
     def rows(description: dict) -> list[tuple]:
@@ -422,7 +416,7 @@ def _check_same_graph(recorded: dict, rebuilt: dict) -> None:
     only_old = sorted({r[0] for r in old} - {r[0] for r in new})
     only_new = sorted({r[0] for r in new} - {r[0] for r in old})
     changed = [a[0] for a, b in zip(old, new, strict=False) if a != b and a[0] == b[0]]
-    raise SceneError(
+    raise InputFileError(
         "this hetsim builds another step graph for the recorded scene than the recording's "
         f"(only recorded: {only_old or '-'}; only rebuilt: {only_new or '-'}; changed: "
         f"{changed[:3] or '-'}): record the run again to replay it with another worker count"
@@ -498,9 +492,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         recorded = Timeline.load(args.timeline)
     except FileNotFoundError:
-        raise SceneError(f"timeline file {args.timeline!r} does not exist") from None
+        raise InputFileError(f"timeline file {args.timeline!r} does not exist") from None
     except (ValueError, KeyError) as exc:
-        raise SceneError(f"{args.timeline}: {exc}") from None
+        raise InputFileError(f"{args.timeline}: {exc}") from None
     machine = load_machine(args.machine)
     predicted = replay_timeline(
         recorded,
@@ -614,7 +608,7 @@ def figure4_predictions(
         if (out / mode / "timeline.json").exists()
     }
     if not measured:
-        raise SceneError(f"no measured timelines under {out} (run figure4 first)")
+        raise InputFileError(f"no measured timelines under {out} (run figure4 first)")
     panels = [(f"({'ab'[i]}) {mode} memory", tl) for i, (mode, tl) in enumerate(measured.items())]
     entry: dict[str, Any] = {}
     for name in presets_wanted:

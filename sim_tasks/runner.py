@@ -10,7 +10,7 @@ from typing import Any
 
 from profiles import Recorder, Timeline, step_summary
 from profiles.recorder import DEFAULT_KEEP_FIRST
-from taskgraph import TaskFailed, confine_pocl, open_device
+from taskgraph import RunFailure, TaskFailed, confine_pocl, open_device
 
 from .guard import GuardError
 from .interrupts import StopOnSignal
@@ -65,7 +65,7 @@ def summarise(sim: Simulation, timeline: Timeline, steps: int, warmup: int) -> d
     }
 
 
-class RunFailed(RuntimeError):
+class RunFailed(RunFailure):
     """A run stopped by a failure; what it recorded and its last good state are kept.
 
     Attributes:

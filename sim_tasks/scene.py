@@ -55,6 +55,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+from .errors import OptionError, SceneError
 from .footprint import (
     LATTICE_CHUNK,
     SceneSize,
@@ -73,10 +74,6 @@ MAX_CELLS = 2**28
 MAX_LATTICE_PACKING = 0.78
 #: Densest packing of equal discs in the plane: no placement can cover more of an area.
 MAX_DISC_PACKING = math.pi / (2 * math.sqrt(3))
-
-
-class SceneError(ValueError):
-    """A scene that cannot be simulated; the message names the field and the value."""
 
 
 @dataclass(frozen=True)
@@ -444,7 +441,7 @@ def _check_workers(cpu_workers: Any) -> None:
     if cpu_workers is not None and (
         isinstance(cpu_workers, bool) or not isinstance(cpu_workers, int) or cpu_workers < 1
     ):
-        raise SceneError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
+        raise OptionError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
 
 
 def _refuse_box_sizes(where: str, box_size: tuple[float, float], radius: float) -> None:

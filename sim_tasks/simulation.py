@@ -62,6 +62,7 @@ from taskgraph import (
 )
 from taskgraph.memory import MODES
 
+from .errors import CheckpointError
 from .guard import ENERGY_CHECK_EVERY, GuardError, check_energy, energy_budget
 from .model import time_step
 from .scene import Scene, SceneError
@@ -298,7 +299,7 @@ class Simulation:
         """Continue from a checkpoint written by :meth:`save_checkpoint`; returns its step.
 
         Raises:
-            SceneError: the file is missing, unreadable or damaged, was written for
+            CheckpointError: the file is missing, unreadable or damaged, was written for
                 another configuration (the differing fields are named), or holds a step
                 or arrays this simulation cannot take (the array, its shape and dtype,
                 and the expected ones are named).
@@ -310,27 +311,29 @@ class Simulation:
                 arrays = {name: z[name] for name in STATE_HANDLES}
                 step_array = z["step"]
         except FileNotFoundError:
-            raise SceneError(f"{where} does not exist") from None
+            raise CheckpointError(f"{where} does not exist") from None
         except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             reason = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-            raise SceneError(f"{where} is not a hetsim checkpoint: {reason}") from None
+            raise CheckpointError(f"{where} is not a hetsim checkpoint: {reason}") from None
         if not isinstance(stored, dict):
-            raise SceneError(f"{where} is not a hetsim checkpoint: its fingerprint is not a table")
+            raise CheckpointError(
+                f"{where} is not a hetsim checkpoint: its fingerprint is not a table"
+            )
         mine = json.loads(json.dumps(self.fingerprint(), sort_keys=True))
         differ = sorted(k for k in set(mine) | set(stored) if mine.get(k) != stored.get(k))
         if differ:
             detail = "; ".join(
                 f"{k}: checkpoint {stored.get(k)!r}, run {mine.get(k)!r}" for k in differ
             )
-            raise SceneError(f"{where} belongs to another configuration ({detail})")
+            raise CheckpointError(f"{where} belongs to another configuration ({detail})")
         if step_array.shape != () or step_array.dtype.kind not in "iu" or int(step_array) < 0:
-            raise SceneError(
+            raise CheckpointError(
                 f"{where}: step must be a non-negative integer, got {step_array.tolist()!r}"
             )
         for name in STATE_HANDLES:
             want, got = self.data[name], arrays[name]
             if got.shape != want.shape or got.dtype != want.dtype:
-                raise SceneError(
+                raise CheckpointError(
                     f"{where}: {name} is {got.dtype}{list(got.shape)}, this scene needs "
                     f"{want.dtype}{list(want.shape)}"
                 )

@@ -43,9 +43,10 @@ from typing import Any
 import numpy as np
 
 from profiles import Recorder, step_summary
-from taskgraph import open_device
+from taskgraph import DeviceError, open_device
 
 from . import metrics
+from .errors import InputFileError
 from .impact import probe_speeds, scene_probe_errors
 from .model import contact_times, time_step
 from .scene import ACCURACY_METRICS, Scene, SceneError, SortOptions, validate_state
@@ -198,7 +199,7 @@ def run_sweep(
     if device is None and scene.n_small:
         device = open_device()
     if device is not None and not device.fp64:
-        raise SceneError(
+        raise DeviceError(
             f"the sweep measures against a float64 reference, and {device.name} lacks "
             "cl_khr_fp64: choose a device with it (--device; 'hetsim devices' lists them)"
         )
@@ -471,7 +472,7 @@ def choose_setting(sweep: dict[str, Any], targets: dict[str, float]) -> dict[str
         )
     absent = sorted(m for m in targets if any(m not in s for s in sweep["settings"]))
     if absent:
-        raise SceneError(
+        raise InputFileError(
             f"the sweep of scene {sweep['scene']!r} does not measure {absent} (an older "
             "sweep): run 'hetsim sweep' again"
         )
@@ -496,13 +497,13 @@ def load_sweep(path: str | Path) -> dict[str, Any]:
     try:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
-        raise SceneError(
+        raise InputFileError(
             f"no sweep at {str(path)!r}: run 'hetsim sweep --scene NAME --out DIR' first"
         ) from None
     except json.JSONDecodeError as exc:
-        raise SceneError(f"{path}: not valid JSON ({exc})") from None
+        raise InputFileError(f"{path}: not valid JSON ({exc})") from None
     if "settings" not in data or "scene" not in data:
-        raise SceneError(f"{path}: not a hetsim sweep (no 'settings')")
+        raise InputFileError(f"{path}: not a hetsim sweep (no 'settings')")
     for s in data["settings"]:
         for metric in ERROR_METRICS:
             if metric in s and s[metric] is None:  # written for an unbounded error
@@ -521,7 +522,7 @@ def apply_targets(scene: Scene, sweep_path: str | Path | None) -> tuple[Scene, d
         )
     sweep = load_sweep(path)
     if sweep["scene"] != scene.name:
-        raise SceneError(
+        raise InputFileError(
             f"the sweep {str(path)!r} measured scene {sweep['scene']!r}, not {scene.name!r}"
         )
     chosen = choose_setting(sweep, scene.accuracy)

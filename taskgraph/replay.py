@@ -71,7 +71,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any, Protocol, TypeGuard, cast, runtime_checkable
 
-from .errors import GraphError
+from .errors import GraphError, MachineError
 from .graph import TaskGraph
 from .observer import Observer, RunInfo, SpanKind
 from .scheduler import GPU_LANE_NAME, QUEUE_LANE_NAME, Plan, StepState
@@ -86,10 +86,6 @@ SYNC_KINDS = ("map", "unmap", "h2d", "d2h")
 #: does ``mapped`` (``SharedPolicy``'s name since issue 14; older timelines say shared).
 MEMORY_MODES = ("shared", "mapped", "svm", "copy", "host")
 ZERO_COPY_MODES = ("shared", "mapped", "svm")
-
-
-class MachineError(GraphError):
-    """A machine description that cannot be used; the message names the field and value."""
 
 
 # -- the machine ---------------------------------------------------------------------------

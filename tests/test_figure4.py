@@ -4,8 +4,9 @@ import pytest
 
 from profiles import Timeline, check_nesting
 from sim_tasks.cli import main
+from sim_tasks.errors import DeviceError, OptionError
 from sim_tasks.figure4 import check_step, run_figure4
-from sim_tasks.scene import SceneError, load_scene
+from sim_tasks.scene import load_scene
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -72,9 +73,10 @@ def test_a_step_the_runs_will_not_keep_is_refused_before_running(tmp_path, capsy
     check_step("median", 10**6)
     check_step(5, 12)
     check_step(9_999, 10_000)
-    with pytest.raises(SceneError, match="--step 12: of 12 steps a mode, the runs keep steps 0-11"):
+    kept = "--step 12: of 12 steps a mode, the runs keep steps 0-11$"
+    with pytest.raises(OptionError, match=kept):
         check_step(12, 12)
-    with pytest.raises(SceneError, match="keep steps 0-19 and 9500-9999"):
+    with pytest.raises(OptionError, match="keep steps 0-19 and 9500-9999"):
         check_step(600, 10_000)
     argv = ["figure4", "--scene", "pile", "--steps", "5", "--step", "7", "--out", str(tmp_path)]
     assert main(argv) == 2
@@ -88,6 +90,6 @@ def test_figure4_on_a_device_without_zero_copy_memory_says_what_to_run(
     from sim_tasks import figure4
 
     monkeypatch.setattr(figure4, "open_device", lambda: device.as_discrete())
-    with pytest.raises(SceneError, match="has no zero-copy memory: compare `hetsim run --mode"):
+    with pytest.raises(DeviceError, match="has no zero-copy memory: compare `hetsim run --mode"):
         figure4.run_figure4(load_scene("pile"), tmp_path, steps=4)
     assert not any(tmp_path.iterdir())

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from sim_tasks.cli import main
+from sim_tasks.errors import CheckpointError
 from sim_tasks.runner import RunFailed, run_scene
-from sim_tasks.scene import SceneError, load_scene, scene_from_dict
+from sim_tasks.scene import load_scene, scene_from_dict
 from sim_tasks.simulation import STATE_HANDLES
 
 pytestmark = pytest.mark.timeout(300)
@@ -57,9 +58,9 @@ def test_resume_from_the_command_line(tmp_path, capsys):
 def test_a_checkpoint_of_another_configuration_is_refused(tmp_path):
     run_scene(load_scene("pile"), 3, cpu_workers=1, out=tmp_path, progress=False)
     other = load_scene("binary")
-    with pytest.raises(SceneError, match=r"belongs to another configuration \(.*n_small"):
+    with pytest.raises(CheckpointError, match=r"belongs to another configuration \(.*n_small"):
         run_scene(other, 3, cpu_workers=1, resume=tmp_path / "state.npz", progress=False)
-    with pytest.raises(SceneError, match="does not exist"):
+    with pytest.raises(CheckpointError, match="does not exist"):
         run_scene(other, 3, cpu_workers=1, resume=tmp_path / "nope.npz", progress=False)
 
 
@@ -145,7 +146,7 @@ def rewrite(path, arrays, **changes):
 
 
 def resume_error(path):
-    with pytest.raises(SceneError) as info:
+    with pytest.raises(CheckpointError) as info:
         run_scene(load_scene("pile"), 2, cpu_workers=1, resume=path, progress=False)
     return str(info.value)
 

@@ -10,6 +10,7 @@ import pytest
 from simscenes import dense_scene, gas_scene
 
 from sim_tasks import footprint
+from sim_tasks.errors import OptionError
 from sim_tasks.footprint import SceneSize, available_memory, memory_limit, parse_size
 from sim_tasks.scene import (
     SCENE_DIR,
@@ -206,7 +207,7 @@ def test_environment_limit_and_keyword(monkeypatch):
     # The keyword replaces the variable.
     assert load_scene("paper", memory_limit_bytes=1 << 30).n_small == 50000
     monkeypatch.setenv("HETSIM_MAX_MEMORY", "lots")
-    with pytest.raises(SceneError, match=r"HETSIM_MAX_MEMORY must be bytes or a size like 2G"):
+    with pytest.raises(OptionError, match=r"HETSIM_MAX_MEMORY must be bytes or a size like 2G"):
         load_scene("pile")
     monkeypatch.setenv("HETSIM_MAX_MEMORY", "2G")
     assert memory_limit()[0] == min(2 << 30, available_memory()[0])
@@ -230,15 +231,15 @@ def test_parse_size(text, expected):
 
 @pytest.mark.parametrize("text", ["", "G", "-1G", "2X", "1e9", "0", "two"])
 def test_parse_size_refuses(text):
-    with pytest.raises(SceneError, match="HETSIM_MAX_MEMORY must be"):
+    with pytest.raises(OptionError, match="HETSIM_MAX_MEMORY must be"):
         parse_size(text)
 
 
 @pytest.mark.parametrize("value", [0, -5, 1.5e9, True, "2G"])
 def test_bad_keyword_limit_and_workers(value):
-    with pytest.raises(SceneError, match=r"memory_limit_bytes must be a positive integer"):
+    with pytest.raises(OptionError, match=r"memory_limit_bytes must be a positive integer"):
         scene_from_dict(spec(), memory_limit_bytes=value)
-    with pytest.raises(SceneError, match=r"cpu_workers must be a positive integer"):
+    with pytest.raises(OptionError, match=r"cpu_workers must be a positive integer"):
         scene_from_dict(spec(), cpu_workers=value)
 
 

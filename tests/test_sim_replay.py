@@ -16,6 +16,7 @@ import pytest
 from profiles import Timeline, fit_costs
 from profiles.timeline import Event
 from sim_tasks.benchsuite import replay_scene
+from sim_tasks.errors import InputFileError, MachineError
 from sim_tasks.replay import (
     THIS_MACHINE_LINK,
     add_replay_parser,
@@ -28,7 +29,6 @@ from sim_tasks.replay import (
     replay_timeline,
 )
 from sim_tasks.runner import run_scene
-from sim_tasks.scene import SceneError
 from sim_tasks.simulation import Simulation
 from taskgraph import Link, Machine, plan_replay
 
@@ -280,7 +280,7 @@ def test_mapped_zero_copy_with_a_known_map_time():
 
 
 def test_a_machine_without_zero_copy_refuses_shared_mode():
-    with pytest.raises(SceneError, match="'pcie2-x16' has no zero-copy"):
+    with pytest.raises(MachineError, match="'pcie2-x16' has no zero-copy"):
         replay_timeline(synthetic_recording(), "pcie2-x16", mode="svm")
 
 
@@ -396,7 +396,7 @@ def test_another_worker_count_needs_the_recorded_graph(recordings):
     scene, runs = recordings
     changed = Timeline.from_dict(json.loads(json.dumps(runs["shared"].to_dict())))
     changed.meta["graph"]["tasks"][0]["reads"].append("rad_L")  # a graph this hetsim does not build
-    with pytest.raises(SceneError, match="record the run again"):
+    with pytest.raises(InputFileError, match="record the run again"):
         replay_timeline(changed, "this-machine", cpu_workers=1, scene=scene)
     replay_timeline(changed, "this-machine", steps=3)  # the same worker count replays
 
@@ -437,20 +437,20 @@ def test_presets_load_and_bad_names_and_files_are_named(tmp_path):
         load_machine("pcie2-x16").link.bandwidth_gb_s
         < load_machine("pcie4-x16").link.bandwidth_gb_s
     )
-    with pytest.raises(SceneError, match="no machine 'h100'.*apu"):
+    with pytest.raises(MachineError, match="no machine 'h100'.*apu"):
         load_machine("h100")
     bad = tmp_path / "bad.toml"
     bad.write_text("cpu_workers = 'three'\n")
-    with pytest.raises(SceneError, match="'cpu_workers' must be a positive integer"):
+    with pytest.raises(MachineError, match="'cpu_workers' must be a positive integer"):
         load_machine(bad)
     for mode in ("shared", "svm"):
-        with pytest.raises(SceneError, match="zero-copy"):
+        with pytest.raises(MachineError, match="zero-copy"):
             replay_timeline(
                 Timeline(lanes=[], meta={"graph": {}, "tasks": {}, "memory": mode}),
                 "pcie2-x16",
                 mode=mode,
             )
-    with pytest.raises(SceneError, match="meta\\['graph'\\]"):
+    with pytest.raises(InputFileError, match="meta\\['graph'\\]"):
         replay_timeline(Timeline(lanes=["gpu-control"]), "apu")
 
 
@@ -471,7 +471,7 @@ def test_hetsim_replay_writes_its_files(recordings, tmp_path):
     assert Timeline.load(out / "timeline.json").meta["predicted"] is True
     assert "PREDICTED" in (out / "report.html").read_text()
     args = parser.parse_args(["replay", str(path), "--machine", "nowhere", "--out", str(out)])
-    with pytest.raises(SceneError, match="no machine 'nowhere'"):
+    with pytest.raises(MachineError, match="no machine 'nowhere'"):
         cmd_replay(args)
 
 

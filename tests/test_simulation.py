@@ -325,12 +325,12 @@ def test_both_kernel_shapes_give_the_same_paper_state(device, monkeypatch):
 def test_float64_on_a_device_without_fp64_is_one_clear_error(device, monkeypatch):
     from sim_tasks.scene import SceneError
     from sim_tasks.sweep import run_sweep
-    from taskgraph import Device
+    from taskgraph import Device, DeviceError
 
     monkeypatch.setattr(Device, "fp64", property(lambda self: False))
     scene = load_scene("binary").with_(precision="float64")
     with pytest.raises(SceneError, match=r"needs cl_khr_fp64, which .* lacks: use float32"):
         Simulation(scene, cpu_workers=1, device=device)
     Simulation(load_scene("binary"), cpu_workers=1, device=device)  # float32 still runs
-    with pytest.raises(SceneError, match="float64 reference, and .* lacks cl_khr_fp64"):
+    with pytest.raises(DeviceError, match="float64 reference, and .* lacks cl_khr_fp64"):
         run_sweep(load_scene("binary"), device=device, log=lambda _: None)

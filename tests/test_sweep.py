@@ -4,6 +4,7 @@ import math
 import pytest
 
 from sim_tasks.cli import main
+from sim_tasks.errors import InputFileError
 from sim_tasks.scene import SceneError, load_scene
 from sim_tasks.sweep import (
     ERROR_METRICS,
@@ -205,6 +206,6 @@ def test_a_target_an_older_sweep_did_not_measure_is_a_clear_error():
     old = {"scene": "s", "settings": [_setting(10, 1.0)]}
     del old["settings"][0]["resting_error"]
     with pytest.raises(
-        SceneError, match=r"does not measure \['resting_error'\] \(an older sweep\)"
+        InputFileError, match=r"does not measure \['resting_error'\] \(an older sweep\)"
     ):
         choose_setting(old, {"resting_error": 0.01})
