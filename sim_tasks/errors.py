@@ -9,7 +9,7 @@ One tree (``docs/architecture.md`` draws it)::
     |-- MachineError                 a replay machine preset, file or field
     |-- SceneError                   a scene (preset, TOML file or field) that cannot run
     |-- OptionError                  an option's value (command line, environment, keyword)
-    |-- InputFileError               a timeline, event stream, sweep or bench results file
+    |-- InputFileError               a timeline or sweep file that is not what it should be
     |-- CheckpointError              a checkpoint missing, damaged or of another run
     |-- OutputError                  an output path that cannot take the results
     `-- RunFailure                   ... and 1 for these: the work failed while it ran
@@ -25,32 +25,19 @@ class keeps the builtin base it had before the tree (``ValueError`` for bad inpu
 
 from __future__ import annotations
 
-from taskgraph.errors import (
-    DeviceError,
-    ExecutorError,
-    GraphError,
-    HetsimError,
-    MachineError,
-    RunFailure,
-    ShutdownTimeout,
-    TaskFailed,
-)
+# The taskgraph part of the tree, importable from here too (``X as X``: a re-export).
+from taskgraph.errors import DeviceError as DeviceError
+from taskgraph.errors import ExecutorError as ExecutorError
+from taskgraph.errors import GraphError as GraphError
+from taskgraph.errors import HetsimError as HetsimError
+from taskgraph.errors import MachineError as MachineError
+from taskgraph.errors import RunFailure as RunFailure
+from taskgraph.errors import ShutdownTimeout as ShutdownTimeout
+from taskgraph.errors import TaskFailed as TaskFailed
 
-__all__ = [
-    "CheckpointError",
-    "DeviceError",
-    "ExecutorError",
-    "GraphError",
-    "HetsimError",
-    "InputFileError",
-    "MachineError",
-    "OptionError",
-    "OutputError",
-    "RunFailure",
-    "SceneError",
-    "ShutdownTimeout",
-    "TaskFailed",
-]
+#: The classes this module defines (the API reference documents the others in
+#: ``taskgraph.errors``).
+__all__ = ["CheckpointError", "InputFileError", "OptionError", "OutputError", "SceneError"]
 
 
 class SceneError(HetsimError, ValueError):
@@ -64,9 +51,9 @@ class OptionError(HetsimError, ValueError):
 
 
 class InputFileError(HetsimError, ValueError):
-    """A file read as input that is not what it should be: a timeline, an event stream,
-    a sweep or a bench results file that is missing, unreadable, of another kind or of
-    another version; the message names the file and what is wrong."""
+    """A file read as input that is not what it should be: a timeline or a sweep that
+    is missing, unreadable, of another kind or from another version of hetsim (the bench's
+    results files are to join it); the message names the file and what is wrong."""
 
 
 class CheckpointError(HetsimError, ValueError):
