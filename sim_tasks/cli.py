@@ -456,7 +456,10 @@ def cmd_graph(args) -> int:
     if args.out == "-":
         print(text)
     else:
-        Path(args.out).write_text(text + "\n")
+        try:
+            Path(args.out).write_text(text + "\n")
+        except OSError as exc:
+            raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
     return 0
 
 

@@ -148,6 +148,7 @@ CASES = {
         ["replay", "{timeline}", "--machine", "{machine}", "--out", "{out}"],
         MachineError,
     ),
+    "a graph --out": (["graph", "--scene", "pile", "--out", "{tmp}/no/such/g.mmd"], OutputError),
     "a sweep list": (["sweep", "--scene", "pile", "--precisions", "float16"], OptionError),
     "a figure4 --step": (
         ["figure4", "--steps", "10", "--step", "10", "--out", "{out}"],
