@@ -4,7 +4,7 @@ Deterministic on one machine: a change is a change of the physics or its round-o
 
 import math
 
-from ._common import device
+from ._common import device, suite
 
 #: Sizes; the tests shrink them.
 SIZES = {"gas_side": 20, "gas_steps": 2000, "gas_samples": 10}
@@ -47,10 +47,7 @@ class ElasticGas:
     def setup(self, precision):
         import dataclasses
 
-        try:
-            from sim_tasks import benchsuite as bs
-        except ImportError as exc:
-            raise NotImplementedError("this commit has no sim_tasks.benchsuite") from exc
+        bs = suite()
         config = dataclasses.replace(
             bs.QUICK,
             impact_restitutions=(),

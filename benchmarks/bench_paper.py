@@ -10,7 +10,7 @@ enqueue cost per kernel (us), the scheduler's and the recording's share of the s
 import dataclasses
 import math
 
-from ._common import benchsuite, device
+from ._common import device, suite
 
 #: Sizes of the runs; the tests shrink them. ``scene`` is a preset or a TOML file.
 SIZES = {
@@ -66,7 +66,7 @@ class PaperFigures:
     timeout = 900
 
     def setup_cache(self):
-        bs = benchsuite()
+        bs = suite()
         from sim_tasks.simulation import MODES as known
 
         config = dataclasses.replace(
@@ -132,7 +132,7 @@ class RecordingFigures:
     timeout = 600
 
     def setup_cache(self):
-        bs = benchsuite()
+        bs = suite()
         config = dataclasses.replace(
             bs.QUICK,
             paper_scene=SIZES["scene"],

@@ -6,7 +6,7 @@ section)."""
 import dataclasses
 import math
 
-from ._common import benchsuite, device
+from ._common import device, suite
 
 #: Sizes; the tests shrink them. ``counts`` are the N of the figures' run,
 #: ``timed_counts`` those of the time_* benchmarks.
@@ -37,7 +37,7 @@ class SmallDiscStep:
     def setup(self, discs):
         from sim_tasks.simulation import Simulation
 
-        self.sim = Simulation(benchsuite().scaling_scene(discs), None, device(), "shared")
+        self.sim = Simulation(suite().scaling_scene(discs), None, device(), "shared")
         self.sim.run(2)
 
     def time_steps(self, discs):
@@ -55,7 +55,7 @@ class NumbaReferenceStep:
     timeout = 300
 
     def setup(self, discs):
-        bs = benchsuite()
+        bs = suite()
         self.reference = bs.Reference(bs.scaling_scene(discs))
 
     def time_steps(self, discs):
@@ -68,7 +68,7 @@ class ScalingFigures:
     timeout = 900
 
     def setup_cache(self):
-        bs = benchsuite()
+        bs = suite()
         config = dataclasses.replace(
             bs.QUICK,
             scaling_counts=tuple(SIZES["counts"]),

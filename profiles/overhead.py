@@ -1,4 +1,4 @@
-"""Overhead benchmark: what the scheduler and the recording cost per task.
+"""The scheduler overhead measurement: what the scheduler and the recording cost per task.
 
 Runs graphs of empty tasks, so that everything measured is overhead:
 
@@ -10,16 +10,16 @@ Runs graphs of empty tasks, so that everything measured is overhead:
   waited on (enqueue, finish, hand-over to a worker and back): the worst case;
 
 each with the recording on (a :class:`~profiles.Recorder`) and off. A figure is the
-median over ``--repeats`` runs of (wall time of the steps after a warm-up step) /
+median over ``repeats`` runs of (wall time of the steps after a warm-up step) /
 (tasks run); setting up a run (validation, planning, threads) is not included.
 
-Run: ``python -m profiles.overhead [--width 200] [--steps 20] [--repeats 7]``
+:func:`measure` runs every case; ``hetsim bench --only overhead`` runs it as the suite's
+``overhead`` section (:mod:`sim_tasks.bench.sections.overhead`), beside a Python
+reference, and reports and compares its figures.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import time
 from typing import Any
@@ -118,29 +118,3 @@ def measure(width=200, steps=20, repeats=7, workers=1) -> dict[str, Any]:
             out[key] = per_task_us(graph, data, dev, workers, steps, recording, repeats)
     out["device"] = device.name
     return out
-
-
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Scheduler and recording overhead per task")
-    parser.add_argument("--width", type=int, default=200, help="tasks per step")
-    parser.add_argument("--steps", type=int, default=20)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--cpu-workers", type=int, default=1)
-    parser.add_argument("--json", help="also write the figures to this file")
-    args = parser.parse_args(argv)
-    res = measure(args.width, args.steps, args.repeats, args.cpu_workers)
-    print(f"device: {res['device']}; {args.cpu_workers} CPU worker(s), {args.width} tasks a step,")
-    print(f"{args.steps} steps, median of {args.repeats} runs; microseconds per task")
-    print(f"{'graph':<12} {'unrecorded':>11} {'recorded':>10}   target")
-    targets = {"cpu-wide": 20, "cpu-chain": 20, "gpu-chain": 40, "ping-pong": None}
-    for name, target in targets.items():
-        off, on = res[f"{name}/unrecorded"], res[f"{name}/recorded"]
-        goal = f"<= {target}" if target else "(no target)"
-        print(f"{name:<12} {off:>11.1f} {on:>10.1f}   {goal}")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(res, fh, indent=2)
-
-
-if __name__ == "__main__":
-    main()

@@ -13,6 +13,7 @@ timeline is trimmed.
 
 from __future__ import annotations
 
+import statistics
 from collections import defaultdict
 from typing import TypedDict
 
@@ -21,6 +22,7 @@ import numpy as np
 from taskgraph import QUEUE_LANE_NAME
 
 from .aggregate import RunAggregates
+from .intervals import clip, intersection_length, length, union
 from .timeline import Event, Timeline
 
 #: Kinds that count as a task's own work (not waiting, not idling).
@@ -55,13 +57,28 @@ class PathEntry(TypedDict):
 
 
 def percentiles(values, qs=(10, 50, 90)) -> dict[str, float]:
-    """``{"p10": ..., "median": ..., "p90": ...}`` of ``values`` (NaN when empty)."""
+    """``{"p10": ..., "median": ..., "p90": ...}`` of ``values`` (NaN when empty): one
+    key per quantile in ``qs`` (percent), ``median`` for 50, ``p<q>`` for the others."""
     arr = np.asarray(list(values), dtype=float)
     out = {}
     for q in qs:
         key = "median" if q == 50 else f"p{q}"
         out[key] = float(np.percentile(arr, q)) if arr.size else float("nan")
     return out
+
+
+def percentile(values, q: float) -> float:
+    """The ``q`` th percentile (0..100, linear interpolation) of ``values``; NaN when
+    empty."""
+    arr = np.asarray(list(values), dtype=float)
+    return float(np.percentile(arr, q)) if arr.size else float("nan")
+
+
+def median(values) -> float:
+    """The median of ``values`` (the mean of the middle two for an even count); NaN when
+    empty."""
+    values = list(values)
+    return float(statistics.median(values)) if values else float("nan")
 
 
 def task_durations_ms(timeline: Timeline, skip_steps: int = 0) -> dict[str, list[float]]:
@@ -185,40 +202,6 @@ def _events_by_step(timeline: Timeline) -> dict[int, list[Event]]:
     return out
 
 
-def _merge(intervals) -> list[tuple[int, int]]:
-    """Union of ``(start, end)`` intervals as sorted disjoint intervals."""
-    merged: list[list[int]] = []
-    for start, end in sorted(intervals):
-        if end <= start:
-            continue
-        if merged and start <= merged[-1][1]:
-            merged[-1][1] = max(merged[-1][1], end)
-        else:
-            merged.append([start, end])
-    return [(s, e) for s, e in merged]
-
-
-def _clip(intervals, lo: int, hi: int) -> list[tuple[int, int]]:
-    return [(max(s, lo), min(e, hi)) for s, e in intervals if min(e, hi) > max(s, lo)]
-
-
-def _length(merged) -> int:
-    return sum(e - s for s, e in merged)
-
-
-def _intersection_length(a, b) -> int:
-    """Length of the intersection of two sorted disjoint interval lists."""
-    i = j = total = 0
-    while i < len(a) and j < len(b):
-        lo, hi = max(a[i][0], b[j][0]), min(a[i][1], b[j][1])
-        total += max(0, hi - lo)
-        if a[i][1] < b[j][1]:
-            i += 1
-        else:
-            j += 1
-    return total
-
-
 # -- lane statistics -------------------------------------------------------------------
 def utilisation(timeline: Timeline, skip_steps: int = 0) -> dict[str, float]:
     """Per lane name, the fraction (0..1) of the summed duration of the measured steps
@@ -235,7 +218,7 @@ def utilisation(timeline: Timeline, skip_steps: int = 0) -> dict[str, float]:
             if e.kind in BUSY_KINDS:
                 per_lane[e.lane].append((e.start_ns, e.end_ns))
         for lane, spans in per_lane.items():
-            busy_ns[lane] += _length(_merge(_clip(spans, start, end)))
+            busy_ns[lane] += length(union(clip(spans, start, end)))
     return {
         name: (busy_ns[i] / total_ns if total_ns else float("nan"))
         for i, name in enumerate(timeline.lanes)
@@ -286,7 +269,7 @@ def unrecorded_ms(timeline: Timeline, skip_steps: int = 0) -> dict[str, float]:
         for e in by_step.get(step, ()):
             per_lane[e.lane].append((e.start_ns, e.end_ns))
         for lane in range(len(timeline.lanes)):
-            covered = _length(_merge(_clip(per_lane.get(lane, ()), start, end)))
+            covered = length(union(clip(per_lane.get(lane, ()), start, end)))
             gap_ns[lane] += (end - start) - covered
     return {
         name: (gap_ns[i] * 1e-6 / len(steps) if steps else float("nan"))
@@ -311,9 +294,7 @@ def overlap_fraction(timeline: Timeline, skip_steps: int = 0) -> float:
                 cpu.append((e.start_ns, e.end_ns))
             elif e.lane == queue and e.kind in DEVICE_KINDS:
                 device.append((e.start_ns, e.end_ns))
-        both = _intersection_length(
-            _merge(_clip(cpu, start, end)), _merge(_clip(device, start, end))
-        )
+        both = intersection_length(union(clip(cpu, start, end)), union(clip(device, start, end)))
         fractions.append(both / (end - start) if end > start else 0.0)
     return float(np.median(fractions))
 
@@ -349,7 +330,7 @@ def task_stats(timeline: Timeline, skip_steps: int = 0) -> dict[str, TaskStats]:
         per_step: dict[int, list[tuple[int, int]]] = defaultdict(list)
         for e in evs:
             per_step[e.step].append((e.start_ns, e.end_ns))
-        ms = [_length(_merge(iv)) * 1e-6 for _, iv in sorted(per_step.items())]
+        ms = [length(union(iv)) * 1e-6 for _, iv in sorted(per_step.items())]
         p = percentiles(ms, qs=(50, 90))
         out[task] = {
             "median_ms": p["median"],

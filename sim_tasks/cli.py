@@ -10,7 +10,7 @@ from pathlib import Path
 
 from taskgraph import DeviceError, GraphError, TaskFailed
 
-from .benchsuite import add_bench_parser, cmd_bench
+from .bench.command import add_bench_parser, cmd_bench
 from .footprint import parse_size
 from .outputs import OutputError, atomic_write, describe_files, prepare_out
 from .replay import add_replay_parser, cmd_replay

@@ -1,4 +1,5 @@
-"""The overhead benchmark runs and reports every case (its figures are not asserted)."""
+"""The overhead measurement runs every case, recorded and not (its figures are not
+asserted beyond being positive times); ``hetsim bench --only overhead`` reports them."""
 
 import pytest
 
@@ -6,14 +7,13 @@ from profiles import overhead
 
 pytestmark = pytest.mark.timeout(120)
 
+CASES = ("cpu-wide", "cpu-chain", "gpu-chain", "ping-pong")
 
-def test_overhead_benchmark_reports_every_case(capsys, tmp_path):
-    out = tmp_path / "overhead.json"
-    overhead.main(["--width", "10", "--steps", "2", "--repeats", "1", "--json", str(out)])
-    text = capsys.readouterr().out
-    for case in ("cpu-wide", "cpu-chain", "gpu-chain", "ping-pong"):
-        assert case in text
-    import json
 
-    figures = json.loads(out.read_text())
+def test_measure_times_every_case_recorded_and_not(device):
+    figures = overhead.measure(width=10, steps=2, repeats=1, workers=1)
+    assert set(figures) == {f"{c}/{r}" for c in CASES for r in ("recorded", "unrecorded")} | {
+        "device"
+    }
     assert all(v > 0 for k, v in figures.items() if "/" in k)
+    assert figures["device"] == device.name

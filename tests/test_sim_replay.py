@@ -15,7 +15,7 @@ import pytest
 
 from profiles import Timeline, fit_costs
 from profiles.timeline import Event
-from sim_tasks.benchsuite import replay_scene
+from sim_tasks.bench.scenes import replay_scene
 from sim_tasks.replay import (
     THIS_MACHINE_LINK,
     add_replay_parser,

@@ -29,6 +29,17 @@ def test_percentiles_and_empty():
     assert math.isnan(percentiles([])["median"])
 
 
+def test_percentile_and_median_match_numpy_and_are_nan_when_empty():
+    from profiles.stats import median, percentile
+
+    values = [3.0, 1.0, 4.0, 1.5, 9.0, 2.6]
+    assert percentile(values, 25) == float(np.percentile(values, 25))
+    assert percentile(values, 10) == percentiles(values)["p10"]
+    assert median(values) == (2.6 + 3.0) / 2  # the mean of the middle two
+    assert median([5.0, 1.0, 2.0]) == 2.0
+    assert math.isnan(percentile([], 25)) and math.isnan(median([]))
+
+
 def test_step_summary_counts_work_not_waiting():
     ms = 1_000_000
     tl = Timeline(

@@ -1,0 +1,86 @@
+"""Running the suite: :data:`SECTIONS` in the order they run, and :func:`run_suite`,
+which runs them and assembles the results document (:mod:`sim_tasks.bench.results`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from .config import QUICK, SuiteConfig
+from .environment import LoadMeter, git_info, machine_info, package_versions
+from .figures import targets
+from .results import FORMAT, VERSION
+from .sections.accuracy import bench_accuracy
+from .sections.overhead import bench_overhead
+from .sections.paper import bench_paper
+from .sections.recording import bench_recording
+from .sections.replay import bench_replay
+from .sections.scaling import bench_scaling
+
+SECTIONS = ("paper", "recording", "overhead", "scaling", "accuracy", "replay")
+
+
+SECTION_FUNCTIONS = {
+    "paper": bench_paper,
+    "recording": bench_recording,
+    "overhead": bench_overhead,
+    "scaling": bench_scaling,
+    "accuracy": bench_accuracy,
+    "replay": bench_replay,
+}
+
+
+def run_suite(
+    config: SuiteConfig = QUICK,
+    sections: Iterable[str] | None = None,
+    device: Any = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run the suite (or the named ``sections``) and return the results document.
+
+    ``device`` defaults to :func:`taskgraph.open_device` with PoCL given every core (set
+    before PoCL loads, as ``hetsim run`` does; a cap already in the environment is kept).
+    """
+    from sim_tasks.runner import default_pocl_threads
+    from taskgraph import confine_pocl, open_device
+
+    chosen = list(SECTIONS if sections is None else sections)
+    unknown = [s for s in chosen if s not in SECTION_FUNCTIONS]
+    if unknown:
+        raise ValueError(f"unknown section(s) {unknown}; the sections are {list(SECTIONS)}")
+    if device is None:
+        confine_pocl(default_pocl_threads())
+        device = open_device(pocl_threads=None)
+    t0 = time.perf_counter()
+    results: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "suite": config.name,
+        "config": dataclasses.asdict(config),
+        "sections_run": chosen,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "git": git_info(),
+        "versions": package_versions(),
+    }
+    figures: dict[str, Any] = {}
+    section_s: dict[str, float | None] = {}
+    load: dict[str, dict] = {}
+    for name in SECTIONS:
+        if name not in chosen:
+            continue
+        meter = LoadMeter()
+        section, figs = SECTION_FUNCTIONS[name](config, device, progress)
+        load[name] = meter.read()
+        section_s[name] = load[name].get("wall_s")
+        results[name] = section
+        figures.update(figs)
+    results["machine"] = machine_info(device)  # after the sections: numba's layer is known
+    results["figures"] = figures
+    results["targets"] = targets(results)
+    results["section_s"] = section_s
+    results["load"] = load
+    results["wall_s"] = time.perf_counter() - t0
+    return results
