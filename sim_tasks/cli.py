@@ -10,7 +10,7 @@ from pathlib import Path
 
 from taskgraph import HetsimError, RunFailure
 
-from .benchsuite import add_bench_parser, cmd_bench
+from .bench.command import add_bench_parser, cmd_bench
 from .errors import CheckpointError, InputFileError, OptionError, OutputError
 from .footprint import parse_size
 from .outputs import atomic_write, describe_files, prepare_out

@@ -52,8 +52,8 @@ class OptionError(HetsimError, ValueError):
 
 class InputFileError(HetsimError, ValueError):
     """A file read as input that is not what it should be: a timeline or a sweep that
-    is missing, unreadable, of another kind or from another version of hetsim (the bench's
-    results files are to join it); the message names the file and what is wrong."""
+    is missing, unreadable, of another kind or from another version of hetsim (a bench
+    results file: ``BenchFileError``); the message names the file and what is wrong."""
 
 
 class CheckpointError(HetsimError, ValueError):

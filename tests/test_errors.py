@@ -31,10 +31,8 @@ from sim_tasks.runner import RunFailed
 
 pytestmark = pytest.mark.timeout(120)
 
-#: Error classes outside the tree, each with why. ``hetsim bench`` catches BenchFileError
-#: itself (one line, exit 2); its module is being split, and the split bases it on
-#: InputFileError.
-OUTSIDE_THE_TREE = {"sim_tasks.benchsuite.BenchFileError"}
+#: Error classes outside the tree, each with why (none today).
+OUTSIDE_THE_TREE: set[str] = set()
 
 
 def project_exception_classes() -> dict[str, type]:
