@@ -107,13 +107,29 @@ def test_kept_events_and_held_state_do_not_grow_with_the_run():
         assert tl.trimmed and tl.aggregates["steps"] == steps
         assert [s for s, _, _ in tl.steps] == [*range(4), *range(steps - 10, steps)]
         assert {e.step for e in tl.events} <= {s for s, _, _ in tl.steps}
-        # One CPU task for three workers: two of them idle through most steps, and still
-        # the executor forgets the bounds of steps they reported (before, it held one per
-        # step: 150 and 600). A worker the OS did not run for a while holds a few more.
-        assert max(held) < 60, max(held)
+        # One CPU task for three workers: two of them idle through most steps. How many
+        # step bounds the executor holds then depends on when the OS runs the idle ones
+        # (a few, more on a loaded machine), not on the run's length: see the next test
+        # for the bound where every worker works every step.
         sizes[steps] = (len(tl.events), len(rec._first) + len(rec._last), len(rec._open))
     assert sizes[150][1:] == sizes[600][1:] == (14, 0)
     assert abs(sizes[150][0] - sizes[600][0]) <= 4  # the same spans a step, give or take
+
+
+@pytest.mark.timeout(60)
+def test_step_bounds_are_forgotten_once_every_worker_reported_them():
+    """Three tasks that must meet at a barrier, on three workers: every worker works in
+    every step, whatever the load, so the executor holds the bounds of the step in
+    flight and the one before at most (before, it held one per step: 600 here)."""
+    meet = threading.Barrier(3, timeout=30)
+    g = TaskGraph("meeting")
+    for i in range(3):
+        g.add_task(f"t{i}", lambda ctx: meet.wait(), "cpu", writes=[f"o{i}"])
+    rec = Recorder(keep_first=2, keep_last=5)
+    ex = ThreadedExecutor(3, observer=rec)
+    held: list[int] = []
+    ex.run(g, store_for(g), steps=600, on_step_end=lambda s: held.append(len(ex._step_bounds)))
+    assert len(held) == 600 and max(held) <= 2, max(held)
 
 
 def test_every_worker_lane_is_covered_in_every_step():
