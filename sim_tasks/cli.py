@@ -255,9 +255,9 @@ def cmd_run(args) -> int:
 
     if args.checkpoint_every < 0:
         raise OptionError(f"--checkpoint-every must be 0 or more, got {args.checkpoint_every}")
-    out = prepare_out(args.out, force=args.force, resume=args.resume)  # before any compute
     if args.resume is not None and not Path(args.resume).is_file():
         raise CheckpointError(f"--resume {args.resume!r}: no such checkpoint file")
+    out = prepare_out(args.out, force=args.force, resume=args.resume)  # before any compute
     limit = parse_size(args.max_memory, "--max-memory") if args.max_memory else None
     scene = load_scene(args.scene, memory_limit_bytes=limit, cpu_workers=args.cpu_workers)
     if scene.accuracy:
