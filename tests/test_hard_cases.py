@@ -286,6 +286,7 @@ def test_radius_ratio_12_large_disc_finds_every_small_contact(device):
     assert np.abs(st["large_pos"] - o - pl).max() < 1e-9 * R
 
 
+@pytest.mark.slow
 def test_mass_ratio_1000_heavy_disc_does_not_drive_small_ones_through_the_floor(device):
     """A large disc of 32 small radii (1,024 times the mass) lands on two layers of small
     discs and rests on them for 4,000 steps: no small disc leaves the box or sinks more

@@ -191,6 +191,7 @@ def test_sideways_gravity_rests_the_probe_on_that_wall(device):
         resting_scene(box_scene(gravity=(0.0, 0.0)), 1e-6, "float64")
 
 
+@pytest.mark.slow
 def test_scene_probe_errors_cover_pairs_places_speeds_and_the_worst(device):
     scene = box_scene()
     dt = paper_dt()

@@ -28,6 +28,7 @@ RESTITUTION_TOL = {0.1: (0.10, 0.16), 0.5: (0.006, 0.018), 0.9: (0.001, 0.005), 
 CONTACT_TIME_TOL = 0.015
 
 
+@pytest.mark.slow  # 8 cases of ~1 s; tests/test_simulation.py covers t_c/20 in the fast set
 @pytest.mark.parametrize("target", ["disc", "wall"])
 @pytest.mark.parametrize("e", [0.1, 0.5, 0.9, 1.0])
 def test_impact_errors_over_eight_contact_phases(device, target, e):

@@ -124,6 +124,7 @@ def test_slow_impact_restitution_is_the_float64_one(device, body):
 
 
 # -- a stiff resting contact -----------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("body", [pytest.param("small", marks=pytest.mark.slow), "large"])
 def test_resting_overlap_on_the_floor_is_m_g_over_k(device, body):
     """k = 5000 N/m: a disc released half a rest overlap into the floor settles at the

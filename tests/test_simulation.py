@@ -101,7 +101,7 @@ PHASE_TOL = {
 CONTACT_TIME_TOL = {20: 0.04, 100: 0.0085}
 
 
-@pytest.mark.parametrize("steps_per_contact", [20, 100])
+@pytest.mark.parametrize("steps_per_contact", [20, pytest.param(100, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("target", ["disc", "wall"])
 @pytest.mark.parametrize("e", [0.1, 0.5, 0.9, 1.0])
 def test_normal_impact_over_contact_phases_matches_the_analytic_values(
