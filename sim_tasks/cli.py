@@ -234,7 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _warn_in_one_line
     restore_device = _device_env(getattr(args, "device", None))
     try:
-        return COMMANDS[args.command](args)
+        code = COMMANDS[args.command](args)
+        sys.stdout.flush()  # a reader that went away shows here, not at exit
+        return code
     except HetsimError as exc:  # one line, no traceback: the message names what is wrong
         if isinstance(exc, RunFailure):  # the work failed while running
             print(f"hetsim {args.command}: {exc}", file=sys.stderr)
@@ -244,6 +246,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"hetsim {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # Whoever read the output stopped (`| head`): the results are written; point
+        # standard output at /dev/null so that Python's exit does not fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
     finally:
         warnings.showwarning = previous_showwarning
         restore_device()

@@ -383,3 +383,21 @@ def test_run_says_which_memory_mode_and_why(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode_reason"].startswith("default: ") and summary["mode_reason"] in text
     assert summary["mode"] == ("shared" if summary["zero_copy"] else "copy")
+
+
+@pytest.mark.timeout(120)
+def test_a_reader_that_goes_away_is_no_traceback(tmp_path):
+    """`hetsim run ... | head -1`: the run's results are written, and no traceback."""
+    env = {**os.environ, "POCL_MAX_PTHREAD_COUNT": "1"}
+    argv = ["run", "--scene", "binary", "--steps", "3", "--no-progress", "--out", str(tmp_path)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_tasks.cli", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    proc.stdout.close()  # the reader is gone before anything is written
+    stderr = proc.stderr.read().decode()
+    assert proc.wait(timeout=100) == 1
+    assert "Traceback" not in stderr and "BrokenPipeError" not in stderr, stderr
+    assert (tmp_path / "state.npz").exists()
