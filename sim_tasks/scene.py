@@ -407,6 +407,17 @@ def _build_scene(
 
 
 # -- memory ----------------------------------------------------------------------------
+def _scene_size(scene: Scene) -> SceneSize:
+    """The sizes of a loaded scene, for the memory estimate (nothing left to load)."""
+    return SceneSize(
+        scene.n_small,
+        scene.n_large,
+        (scene.box_size[0], scene.box_size[1]),
+        scene.small_radius,
+        4 if scene.precision == "float32" else 8,
+    )
+
+
 def scene_memory_bytes(
     scene_or_spec: Scene | dict[str, Any], cpu_workers: int | None = None
 ) -> dict[str, int]:
@@ -423,13 +434,7 @@ def scene_memory_bytes(
     if isinstance(scene_or_spec, Scene):
         s = scene_or_spec
         _refuse_box_sizes(f"scene {s.name!r}", s.box_size, s.small_radius)
-        size = SceneSize(
-            s.n_small,
-            s.n_large,
-            (s.box_size[0], s.box_size[1]),
-            s.small_radius,
-            4 if s.precision == "float32" else 8,
-        )
+        size = _scene_size(s)
     elif isinstance(scene_or_spec, dict):
         size = _spec_size(_Reader(scene_or_spec, "<dict>"), scene_or_spec, (0, 0))
     else:
@@ -525,13 +530,7 @@ def check_memory(
         SceneError: naming the costliest part, the bytes needed and the bytes allowed.
     """
     estimate = scene_memory_bytes(scene, cpu_workers)
-    size = SceneSize(
-        scene.n_small,
-        scene.n_large,
-        (scene.box_size[0], scene.box_size[1]),
-        scene.small_radius,
-        4 if scene.precision == "float32" else 8,
-    )
+    size = _scene_size(scene)
     labels = (f"the {scene.n_small:,} small discs", f"the {scene.n_large:,} large discs")
     where = f"scene {scene.name!r}"
     _refuse_over_memory(where, size, labels, cpu_workers, memory_limit(memory_limit_bytes))
