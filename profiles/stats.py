@@ -23,10 +23,8 @@ from taskgraph import QUEUE_LANE_NAME
 
 from .aggregate import RunAggregates
 from .intervals import clip, intersection_length, length, union
+from .kinds import BUSY_KINDS, DEVICE_KINDS, WORK_KINDS, span_idle_cause
 from .timeline import Event, Timeline
-
-#: Kinds that count as a task's own work (not waiting, not idling).
-WORK_KINDS = ("cpu", "gpu_kernel", "copy", "map")
 
 
 class StepSummary(TypedDict):
@@ -151,18 +149,6 @@ def step_summary(timeline: Timeline, skip_steps: int = 0) -> StepSummary:
 
 # -- lanes, steps and intervals ----------------------------------------------------------
 
-#: Kinds during which a lane counts as busy for :func:`utilisation` (a GPU task's
-#: dispatch is the control thread's work, unlike in :func:`task_durations_ms`).
-BUSY_KINDS = ("cpu", "dispatch", "gpu_kernel", "copy", "map")
-
-#: Kinds of the device's own spans on the queue lane that count as device activity in
-#: :func:`overlap_fraction`.
-DEVICE_KINDS = ("gpu_kernel", "copy")
-
-#: Cause of an idle span with an empty ``detail``: the thread had nothing to run from the
-#: step's start (or its previous task) and what it ran next was ready from the start.
-STEP_START_CAUSE = "step start"
-
 
 def queue_lane(timeline: Timeline) -> int | None:
     """Index of the OpenCL queue's lane (``taskgraph.QUEUE_LANE_NAME``), or None."""
@@ -230,11 +216,7 @@ def idle_cause(event: Event) -> str | None:
     task whose completion released what the thread ran next), :data:`STEP_START_CAUSE`
     when that is empty; ``"wait:" + task`` for a wait span (the control thread blocked on
     that GPU task's OpenCL events). None for other kinds."""
-    if event.kind == "idle":
-        return event.detail or STEP_START_CAUSE
-    if event.kind == "wait":
-        return f"wait:{event.task}"
-    return None
+    return span_idle_cause(event.kind, event.task, event.detail)
 
 
 def idle_by_cause(timeline: Timeline, skip_steps: int = 0) -> dict[str, dict[str, float]]:
