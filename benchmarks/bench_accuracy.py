@@ -21,7 +21,7 @@ class BinaryImpact:
 
     def setup(self, restitution):
         try:
-            from sim_tasks.impact import impact_scene, measure_impact
+            from sim_tasks.studies.impact import impact_scene, measure_impact
         except ImportError as exc:  # pragma: no cover - a commit before impacts
             raise NotImplementedError(str(exc)) from exc
         self.impact = measure_impact(impact_scene(restitution, "disc"), "disc", device())

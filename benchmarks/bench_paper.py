@@ -44,9 +44,9 @@ class PaperStep:
 
     def setup(self, mode):
         try:
-            from sim_tasks.scene import load_scene
-            from sim_tasks.simulation import MODES as known
-            from sim_tasks.simulation import Simulation
+            from sim_tasks.model.scene import load_scene
+            from sim_tasks.model.simulation import MODES as known
+            from sim_tasks.model.simulation import Simulation
         except ImportError as exc:  # pragma: no cover - a very old commit
             raise NotImplementedError(str(exc)) from exc
         if mode not in known:
@@ -67,7 +67,7 @@ class PaperFigures:
 
     def setup_cache(self):
         bs = suite()
-        from sim_tasks.simulation import MODES as known
+        from sim_tasks.model.simulation import MODES as known
 
         config = dataclasses.replace(
             bs.QUICK,

@@ -35,7 +35,7 @@ class SmallDiscStep:
     timeout = 300
 
     def setup(self, discs):
-        from sim_tasks.simulation import Simulation
+        from sim_tasks.model.simulation import Simulation
 
         self.sim = Simulation(suite().scaling_scene(discs), None, device(), "shared")
         self.sim.run(2)

@@ -7,7 +7,7 @@ it takes minutes. Run from the repository root::
     python -m benchmarks.memory_growth                     # 200,000 steps, ~3-10 min here
     python -m benchmarks.memory_growth --steps 30000 --at 10000 --json out/memory.json
 
-It runs what ``hetsim run --scene pile`` runs (``sim_tasks.runner.run_scene``'s parts: the
+It runs what ``hetsim run --scene pile`` runs (``sim_tasks.app.runner.run_scene``'s parts: the
 simulation on the default device and workers, a default ``profiles.Recorder``, a
 checkpoint every 100 steps, the progress bar's bookkeeping), samples VmRSS at the end of
 every ``--every`` steps, then builds, saves and summarises the timeline. The gate: RSS at
@@ -41,10 +41,10 @@ def rss_mb() -> float:
 
 def measure(scene_name: str, steps: int, at: int, every: int, mode: str) -> dict:
     from profiles import Recorder, step_summary
-    from sim_tasks.progress import Progress
-    from sim_tasks.runner import default_pocl_threads
-    from sim_tasks.scene import load_scene
-    from sim_tasks.simulation import Simulation
+    from sim_tasks.app.progress import Progress
+    from sim_tasks.app.runner import default_pocl_threads
+    from sim_tasks.model.scene import load_scene
+    from sim_tasks.model.simulation import Simulation
     from taskgraph import confine_pocl, open_device
 
     confine_pocl(default_pocl_threads())

@@ -15,8 +15,8 @@ One tree (``docs/architecture.md`` draws it)::
     `-- RunFailure                   ... and 1 for these: the work failed while it ran
         |-- TaskFailed               a task raised while the graph ran
         |-- ShutdownTimeout          a worker that did not stop after a failure
-        |-- GuardError               a step that left the state unusable (sim_tasks.guard)
-        `-- RunFailed                a run stopped by a failure, files kept (sim_tasks.runner)
+        |-- GuardError               a step that left the state unusable (sim_tasks.model.guard)
+        `-- RunFailed                a run stopped by a failure, files kept (sim_tasks.app.runner)
 
 Every message is one line naming the field, option, file or task and the value. Each
 class keeps the builtin base it had before the tree (``ValueError`` for bad input,

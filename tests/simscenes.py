@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from sim_tasks.scene import scene_from_dict
+from sim_tasks.model.scene import scene_from_dict
 
 
 def gas_scene(

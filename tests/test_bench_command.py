@@ -6,9 +6,9 @@ import json
 
 import pytest
 
+from sim_tasks.app.cli import main as hetsim
 from sim_tasks.bench.command import add_bench_parser
 from sim_tasks.bench.results import FORMAT
-from sim_tasks.cli import main as hetsim
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -8,6 +8,7 @@ import json
 
 import pytest
 
+from sim_tasks.app.cli import main as hetsim
 from sim_tasks.bench.config import QUICK
 from sim_tasks.bench.figures import (
     REPLAY_FACTOR,
@@ -18,7 +19,6 @@ from sim_tasks.bench.figures import (
 from sim_tasks.bench.report import format_results
 from sim_tasks.bench.results import FORMAT, compare, load_results, save_results
 from sim_tasks.bench.suite import SECTIONS, run_suite
-from sim_tasks.cli import main as hetsim
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from profiles import Timeline
-from sim_tasks.cli import main
+from sim_tasks.app.cli import main
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -99,7 +99,7 @@ def test_an_earlier_run_in_out_is_refused_before_any_compute(tmp_path, capsys, m
     def no_compute(*args, **kwargs):
         raise AssertionError("the folder must be checked before the scene is loaded")
 
-    monkeypatch.setattr("sim_tasks.cli.load_scene", no_compute)
+    monkeypatch.setattr("sim_tasks.app.cli.load_scene", no_compute)
     assert run_pile(tmp_path) == 2
     err = capsys.readouterr().err
     assert "holds an earlier run (summary.json, timeline.json, state.npz)" in err
@@ -196,7 +196,7 @@ def start_long_run(out):
     env = {**os.environ, "POCL_MAX_PTHREAD_COUNT": "1", "PYTHONUNBUFFERED": "1"}
     argv = ["run", "--scene", "pile", "--steps", "10000000", "--checkpoint-every", "25"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_tasks.cli", *argv, "--no-progress", "--out", str(out)],
+        [sys.executable, "-m", "sim_tasks.app.cli", *argv, "--no-progress", "--out", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -391,7 +391,7 @@ def test_a_reader_that_goes_away_is_no_traceback(tmp_path):
     env = {**os.environ, "POCL_MAX_PTHREAD_COUNT": "1"}
     argv = ["run", "--scene", "binary", "--steps", "3", "--no-progress", "--out", str(tmp_path)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_tasks.cli", *argv],
+        [sys.executable, "-m", "sim_tasks.app.cli", *argv],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env=env,

@@ -12,7 +12,8 @@ import profiles
 import sim_tasks
 import taskgraph
 from profiles import Timeline
-from sim_tasks import cli
+from sim_tasks.app import cli
+from sim_tasks.app.runner import RunFailed
 from sim_tasks.errors import (
     CheckpointError,
     DeviceError,
@@ -26,8 +27,7 @@ from sim_tasks.errors import (
     SceneError,
     TaskFailed,
 )
-from sim_tasks.guard import GuardError
-from sim_tasks.runner import RunFailed
+from sim_tasks.model.guard import GuardError
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -79,8 +79,8 @@ def test_the_tree_keeps_the_builtin_bases_and_its_branches():
     for a in siblings + (MachineError,):
         assert [b for b in siblings if b is not a and issubclass(a, b)] == []
     # the old import paths still name the same classes
-    from sim_tasks.outputs import OutputError as outputs_error
-    from sim_tasks.scene import SceneError as scene_error
+    from sim_tasks.app.outputs import OutputError as outputs_error
+    from sim_tasks.model.scene import SceneError as scene_error
     from taskgraph.replay import MachineError as replay_error
 
     assert (scene_error, outputs_error, replay_error) == (SceneError, OutputError, MachineError)

@@ -3,10 +3,10 @@ import json
 import pytest
 
 from profiles import Timeline, check_nesting
-from sim_tasks.cli import main
+from sim_tasks.app.cli import main
 from sim_tasks.errors import DeviceError, OptionError
-from sim_tasks.figure4 import check_step, run_figure4
-from sim_tasks.scene import load_scene
+from sim_tasks.model.scene import load_scene
+from sim_tasks.studies.figure4 import check_step, run_figure4
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -87,7 +87,7 @@ def test_a_step_the_runs_will_not_keep_is_refused_before_running(tmp_path, capsy
 def test_figure4_on_a_device_without_zero_copy_memory_says_what_to_run(
     tmp_path, device, monkeypatch
 ):
-    from sim_tasks import figure4
+    from sim_tasks.studies import figure4
 
     monkeypatch.setattr(figure4, "open_device", lambda: device.as_discrete())
     with pytest.raises(DeviceError, match="has no zero-copy memory: compare `hetsim run --mode"):

@@ -1,13 +1,13 @@
-"""The guard's energy check (sim_tasks.guard): the budget, the check, the message."""
+"""The guard's energy check (sim_tasks.model.guard): the budget, the check, the message."""
 
 import math
 
 import numpy as np
 import pytest
 
-from sim_tasks import metrics
-from sim_tasks.guard import GuardError, check_energy, energy_budget, mechanical_energy
-from sim_tasks.scene import scene_from_dict
+from sim_tasks.model import metrics
+from sim_tasks.model.guard import GuardError, check_energy, energy_budget, mechanical_energy
+from sim_tasks.model.scene import scene_from_dict
 
 R = 0.001
 

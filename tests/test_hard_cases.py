@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from kernels.reference import reference_step
-from sim_tasks import metrics
-from sim_tasks.guard import ENERGY_CHECK_EVERY, GuardError
-from sim_tasks.model import critical_dt, shear_critical_dt, step_bounds, time_step
-from sim_tasks.scene import SceneError, scene_from_dict
-from sim_tasks.simulation import Simulation
+from sim_tasks.model import metrics
+from sim_tasks.model.contact import critical_dt, shear_critical_dt, step_bounds, time_step
+from sim_tasks.model.guard import ENERGY_CHECK_EVERY, GuardError
+from sim_tasks.model.scene import SceneError, scene_from_dict
+from sim_tasks.model.simulation import Simulation
 from taskgraph import TaskFailed
 
 pytestmark = pytest.mark.timeout(300)

@@ -1,11 +1,14 @@
-"""Impact and resting-contact probes derived from a scene (sim_tasks.impact)."""
+"""Impact and resting-contact probes derived from a scene (sim_tasks.studies.impact)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from sim_tasks.impact import (
+from sim_tasks.model.contact import contact_times, time_step
+from sim_tasks.model.scene import SceneError, load_scene, scene_from_dict
+from sim_tasks.model.simulation import Simulation
+from sim_tasks.studies.impact import (
     GAP_SPACINGS,
     measure_pair_impact,
     measure_resting,
@@ -16,9 +19,6 @@ from sim_tasks.impact import (
     resting_scene,
     scene_probe_errors,
 )
-from sim_tasks.model import contact_times, time_step
-from sim_tasks.scene import SceneError, load_scene, scene_from_dict
-from sim_tasks.simulation import Simulation
 
 pytestmark = pytest.mark.timeout(300)
 

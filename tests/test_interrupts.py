@@ -5,7 +5,7 @@ import signal
 
 import pytest
 
-from sim_tasks.interrupts import StopOnSignal
+from sim_tasks.app.interrupts import StopOnSignal
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -4,7 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sim_tasks.model import (
+from sim_tasks.model.contact import (
     SHEAR_PACKING_FACTOR,
     contact_time,
     contact_times,
@@ -13,7 +13,7 @@ from sim_tasks.model import (
     shear_critical_dt,
     step_bounds,
 )
-from sim_tasks.scene import load_scene
+from sim_tasks.model.scene import load_scene
 
 
 def test_contact_time_formula():

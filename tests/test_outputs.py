@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from sim_tasks.outputs import (
+from sim_tasks.app.outputs import (
     OutputError,
     atomic_write,
     describe_files,

@@ -15,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_tasks.scene import scene_from_dict
-from sim_tasks.simulation import STATE_HANDLES, Simulation
+from sim_tasks.model.scene import scene_from_dict
+from sim_tasks.model.simulation import STATE_HANDLES, Simulation
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -1,6 +1,6 @@
 import io
 
-from sim_tasks.progress import Progress
+from sim_tasks.app.progress import Progress
 
 
 def test_no_bar_when_not_a_terminal():

@@ -189,8 +189,8 @@ def test_a_failed_run_keeps_the_events_of_its_unfinished_step():
 
 # -- statistics of the whole run ---------------------------------------------------------
 def pile_run(steps: int, **window) -> Timeline:
-    from sim_tasks.scene import load_scene
-    from sim_tasks.simulation import Simulation
+    from sim_tasks.model.scene import load_scene
+    from sim_tasks.model.simulation import Simulation
 
     rec = Recorder(**window)
     Simulation(load_scene("pile"), cpu_workers=2).run(steps, observer=rec)

@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from sim_tasks.cli import main
+from sim_tasks.app.cli import main
+from sim_tasks.app.runner import RunFailed, run_scene
 from sim_tasks.errors import CheckpointError
-from sim_tasks.runner import RunFailed, run_scene
-from sim_tasks.scene import load_scene, scene_from_dict
-from sim_tasks.simulation import STATE_HANDLES
+from sim_tasks.model.scene import load_scene, scene_from_dict
+from sim_tasks.model.simulation import STATE_HANDLES
 
 pytestmark = pytest.mark.timeout(300)
 

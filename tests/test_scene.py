@@ -6,8 +6,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from sim_tasks import scene as scene_module
-from sim_tasks.scene import SCENE_DIR, SceneError, load_scene, preset_names, scene_from_dict
+from sim_tasks.model import scene as scene_module
+from sim_tasks.model.scene import SCENE_DIR, SceneError, load_scene, preset_names, scene_from_dict
 
 BASE = {
     "name": "t",

@@ -1,5 +1,5 @@
-"""The memory estimate of a scene (sim_tasks/footprint.py) against the real allocations,
-and the refusals and limits built on it (sim_tasks/scene.py)."""
+"""The memory estimate of a scene (sim_tasks/model/footprint.py) against the real allocations,
+and the refusals and limits built on it (sim_tasks/model/scene.py)."""
 
 import copy
 import re
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from simscenes import dense_scene, gas_scene
 
-from sim_tasks import footprint
 from sim_tasks.errors import OptionError
-from sim_tasks.footprint import SceneSize, available_memory, memory_limit, parse_size
-from sim_tasks.scene import (
+from sim_tasks.model import footprint
+from sim_tasks.model.footprint import SceneSize, available_memory, memory_limit, parse_size
+from sim_tasks.model.scene import (
     SCENE_DIR,
     SceneError,
     check_memory,
@@ -46,7 +46,7 @@ def spec(**changes):
 
 
 def test_constants_match_their_sources():
-    from sim_tasks import simulation
+    from sim_tasks.model import simulation
     from taskgraph import default_cpu_workers
     from taskgraph.memory import HOST_ALIGNMENT
 
@@ -72,7 +72,7 @@ def test_estimate_is_the_simulations_data(device, make, workers):
     scan's partial sums (bounded by one entry per cell: their number is the device's
     choice), one page of alignment per array on top, and the build peak is bounded by
     simulation_build."""
-    from sim_tasks.simulation import Simulation
+    from sim_tasks.model.simulation import Simulation
 
     scene = make()
     est = scene_memory_bytes(scene, workers)

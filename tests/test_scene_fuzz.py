@@ -18,8 +18,8 @@ import tomllib
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from sim_tasks import footprint
-from sim_tasks.scene import SCENE_DIR, SceneError, load_scene, scene_memory_bytes
+from sim_tasks.model import footprint
+from sim_tasks.model.scene import SCENE_DIR, SceneError, load_scene, scene_memory_bytes
 
 LIMIT = 64 << 20
 WORKERS = 2

@@ -1,4 +1,4 @@
-"""``sim_tasks.replay``: the replay model checked exactly on recordings with known,
+"""``sim_tasks.studies.prediction``: the replay model checked exactly on recordings with known,
 synthetic costs (hand-built timelines, predicted step times computed by hand), and the
 structural facts of a recording made here (metadata, inserted copies, rebuilt plans, the
 presets and the ``hetsim replay`` files).
@@ -15,9 +15,11 @@ import pytest
 
 from profiles import Timeline, fit_costs
 from profiles.timeline import Event
+from sim_tasks.app.runner import run_scene
 from sim_tasks.bench.scenes import replay_scene
 from sim_tasks.errors import InputFileError, MachineError
-from sim_tasks.replay import (
+from sim_tasks.model.simulation import Simulation
+from sim_tasks.studies.prediction import (
     THIS_MACHINE_LINK,
     add_replay_parser,
     cmd_replay,
@@ -28,8 +30,6 @@ from sim_tasks.replay import (
     preset_names,
     replay_timeline,
 )
-from sim_tasks.runner import run_scene
-from sim_tasks.simulation import Simulation
 from taskgraph import Link, Machine, plan_replay
 
 pytestmark = pytest.mark.timeout(300)

@@ -5,10 +5,10 @@ import pytest
 from simscenes import dense_scene, gas_scene
 
 from kernels.reference import reference_step
-from sim_tasks import metrics
-from sim_tasks.impact import impact_scene, measure_impact
-from sim_tasks.scene import load_scene
-from sim_tasks.simulation import Simulation
+from sim_tasks.model import metrics
+from sim_tasks.model.scene import load_scene
+from sim_tasks.model.simulation import Simulation
+from sim_tasks.studies.impact import impact_errors_over_phases, impact_scene, measure_impact
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -107,7 +107,7 @@ CONTACT_TIME_TOL = {20: 0.04, 100: 0.0085}
 def test_normal_impact_over_contact_phases_matches_the_analytic_values(
     device, steps_per_contact, target, e
 ):
-    spread = metrics.impact_errors_over_phases(
+    spread = impact_errors_over_phases(
         e, target, steps_per_contact=steps_per_contact, phases=8, device=device
     )
     mean, low, high = spread.restitution
@@ -309,7 +309,7 @@ def test_each_step_leaves_the_grid_counts_zero_for_the_next_build(device):
 def test_both_kernel_shapes_give_the_same_paper_state(device, monkeypatch):
     """The scan and the guard's reduction by serial chunks (CPU devices) and by
     work-groups in local memory (GPUs): the same state, bit for bit, after 5 steps."""
-    from sim_tasks import simulation
+    from sim_tasks.model import simulation
 
     states = []
     for shape in ("chunks", "blocks"):
@@ -323,8 +323,8 @@ def test_both_kernel_shapes_give_the_same_paper_state(device, monkeypatch):
 
 
 def test_float64_on_a_device_without_fp64_is_one_clear_error(device, monkeypatch):
-    from sim_tasks.scene import SceneError
-    from sim_tasks.sweep import run_sweep
+    from sim_tasks.model.scene import SceneError
+    from sim_tasks.studies.sweep import run_sweep
     from taskgraph import Device, DeviceError
 
     monkeypatch.setattr(Device, "fp64", property(lambda self: False))

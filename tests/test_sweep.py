@@ -3,10 +3,10 @@ import math
 
 import pytest
 
-from sim_tasks.cli import main
+from sim_tasks.app.cli import main
 from sim_tasks.errors import InputFileError
-from sim_tasks.scene import SceneError, load_scene
-from sim_tasks.sweep import (
+from sim_tasks.model.scene import SceneError, load_scene
+from sim_tasks.studies.sweep import (
     ERROR_METRICS,
     choose_setting,
     elastic_gas,

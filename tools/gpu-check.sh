@@ -46,13 +46,13 @@ say() { echo "=== $* ($(date +%T))"; }
 
 paper64() {  # the paper scene in float64, as a scene file
   local f=$OUT/paper64.toml
-  sed 's/^name = "paper"$/name = "paper64"\nprecision = "float64"/' sim_tasks/scenes/paper.toml >"$f"
+  sed 's/^name = "paper"$/name = "paper64"\nprecision = "float64"/' sim_tasks/model/scenes/paper.toml >"$f"
   echo "$f"
 }
 
 one_run() {  # device mode scene folder
   echo "--- $4: $2 on $1"
-  timeout 240 "$PY" -m sim_tasks.cli run --scene "$3" --steps "$STEPS" --mode "$2" \
+  timeout 240 "$PY" -m sim_tasks.app.cli run --scene "$3" --steps "$STEPS" --mode "$2" \
     --device "$1" --cpu-workers 3 --checkpoint-every 0 --no-progress --force --out "$4" \
     | sed -n 1,5p
 }

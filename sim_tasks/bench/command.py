@@ -1,5 +1,5 @@
 """The ``hetsim bench`` command: its options (:func:`add_bench_parser`, which
-``sim_tasks.cli`` plugs into the ``hetsim`` parser) and what it does (:func:`cmd_bench`)."""
+``sim_tasks.app.cli`` plugs into the ``hetsim`` parser) and what it does (:func:`cmd_bench`)."""
 
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ class Reference:
         from kernels import zorder
         from kernels.contact import damping_ratio_from_restitution
         from kernels.numba_dem import NumbaDEM
-        from sim_tasks.model import time_step
+        from sim_tasks.model.contact import time_step
 
         real = np.float32 if scene.precision == "float32" else np.float64
         pos = (scene.small_pos - np.asarray(scene.box_origin)).astype(real)

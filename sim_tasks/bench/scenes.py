@@ -11,7 +11,7 @@ def scaling_scene(count: int, radius: float = 0.001):
     """A small-disc-only scene of ``count`` discs: the paper scene without its large discs,
     its 0.8 x 0.7 m box scaled by sqrt(count / 50,000) (so 50,000 discs fill the paper's
     box as far as they do there), packing 0.5, gravity, e = 0.5, the paper's Z-order sort."""
-    from sim_tasks.scene import scene_from_dict
+    from sim_tasks.model.scene import scene_from_dict
 
     scale = math.sqrt(count / 50_000)
     return scene_from_dict(
@@ -39,7 +39,7 @@ def elastic_gas_scene(side: int = 20, precision: str = "float32", speed: float =
     it; e = 1, no shear, no gravity: nothing reaches a wall within 5,000 steps."""
     import numpy as np
 
-    from sim_tasks.scene import scene_from_dict
+    from sim_tasks.model.scene import scene_from_dict
 
     rng = np.random.default_rng(5)
     spacing = 0.0022
@@ -71,7 +71,7 @@ def replay_scene(n_small: int = 20_000, n_large: int = 200):
     (20,000 + 200: about 2 ms a step on the 2-core machine). On much smaller scenes the
     step is mostly the scheduler's own overhead and the prediction errs by 15-30 %
     (docs/replay.md)."""
-    from sim_tasks.scene import scene_from_dict
+    from sim_tasks.model.scene import scene_from_dict
 
     f = math.sqrt(n_small / 50_000)
     return scene_from_dict(

@@ -44,7 +44,7 @@ def run_suite(
     ``device`` defaults to :func:`taskgraph.open_device` with PoCL given every core (set
     before PoCL loads, as ``hetsim run`` does; a cap already in the environment is kept).
     """
-    from sim_tasks.runner import default_pocl_threads
+    from sim_tasks.app.runner import default_pocl_threads
     from taskgraph import confine_pocl, open_device
 
     chosen = list(SECTIONS if sections is None else sections)

@@ -1,6 +1,6 @@
 """The ``accuracy`` section: the restitution and contact-time errors of the binary impact
-(:func:`sim_tasks.impact.measure_impact`) and the relative drift of the total energy
-(kinetic + spring, :func:`sim_tasks.metrics.total_energy`) of an elastic gas
+(:func:`sim_tasks.studies.impact.measure_impact`) and the relative drift of the total energy
+(kinetic + spring, :func:`sim_tasks.model.metrics.total_energy`) of an elastic gas
 (:func:`sim_tasks.bench.scenes.elastic_gas_scene`: e = 1, no shear, no gravity, away from
 the walls) over a fixed number of steps."""
 
@@ -16,9 +16,9 @@ from .common import log
 
 def bench_accuracy(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """Restitution of the binary impact and energy drift of the elastic gas."""
-    from sim_tasks.impact import impact_scene, measure_impact
-    from sim_tasks.metrics import total_energy
-    from sim_tasks.simulation import Simulation
+    from sim_tasks.model.metrics import total_energy
+    from sim_tasks.model.simulation import Simulation
+    from sim_tasks.studies.impact import impact_scene, measure_impact
 
     log(progress, "accuracy: binary impact, elastic gas")
     section: dict[str, Any] = {"impacts": [], "gas": []}

@@ -1,5 +1,5 @@
 """The ``paper`` section: the paper scene in each memory mode through
-:func:`sim_tasks.runner.run_scene`, ``paper_repeats`` runs interleaved with blocks of the
+:func:`sim_tasks.app.runner.run_scene`, ``paper_repeats`` runs interleaved with blocks of the
 hand-written numba reference step on the same 50,000 small discs: step time and every
 phase (median, p10, p90 over the measured steps of all runs, in ms), each also over the
 reference's step time measured in the same run; and from the timelines where the step
@@ -34,8 +34,8 @@ from .common import log
 def bench_paper(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """The paper scene per memory mode, with the reference interleaved (module docstring)."""
     from profiles import critical_path, median_step, task_durations_ms, utilisation
-    from sim_tasks.runner import run_scene
-    from sim_tasks.scene import load_scene
+    from sim_tasks.app.runner import run_scene
+    from sim_tasks.model.scene import load_scene
 
     scene = load_scene(config.paper_scene)
     reference = Reference(scene)

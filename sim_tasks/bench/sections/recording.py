@@ -34,8 +34,8 @@ def recorder_span_cost_us(calls: int = 20_000) -> float:
 def bench_recording(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """The recording's share of the paper scene's shared-memory step (module docstring)."""
     from profiles import Recorder
-    from sim_tasks.scene import load_scene
-    from sim_tasks.simulation import Simulation
+    from sim_tasks.model.scene import load_scene
+    from sim_tasks.model.simulation import Simulation
 
     log(progress, f"recording on / off: {2 * config.recording_blocks} blocks")
     sim = Simulation(load_scene(config.paper_scene), config.cpu_workers, device)

@@ -1,4 +1,4 @@
-"""The ``replay`` section: the what-if replay (:mod:`sim_tasks.replay`) against measured
+"""The ``replay`` section: the what-if replay (:mod:`sim_tasks.studies.prediction`) against measured
 runs: rounds of a shared-memory run on 3 workers (the recording), a copy-memory run on 3
 workers and a shared run on 1 worker, interleaved; each round's shared run replayed on
 ``this-machine`` as copy memory, on 1 worker and as itself, over the round's measured
@@ -37,8 +37,8 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
     rounds cancels; the figure is the median of the rounds' ratios.
     """
     from profiles import step_summary
-    from sim_tasks.replay import THIS_MACHINE_LINK, replay_timeline
-    from sim_tasks.runner import run_scene
+    from sim_tasks.app.runner import run_scene
+    from sim_tasks.studies.prediction import THIS_MACHINE_LINK, replay_timeline
 
     scene = replay_scene(config.replay_small, config.replay_large)
     pocl_threads = device.pocl_threads if device is not None else None

@@ -59,7 +59,7 @@ def _fit_line(counts: list[int], times_ms: list[float]) -> tuple[float, float]:
 def bench_scaling(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """Small-disc step against N, hetsim and the reference alternating (module docstring)."""
     from profiles import Recorder, step_summary
-    from sim_tasks.simulation import Simulation
+    from sim_tasks.model.simulation import Simulation
 
     rows: list[dict[str, Any]] = []
     figures: dict[str, Any] = {}

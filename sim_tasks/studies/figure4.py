@@ -25,9 +25,9 @@ from profiles import (
 from profiles.recorder import DEFAULT_KEEP_FIRST, DEFAULT_KEEP_LAST
 from taskgraph import DeviceError, open_device
 
-from .errors import OptionError
-from .runner import run_scene, write_json
-from .scene import Scene
+from ..app.runner import run_scene, write_json
+from ..errors import OptionError
+from ..model.scene import Scene
 
 MODES = ("shared", "copy")
 

@@ -1,4 +1,4 @@
-"""The ``hetsim`` command: a thin layer over ``sim_tasks.runner`` and ``profiles``."""
+"""The ``hetsim`` command: a thin layer over ``sim_tasks.app.runner`` and ``profiles``."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ from pathlib import Path
 
 from taskgraph import HetsimError, RunFailure
 
-from .bench.command import add_bench_parser, cmd_bench
-from .errors import CheckpointError, InputFileError, OptionError, OutputError
-from .footprint import parse_size
+from ..bench.command import add_bench_parser, cmd_bench
+from ..errors import CheckpointError, InputFileError, OptionError, OutputError
+from ..model.footprint import parse_size
+from ..model.scene import check_memory, load_scene, preset_names
+from ..studies.prediction import add_replay_parser, cmd_replay
 from .outputs import atomic_write, describe_files, prepare_out
-from .replay import add_replay_parser, cmd_replay
-from .scene import check_memory, load_scene, preset_names
 
 
 def _positive(value: str) -> int:
@@ -269,7 +269,7 @@ def cmd_run(args) -> int:
     limit = parse_size(args.max_memory, "--max-memory") if args.max_memory else None
     scene = load_scene(args.scene, memory_limit_bytes=limit, cpu_workers=args.cpu_workers)
     if scene.accuracy:
-        from .sweep import apply_targets
+        from ..studies.sweep import apply_targets
 
         scene, chosen, why = apply_targets(scene, args.sweep)
         print(why)
@@ -325,8 +325,8 @@ def _step_arg(value: str):
 
 
 def cmd_figure4(args) -> int:
-    from .figure4 import MODES as FIGURE4_MODES
-    from .figure4 import check_step, format_figure4, run_figure4
+    from ..studies.figure4 import MODES as FIGURE4_MODES
+    from ..studies.figure4 import check_step, format_figure4, run_figure4
 
     _check_extent(args.extent_ms)
     step = _step_arg(args.step)
@@ -345,7 +345,7 @@ def cmd_figure4(args) -> int:
     )
     print(format_figure4(summary))
     if args.predict:
-        from .replay import figure4_predictions
+        from ..studies.prediction import figure4_predictions
 
         predicted = figure4_predictions(args.out, args.predict, step=step, extent_ms=args.extent_ms)
         for machine, modes in predicted.items():
@@ -371,7 +371,7 @@ def _list(value: str, name: str, parse=str, allowed=None) -> list:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import format_fronts, run_sweep, write_sweep
+    from ..studies.sweep import format_fronts, run_sweep, write_sweep
 
     scene = load_scene(args.scene)
     sorts = {"on": True, "off": False}
@@ -458,7 +458,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_graph(args) -> int:
-    from .graphviz import step_graph_text
+    from .drawing import step_graph_text
 
     text = step_graph_text(load_scene(args.scene), args.cpu_workers, args.format, args.mode)
     if args.out == "-":

@@ -1,10 +1,14 @@
-"""Impact errors over contact phases (sim_tasks.metrics.impact_errors_over_phases)."""
+"""Impact errors over contact phases (sim_tasks.studies.impact.impact_errors_over_phases)."""
 
 import numpy as np
 import pytest
 
-from sim_tasks.impact import impact_scene, measure_impact
-from sim_tasks.metrics import impact_errors_over_phases, shift_contact_phase
+from sim_tasks.studies.impact import (
+    impact_errors_over_phases,
+    impact_scene,
+    measure_impact,
+    shift_contact_phase,
+)
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -59,8 +59,8 @@ from taskgraph.replay import (
 )
 from taskgraph.scheduler import describe_graph
 
-from .errors import InputFileError, OptionError
-from .scene import Scene, SceneError, load_scene
+from ..errors import InputFileError, OptionError
+from ..model.scene import Scene, SceneError, load_scene
 
 #: The 2-core development machine's copies (PoCL's CPU device: a memcpy within one DRAM),
 #: least squares over 84 copies (1 kB to 560 kB) of copy-mode runs of the paper scene,
@@ -220,7 +220,7 @@ def _simulation_graph(scene: Scene, workers: int, mode: str) -> tuple[dict, dict
     """The step graph of ``scene`` for ``workers`` workers, as ``describe_graph`` writes it
     into a timeline, and its tasks' cost hints (s). Building it opens the OpenCL device
     and builds the kernels (about a second), so it is kept per scene and worker count."""
-    from .simulation import Simulation
+    from ..model.simulation import Simulation
 
     mode = "copy" if mode == "copy" else "mapped"  # mapped: allowed on every device
     key = (
@@ -487,7 +487,7 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
 def cmd_replay(args: argparse.Namespace) -> int:
     """``hetsim replay``: writes ``timeline.json`` (predicted), ``trace.json``,
     ``report.html`` (recorded above predicted) and ``summary.json`` under ``--out``."""
-    from .runner import write_json
+    from ..app.runner import write_json
 
     try:
         recorded = Timeline.load(args.timeline)

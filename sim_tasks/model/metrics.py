@@ -74,7 +74,7 @@ def momentum_scale(scene: Scene, state: dict[str, np.ndarray]) -> float:
 
 @dataclass(frozen=True)
 class PhaseSpread:
-    """Relative errors of an impact over contact phases (``sim_tasks.impact.Impact``).
+    """Relative errors of an impact over contact phases (``sim_tasks.studies.impact.Impact``).
 
     Attributes:
         phases: the phases measured, fractions of a step in [0, 1).
@@ -98,46 +98,3 @@ class PhaseSpread:
     def contact_time(self) -> tuple[float, float, float]:
         """``(mean, min, max)`` of the contact-time error over the phases."""
         return self._spread(self.contact_time_errors)
-
-
-def shift_contact_phase(scene: Scene, phase: float, target: str = "disc") -> Scene:
-    """``scene`` (from ``sim_tasks.impact.impact_scene``) with the contact starting
-    ``phase`` of a step later: the gap widened by ``phase`` times the closing speed times
-    ``dt`` (each disc moved back along its velocity by ``phase * |v| * dt``)."""
-    if not 0.0 <= phase < 1.0:
-        raise ValueError(f"phase must be in [0, 1), got {phase!r}")
-    if scene.dt is None:
-        raise ValueError(f"scene {scene.name!r}: an impact scene needs its dt set")
-    if target not in ("disc", "wall"):
-        raise ValueError(f"target must be 'disc' or 'wall', got {target!r}")
-    pos = scene.small_pos - phase * scene.dt * scene.small_vel
-    return scene.with_(small_pos=pos, name=f"{scene.name}-phase{phase:g}")
-
-
-def impact_errors_over_phases(
-    restitution: float,
-    target: str = "disc",
-    steps_per_contact: float = 50.0,
-    phases: int = 8,
-    precision: str = "float32",
-    device=None,
-) -> PhaseSpread:
-    """Restitution and contact-time errors of the binary (``target="disc"``) or wall
-    impact at ``dt = t_c / steps_per_contact``, for ``phases`` contact phases evenly
-    spaced over one step (where in a step the contact begins changes both errors by
-    about as much as their mean)."""
-    from .impact import impact_scene, measure_impact  # impact imports the simulation
-
-    base = impact_scene(
-        restitution, target, steps_per_contact=steps_per_contact, precision=precision
-    )
-    fractions = tuple(i / phases for i in range(phases))
-    found = [
-        measure_impact(shift_contact_phase(base, f, target), target, device=device)
-        for f in fractions
-    ]
-    return PhaseSpread(
-        fractions,
-        tuple(i.restitution_error for i in found),
-        tuple(i.contact_time_error for i in found),
-    )

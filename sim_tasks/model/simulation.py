@@ -62,9 +62,9 @@ from taskgraph import (
 )
 from taskgraph.memory import MODES
 
-from .errors import CheckpointError
+from ..errors import CheckpointError
+from .contact import time_step
 from .guard import ENERGY_CHECK_EVERY, GuardError, check_energy, energy_budget
-from .model import time_step
 from .scene import Scene, SceneError
 
 #: The handles that carry a simulation from one step to the next: a checkpoint.
@@ -159,7 +159,7 @@ class Simulation:
         self.groups = min(workers, max(scene.n_large, 1))
         self.slices = workers
         self.data = self._initial_data()
-        # What the guard's energy check allows, from the initial state (sim_tasks.guard).
+        # What the guard's energy check allows, from the initial state (sim_tasks.model.guard).
         self.energy_budget = energy_budget(scene) if scene.checks.guard else None
         # Kernel arguments are bound at the first launch, so the graph can be built
         # first: the handles only its GPU tasks use then stay on the device, unmapped.
@@ -914,7 +914,7 @@ def _add_integrate_large(sim: Simulation, g: TaskGraph) -> None:
 
 
 def guard_check(sim: Simulation, arrays, step: int, energy: bool = False) -> None:
-    """Check the state after ``step`` (``sim_tasks.guard``); raise :class:`GuardError`.
+    """Check the state after ``step`` (``sim_tasks.model.guard``); raise :class:`GuardError`.
 
     ``arrays`` maps handle names to host arrays: a task context, or ``DataStore.read``
     through a dict after a run. The energy is checked every ``ENERGY_CHECK_EVERY`` steps,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from taskgraph import TaskGraph
 
-from .scene import Scene
+from ..model.scene import Scene
 
 
 def _id(name: str) -> str:
@@ -44,7 +44,7 @@ def step_graph_text(
 ) -> str:
     """The step graph of ``scene`` with ``cpu_workers`` workers, as text; with ``mode``
     ``shared`` or ``copy``, the graph that runs, with the memory mode's inserted tasks."""
-    from .simulation import Simulation
+    from ..model.simulation import Simulation
 
     sim = Simulation(scene, cpu_workers=cpu_workers, mode=None if mode == "none" else mode)
     policy = sim.data.policy

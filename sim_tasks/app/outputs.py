@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import OutputError
+from ..errors import OutputError
 
 #: The files a run may leave in its folder, and what each holds.
 RESULT_FILES = {

@@ -1,7 +1,7 @@
 """The memory a scene needs, and the memory there is: scenes are refused before allocating.
 
 All sizes are in bytes. The estimate mirrors, array by array, what loading a scene and
-building its :class:`~sim_tasks.simulation.Simulation` allocate:
+building its :class:`~sim_tasks.model.simulation.Simulation` allocate:
 
 * ``per_disc``, ``double_buffers`` (the ``_next`` handles the executor swaps in),
   ``local_buffers`` (the large-small force buffer of each CPU worker group, when there are
@@ -10,7 +10,7 @@ building its :class:`~sim_tasks.simulation.Simulation` allocate:
   ``Simulation._initial_data``;
 * ``simulation_build``: what ``_initial_data`` holds while it builds the store (every
   array once more before the store copies it, plus the Z-order sort's temporaries);
-* ``scene``: the :class:`~sim_tasks.scene.Scene`'s own float64 arrays;
+* ``scene``: the :class:`~sim_tasks.model.scene.Scene`'s own float64 arrays;
 * ``file``: parsing the TOML text (32 bytes per byte of text bounds numbers, lists,
   strings and inline tables; thousands of table headers or dotted keys take more), plus
   192 bytes per character of the longest number-like literal (the parser's regular
@@ -35,11 +35,11 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import OptionError
+from ..errors import OptionError
 
 #: ``taskgraph.memory.HOST_ALIGNMENT``: every host array carries up to this much padding.
 HOST_ALIGNMENT = 4096
-#: ``sim_tasks.simulation.NEAREST_CHUNK``: discs per entry of the guard's reduction.
+#: ``sim_tasks.model.simulation.NEAREST_CHUNK``: discs per entry of the guard's reduction.
 NEAREST_CHUNK = 1024
 #: Arrays in ``Simulation._initial_data`` (each carries ``HOST_ALIGNMENT`` padding), in
 #: float64 and plain float32; compensated float32 adds ``pos_s_lo_next``.

@@ -12,12 +12,12 @@ from profiles import Recorder, Timeline, step_summary
 from profiles.recorder import DEFAULT_KEEP_FIRST
 from taskgraph import RunFailure, TaskFailed, confine_pocl, open_device
 
-from .guard import GuardError
+from ..model.guard import GuardError
+from ..model.scene import Scene
+from ..model.simulation import Simulation
 from .interrupts import StopOnSignal
 from .outputs import OutputError, atomic_write, describe_files, prepare_out, write_json
 from .progress import Progress
-from .scene import Scene
-from .simulation import Simulation
 
 
 @dataclass
@@ -118,10 +118,10 @@ def run_scene(
     of the summary's timings: the first step pays for first-time kernel set-up. With
     ``out``, the final state goes to ``out/state.npz`` (a checkpoint: ``resume`` takes it)
     and, every ``checkpoint_every`` steps, the state to ``out/checkpoint.npz``. ``out`` is
-    checked before anything is computed (:func:`~sim_tasks.outputs.prepare_out`; ``force``
+    checked before anything is computed (:func:`~sim_tasks.app.outputs.prepare_out`; ``force``
     replaces an earlier run there). Every file is written atomically.
 
-    With ``interrupt`` (a :class:`~sim_tasks.interrupts.StopOnSignal`), a signal stops the
+    With ``interrupt`` (a :class:`~sim_tasks.app.interrupts.StopOnSignal`), a signal stops the
     run after the step in flight; the run then writes what a finished run writes, with
     ``summary["stopped"] = "interrupted"``, and :attr:`RunResult.interrupted` names the
     signal. ``log`` receives one-line notes (the step a resumed run starts from).

@@ -34,7 +34,7 @@ bottom, around the large discs), and ``[large]`` may give ``count``, ``radius_mi
 lower ``fill_height`` fraction of the box), with ``seed`` for the generator.
 
 Before anything is allocated, the memory the scene needs (:func:`scene_memory_bytes`, see
-``sim_tasks.footprint``) is compared with the memory available and with a limit the user
+``sim_tasks.model.footprint``) is compared with the memory available and with a limit the user
 sets (``memory_limit_bytes=``, else the environment variable ``HETSIM_MAX_MEMORY``, e.g.
 ``2G``); a scene over it is refused with a :class:`SceneError` naming the field.
 """
@@ -55,7 +55,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-from .errors import OptionError, SceneError
+from ..errors import OptionError, SceneError
 from .footprint import (
     LATTICE_CHUNK,
     SceneSize,
@@ -101,7 +101,7 @@ class SortOptions:
 
 @dataclass(frozen=True)
 class TimeOptions:
-    """How the time step is chosen (see ``sim_tasks.model``)."""
+    """How the time step is chosen (see ``sim_tasks.model.contact``)."""
 
     steps_per_contact: float = 50.0  #: default dt = shortest contact time / this
     safety: float = 0.5  #: fraction of the dense-packing stability limit allowed
@@ -425,7 +425,7 @@ def scene_memory_bytes(
     cores - 1, at least 1), by part; ``total`` is the peak. ``scene_or_spec`` is a
     :class:`Scene` (nothing left to load: no ``lattice`` or ``file`` part) or a parsed
     scene file (read only as far as the sizes, so nothing is allocated). The parts are
-    described in ``sim_tasks.footprint``.
+    described in ``sim_tasks.model.footprint``.
 
     Raises:
         SceneError: a field the sizes depend on is invalid.

@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import PhaseSpread
-from .model import contact_time, contact_times
-from .scene import Scene, SceneError, SortOptions, scene_from_dict, validate_state
-from .simulation import Simulation
+from ..model.contact import contact_time, contact_times
+from ..model.metrics import PhaseSpread
+from ..model.scene import Scene, SceneError, SortOptions, scene_from_dict, validate_state
+from ..model.simulation import Simulation
 
 #: Pair types a probe impact can have (a small disc against a small or a large disc).
 PAIRS = ("small-small", "large-small")
@@ -278,7 +278,7 @@ def pair_impact_scene(
         dt: the time step in s (the setting's, so the probe runs as the scene would).
         phase: in [0, 1): the contact starts this fraction of a step later (each disc
             starts ``phase * |v| * dt`` further back), as
-            ``sim_tasks.metrics.shift_contact_phase`` does.
+            :func:`shift_contact_phase` does.
     """
     if not 0.0 <= phase < 1.0:
         raise ValueError(f"phase must be in [0, 1), got {phase!r}")
@@ -528,3 +528,44 @@ def scene_probe_errors(
         "contact_time_error": worst("contact_time"),
         "resting_error": abs(resting["error"]) if resting else 0.0,
     }
+
+
+def shift_contact_phase(scene: Scene, phase: float, target: str = "disc") -> Scene:
+    """``scene`` (from ``sim_tasks.studies.impact.impact_scene``) with the contact starting
+    ``phase`` of a step later: the gap widened by ``phase`` times the closing speed times
+    ``dt`` (each disc moved back along its velocity by ``phase * |v| * dt``)."""
+    if not 0.0 <= phase < 1.0:
+        raise ValueError(f"phase must be in [0, 1), got {phase!r}")
+    if scene.dt is None:
+        raise ValueError(f"scene {scene.name!r}: an impact scene needs its dt set")
+    if target not in ("disc", "wall"):
+        raise ValueError(f"target must be 'disc' or 'wall', got {target!r}")
+    pos = scene.small_pos - phase * scene.dt * scene.small_vel
+    return scene.with_(small_pos=pos, name=f"{scene.name}-phase{phase:g}")
+
+
+def impact_errors_over_phases(
+    restitution: float,
+    target: str = "disc",
+    steps_per_contact: float = 50.0,
+    phases: int = 8,
+    precision: str = "float32",
+    device=None,
+) -> PhaseSpread:
+    """Restitution and contact-time errors of the binary (``target="disc"``) or wall
+    impact at ``dt = t_c / steps_per_contact``, for ``phases`` contact phases evenly
+    spaced over one step (where in a step the contact begins changes both errors by
+    about as much as their mean)."""
+    base = impact_scene(
+        restitution, target, steps_per_contact=steps_per_contact, precision=precision
+    )
+    fractions = tuple(i / phases for i in range(phases))
+    found = [
+        measure_impact(shift_contact_phase(base, f, target), target, device=device)
+        for f in fractions
+    ]
+    return PhaseSpread(
+        fractions,
+        tuple(i.restitution_error for i in found),
+        tuple(i.contact_time_error for i in found),
+    )

@@ -10,7 +10,7 @@ or float64, Z-order sort on or off, memory mode, CPU workers. For each setting:
   errors once per time step and precision: a two-disc probe does not sort):
 
   - ``restitution_error``, ``contact_time_error``: the largest ``|measured / analytic - 1|``
-    over the scene's impact probes (``sim_tasks.impact.scene_probe_errors``): head-on
+    over the scene's impact probes (``sim_tasks.studies.impact.scene_probe_errors``): head-on
     small-small and large-small impacts near the origin, in the middle and at the far
     corner of the box, at its settling and slowest-bounce speeds (and its initial
     speed), each over ``phases`` contact phases; infinite when a probe's discs never
@@ -45,12 +45,12 @@ import numpy as np
 from profiles import Recorder, step_summary
 from taskgraph import DeviceError, open_device
 
-from . import metrics
-from .errors import InputFileError
+from ..errors import InputFileError
+from ..model import metrics
+from ..model.contact import contact_times, time_step
+from ..model.scene import ACCURACY_METRICS, Scene, SceneError, SortOptions, validate_state
+from ..model.simulation import Simulation
 from .impact import probe_speeds, scene_probe_errors
-from .model import contact_times, time_step
-from .scene import ACCURACY_METRICS, Scene, SceneError, SortOptions, validate_state
-from .simulation import Simulation
 
 REFERENCE_STEPS_PER_CONTACT = 200
 ERROR_METRICS = tuple(ACCURACY_METRICS)
@@ -68,7 +68,7 @@ def with_setting(scene: Scene, steps_per_contact: float, precision: str, sort: b
 
 def gas_speed(scene: Scene) -> float:
     """The rms speed in m/s of the scene's elastic gas: the settling speed, or the fastest
-    initial disc's speed in a scene without gravity (``sim_tasks.impact.probe_speeds``)."""
+    initial disc's speed in a scene without gravity (``sim_tasks.studies.impact.probe_speeds``)."""
     speeds = probe_speeds(scene)
     return speeds["settling"] if "settling" in speeds else speeds["initial"] / 2
 
