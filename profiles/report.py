@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from taskgraph import GPU_LANE_NAME
+from taskgraph.task import task_family
 
 from .aggregate import RunAggregates, StepSeries
 from .stats import (
@@ -94,11 +95,6 @@ HOVER = (
 
 
 # -- what is drawn -----------------------------------------------------------------------
-def task_family(task: str) -> str:
-    """A task's name before any ``[``: ``"ls_collide[2]"`` -> ``"ls_collide"``."""
-    return task.split("[", 1)[0]
-
-
 def panel_rows(timeline: Timeline) -> list[str]:
     """Row names of a timeline's panel, top to bottom: control lanes, the other (CPU)
     lanes in lane order, the queue lane, then the queue's copy and map tracks when the

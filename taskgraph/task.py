@@ -128,3 +128,13 @@ def _names(value: Iterable[str] | str, task: str, what: str) -> tuple[str, ...]:
         return tuple(value)
     except TypeError:
         raise GraphError(f"task {task!r}: {what} must be a list of names, got {value!r}") from None
+
+
+_FAMILY = re.compile(r"^(?P<base>.*?)(\[[^\[\]]*\])?(#\d+)?$")
+
+
+def task_family(name: str) -> str:
+    """A task's family: its name without a part suffix ``[i]`` or a ``#n`` uniquifier
+    (``collide_ls[2]`` -> ``collide_ls``, ``d2h:force[0/2]`` -> ``d2h:force``)."""
+    m = _FAMILY.match(name)
+    return m["base"] if m and m["base"] else name

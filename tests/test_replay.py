@@ -28,7 +28,8 @@ from taskgraph import (
     TaskGraph,
     plan_replay,
 )
-from taskgraph.replay import graph_from_description, label_bytes, task_family
+from taskgraph.replay import graph_from_description, label_bytes
+from taskgraph.task import task_family
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -1,0 +1,49 @@
+"""What-if replay: run a task graph in simulated time on a described machine.
+
+One module a concept:
+
+* :mod:`~taskgraph.replay.machine`: the :class:`Machine` (workers, speeds, host cores,
+  link) and its file reader;
+* :mod:`~taskgraph.replay.costs`: what the executor asks of a cost model
+  (:class:`Overheads`, :class:`CostModel`, :class:`FixedCosts`);
+* :mod:`~taskgraph.replay.rebuild`: graphs rebuilt from a timeline and planned for
+  another memory mode (:func:`plan_replay`);
+* :mod:`~taskgraph.replay.clock`: the simulated clock with processor sharing;
+* :mod:`~taskgraph.replay.executor`: :class:`ReplayExecutor` and the model of one step.
+"""
+
+from ..errors import MachineError
+from .clock import SimClock
+from .costs import CostModel, FixedCosts, Overheads
+from .executor import ReplayExecutor, inserted_rows
+from .machine import MEMORY_MODES, SYNC_KINDS, TASK_KINDS, ZERO_COPY_MODES, Link, Machine
+from .rebuild import (
+    Placeholder,
+    graph_from_description,
+    handle_bytes,
+    label_bytes,
+    plan_replay,
+    task_kind,
+)
+
+__all__ = [
+    "MEMORY_MODES",
+    "SYNC_KINDS",
+    "TASK_KINDS",
+    "ZERO_COPY_MODES",
+    "CostModel",
+    "FixedCosts",
+    "Link",
+    "Machine",
+    "MachineError",
+    "Overheads",
+    "Placeholder",
+    "ReplayExecutor",
+    "SimClock",
+    "graph_from_description",
+    "handle_bytes",
+    "inserted_rows",
+    "label_bytes",
+    "plan_replay",
+    "task_kind",
+]

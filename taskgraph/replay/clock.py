@@ -1,0 +1,108 @@
+"""The replay's simulated clock: discrete events with processor sharing of host cores."""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import deque
+from typing import Any
+
+_BLOCK = ("block",)
+_GIL = ("gil",)
+
+
+def _delay(seconds: float) -> tuple:
+    return ("delay", max(0.0, seconds), 0)
+
+
+def _work(seconds: float, demand: int) -> tuple:
+    return ("work", max(0.0, seconds), demand)
+
+
+class SimClock:
+    """A discrete-event clock with processor sharing.
+
+    Processes are generators that yield ``_delay(s)`` (pass time), ``_work(s, demand)``
+    (``s`` seconds of work at full speed on ``demand`` host threads), ``_BLOCK`` (wait
+    until some process calls :meth:`wake`) or ``_GIL`` (take the interpreter lock,
+    waiting in line while another process holds it; :meth:`release_gil` gives it to the
+    longest waiter). While ``D`` host threads of work are active, each progresses at
+    ``min(1, host_cores / D)``; work with demand 0 at full speed. With ``gil`` False the
+    lock is always free.
+    """
+
+    EPS = 1e-13  # s: work left below this is done
+
+    def __init__(self, host_cores: int | None, gil: bool = False):
+        self.now = 0.0
+        self.host_cores = host_cores
+        self.gil = gil
+        self.gil_holder: Any = None
+        self._gil_waiters: deque[Any] = deque()
+        self._timers: list[tuple[float, int, Any]] = []
+        self._jobs: list[list[Any]] = []  # [remaining s, demand, process, seq]
+        self._seq = 0
+
+    def release_gil(self, proc: Any) -> None:
+        """``proc`` lets go of the interpreter lock (a blocking call, a nogil kernel)."""
+        if not self.gil or self.gil_holder is not proc:
+            return
+        self.gil_holder = None
+        if self._gil_waiters:
+            self.gil_holder = self._gil_waiters.popleft()
+            self._push(self.now, self.gil_holder)
+
+    def _push(self, t: float, proc: Any) -> None:
+        self._seq += 1
+        heapq.heappush(self._timers, (t, self._seq, proc))
+
+    def start(self, proc: Any) -> None:
+        self._push(self.now, proc)
+
+    def wake(self, proc: Any, delay: float = 0.0) -> None:
+        self._push(self.now + max(0.0, delay), proc)
+
+    def _resume(self, proc: Any) -> None:
+        try:
+            request = next(proc)
+        except StopIteration:
+            return
+        if request is _BLOCK:
+            return
+        if request is _GIL:
+            if not self.gil or self.gil_holder is None or self.gil_holder is proc:
+                self.gil_holder = proc if self.gil else None
+                self._push(self.now, proc)
+            else:
+                self._gil_waiters.append(proc)
+            return
+        what, seconds, demand = request
+        if what == "work" and demand > 0 and self.host_cores is not None and seconds > 0:
+            self._seq += 1
+            self._jobs.append([seconds, demand, proc, self._seq])
+        else:
+            self._push(self.now + seconds, proc)
+
+    def _rate(self) -> float:
+        demand = sum(j[1] for j in self._jobs)
+        return min(1.0, self.host_cores / demand) if demand else 1.0
+
+    def run(self) -> None:
+        while self._timers or self._jobs:
+            rate = self._rate() if self._jobs else 1.0
+            t_job = min((j[0] / rate for j in self._jobs), default=math.inf) + self.now
+            t_timer = self._timers[0][0] if self._timers else math.inf
+            t_next = min(t_job, t_timer)
+            if self._jobs:
+                dt = t_next - self.now
+                for j in self._jobs:
+                    j[0] -= dt * rate
+                done = [j for j in self._jobs if j[0] <= self.EPS]
+                if done:
+                    self._jobs = [j for j in self._jobs if j[0] > self.EPS]
+                    for j in sorted(done, key=lambda j: j[3]):
+                        self._push(t_next, j[2])
+            self.now = t_next
+            while self._timers and self._timers[0][0] <= self.now:
+                _, _, proc = heapq.heappop(self._timers)
+                self._resume(proc)

@@ -1,0 +1,501 @@
+"""What-if replay: run a task graph in simulated time on a described machine.
+
+A recorded run says how long every task took on the machine it ran on. The replay
+executor schedules a graph again with exactly the threaded executor's policy (the same
+:class:`~taskgraph.scheduler.Plan` and :class:`~taskgraph.scheduler.StepState`), but
+instead of running the tasks it advances a simulated clock by what a cost model says
+each costs on a :class:`Machine`: a number of CPU workers, speed factors per device or
+per task, host cores shared between the threads (and the device, where the device is
+the host's own cores), and a link for copies or zero-copy memory. It reports every span
+through the :class:`~taskgraph.observer.Observer` hooks on the threaded executor's lanes
+(``gpu-control``, ``cpu-worker-<i>``, ``opencl-queue``), so its output is an ordinary
+timeline, marked ``meta["predicted"] = True``.
+
+The model of one step
+---------------------
+*Control thread.* It enqueues every ready GPU task (synchronisation tasks first), each
+costing its dispatch time on the control thread, and blocks on the device only when a
+CPU task needs a GPU result (or nothing else is left). A GPU task's commands may start
+on the device ``launch`` seconds after its dispatch starts; a GPU-to-GPU dependency is
+released at enqueue (the queue is in order), every other at completion.
+
+*Device.* One in-order queue: commands run one after another, ``command_gap`` apart.
+Kernels last their recorded device time divided by ``gpu_speed``; copies ``bytes /
+bandwidth + latency`` of the machine's link; maps and unmaps their recorded (or the
+machine's) time.
+
+*Workers.* A worker takes the ready CPU task with the longest remaining path to the
+step's end (durations of the previous step, ``Task.cost_hint`` before); it runs for the
+task's work divided by ``cpu_speed``.
+
+*Host cores.* When ``Machine.host_cores`` is set, the busy threads share them
+(processor sharing): with ``D`` host threads busy (a worker's task and a dispatch count
+one each, a device command ``device_host_threads``), everything busy progresses at
+``min(1, host_cores / D)`` of its speed. This is what PoCL's CPU device does to the
+workers on a small machine; a GPU (``device_host_threads = 0``) takes no host core.
+
+*Overheads* (:class:`Overheads`): the threads' wake-up latencies, the control thread's
+loop, the wait's return, the gaps between device commands and between steps, fitted from
+a recording (``profiles.costmodel``) or zero for an ideal machine. They are the
+scheduler's own Python code, so they are host work like a task's (a thread busy waking
+up shares the cores too), except the device's gaps between commands.
+
+*The interpreter lock* (``Machine.python_gil``, off by default): when on, the control
+thread holds one lock but while it blocks and a worker but while it blocks or runs its
+(nogil) kernel, so a worker whose kernel ends while the control thread dispatches waits
+for it.
+
+Sizes of copies come from placeholder task functions (:class:`Placeholder`): a graph
+rebuilt from a timeline's ``meta["graph"]`` by :func:`plan_replay` carries, for every
+inserted copy, the bytes it moves.
+
+A cost model may vary costs from step to step (``step`` in :class:`CostModel`'s calls,
+:meth:`CostModel.overheads_for`); priorities follow the previous replayed step.
+
+Units: seconds in the API (``*_s``), µs in machine files (``latency_us``, ``map_us``),
+GB/s (10^9 bytes per second) for bandwidths; timelines are in integer ns from the run's
+start.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from ..errors import GraphError, MachineError
+from ..graph import TaskGraph
+from ..observer import Observer, RunInfo, SpanKind
+from ..scheduler import GPU_LANE_NAME, QUEUE_LANE_NAME, Plan, StepState
+from ..transfers import SyncTask
+from .clock import _BLOCK, _GIL, SimClock, _delay, _work
+from .costs import CostModel, Overheads
+from .machine import Machine
+from .rebuild import Placeholder, task_kind
+
+
+class ReplayExecutor:
+    """Runs a graph in simulated time on ``machine`` with ``costs``; reports to
+    ``observer`` as the threaded executor would, on its lanes.
+
+    Args:
+        machine: the :class:`Machine`.
+        costs: a :class:`CostModel` (``profiles.costmodel.fit_costs`` fits one from a
+            timeline; :class:`FixedCosts` takes plain tables).
+        observer: receives every span, with times in ns from the run's start.
+        cpu_workers: the worker count when ``machine.cpu_workers`` is None.
+
+    Attributes after :meth:`run`: ``step_times_s`` (each step's duration in s),
+    ``durations`` (the last step's measured durations, as the threaded executor keeps
+    them), ``unmodelled`` (tasks the cost model had no figure for), ``steps_done``.
+    """
+
+    name = "replay"
+
+    def __init__(
+        self,
+        machine: Machine,
+        costs: CostModel,
+        observer: Observer | None = None,
+        cpu_workers: int | None = None,
+    ):
+        workers = machine.cpu_workers if machine.cpu_workers is not None else cpu_workers
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise MachineError(
+                f"machine {machine.name!r}: cpu_workers must be a positive integer, got {workers!r}"
+            )
+        self.machine = machine
+        self.costs = costs
+        self.observer = observer
+        self.cpu_workers = workers
+        self.durations: dict[str, float] = {}
+        self.step_times_s: list[float] = []
+        self.unmodelled: dict[str, str] = {}
+        self.steps_done = 0
+
+    def lanes(self) -> tuple[str, ...]:
+        workers = tuple(f"cpu-worker-{i}" for i in range(self.cpu_workers))
+        return (GPU_LANE_NAME, *workers, QUEUE_LANE_NAME)
+
+    def _lane_roles(self) -> tuple[str, ...]:
+        return ("control", *["worker"] * self.cpu_workers, "queue")
+
+    # -- set-up ------------------------------------------------------------------------
+    def run(
+        self,
+        graph: TaskGraph,
+        steps: int = 1,
+        meta: Mapping[str, Any] | None = None,
+        first_step: int = 0,
+    ) -> None:
+        """Replay ``steps`` steps of ``graph`` (the graph that runs: a memory plan's
+        graph, e.g. from :func:`plan_replay`). ``meta`` goes into the timeline's metadata
+        (``graph``, ``inserted``, ``memory`` and the like, as the caller knows them)."""
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise GraphError(f"steps must be a non-negative integer, got {steps!r}")
+        graph.validate_structure()
+        plan = Plan(graph)
+        self._plan = plan
+        self._graph = graph
+        self._kinds = {n: task_kind(graph, n) for n in plan.names}
+        maps = [n for n, k in self._kinds.items() if k in ("map", "unmap")]
+        if maps and not self.machine.zero_copy:
+            raise MachineError(
+                f"machine {self.machine.name!r} has no zero-copy memory (zero_copy = false), "
+                f"but the graph maps shared buffers ({', '.join(maps[:3])}, ...): "
+                "replay it in copy mode"
+            )
+        self._ov = self.costs.overheads.scaled(self.machine.cpu_speed)
+        self._link = self.machine.link or self.costs.link
+        lanes = self.lanes()
+        self._queue_lane = len(lanes) - 1
+        if self.observer is not None:
+            info = dict(meta or {})
+            info["tasks"] = {n: plan.affinity[n].value for n in plan.names}
+            info["edges"] = [[u, v] for u, v in plan.dag.edges()]
+            info["lane_roles"] = dict(zip(lanes, self._lane_roles(), strict=True))
+            info["cpu_workers"] = self.cpu_workers
+            info.setdefault("memory", "host")
+            info.setdefault("graph", _describe_planned(graph))
+            info["predicted"] = True
+            info["machine"] = self.machine.to_dict()
+            self.observer.on_run_start(RunInfo(graph.name, lanes, self.name, info))
+        self._simulate(steps, first_step)
+        if self.observer is not None:
+            self.observer.on_run_end(None)
+
+    def _simulate(self, steps: int, first_step: int) -> None:
+        self._clock = clock = SimClock(self.machine.host_cores, gil=self.machine.python_gil)
+        self._state: StepState | None = None
+        self._step_start = 0.0
+        self._step_bounds: dict[int, tuple[float, float]] = {}
+        self._idle_workers: deque[int] = deque()
+        self._control_blocked = False
+        self._fifo: deque[tuple] = deque()
+        self._device_blocked = False
+        self._device_free: float | None = None
+        self._device_done: dict[str, float] = {}
+        self._device_spans: dict[str, list[tuple[str, str, float, float]]] = {}
+        self._awaiting: str | None = None
+        self._worker_last: list[tuple[int | None, float]] = [(None, 0.0)] * self.cpu_workers
+        self._wake_s = [0.0] * self.cpu_workers
+        self._control_proc = self._control(steps, first_step)
+        self._worker_procs = [self._worker(i) for i in range(self.cpu_workers)]
+        self._device_proc = self._device()
+        for p in self._worker_procs:  # the workers wait for the first step, as threads do
+            clock.start(p)
+        clock.start(self._device_proc)
+        clock.start(self._control_proc)
+        clock.run()
+        if self.observer is not None:
+            for i in range(self.cpu_workers):
+                last_step, last_end = self._worker_last[i]
+                self._idle_until(i + 1, last_step, last_end, None)
+
+    # -- costs -------------------------------------------------------------------------
+    def _note(self, task: str, why: str) -> None:
+        self.unmodelled.setdefault(task, why)
+
+    def _cpu_seconds(self, name: str, step: int) -> float:
+        work = self.costs.work_s(name, "cpu", step)
+        if work is None:
+            work = self._graph[name].cost_hint
+            self._note(name, "no recorded compute time: its cost hint")
+        return work / self.machine.speed(name, "cpu")
+
+    def _dispatch_seconds(self, name: str, step: int) -> float:
+        s = self.costs.dispatch_s(name, self._kinds[name], step)
+        if s is None:
+            self._note(name, "no recorded dispatch time: 0")
+            s = 0.0
+        return s / self.machine.cpu_speed
+
+    def _commands(self, name: str, step: int) -> list[tuple[str, str, float, int]]:
+        """The task's device commands as ``(label, span kind, seconds, host demand)``."""
+        kind = self._kinds[name]
+        m = self.machine
+        host = m.device_host_threads
+        fn = self._graph[name].fn
+        nbytes = fn.nbytes if isinstance(fn, Placeholder) else -1
+        if kind in ("h2d", "d2h"):
+            if nbytes == 0:
+                return []
+            if nbytes > 0:
+                if self._link is None:
+                    raise MachineError(
+                        f"task {name!r} copies {nbytes} bytes but machine {m.name!r} has no "
+                        "link and the cost model fitted none: give the machine a link"
+                    )
+                return [("", "copy", self._link.transfer_s(nbytes), min(host, 1))]
+            recorded = self.costs.commands(name, kind, step)
+            if recorded is None:
+                raise GraphError(f"copy task {name!r}: no size and no recorded device time")
+            return [(lab, k, s, min(host, 1)) for lab, k, s in recorded]
+        if kind in ("map", "unmap"):
+            if nbytes == 0:
+                return []
+            if m.map_us is not None:
+                return [("", "map", m.map_us * 1e-6, min(host, 1))]
+            recorded = self.costs.commands(name, kind, step)
+            if recorded is None:
+                self._note(name, "no recorded map time: 0")
+                recorded = [("", "map", 0.0)]
+            return [(lab, k, s, min(host, 1)) for lab, k, s in recorded]
+        recorded = self.costs.commands(name, kind, step)
+        if recorded is None:
+            self._note(name, "no recorded device time: its cost hint")
+            recorded = [("", "gpu_kernel", self._graph[name].cost_hint)]
+        speed = m.speed(name, "gpu")
+        out = []
+        for lab, k, s in recorded:
+            if k == "gpu_kernel":
+                out.append((lab, k, s / speed, host))
+            else:
+                out.append((lab, k, s, min(host, 1)))
+        return out
+
+    # -- lanes ---------------------------------------------------------------------------
+    def _emit(self, lane, step, task, kind, start, end, detail="") -> None:
+        if self.observer is not None:
+            self.observer.on_span(
+                lane, step, task, kind, _ns(start), max(_ns(end), _ns(start)), detail
+            )
+
+    def _notify_workers(self, count: int, wake_s: float) -> None:
+        """Wake up to ``count`` idle workers, longest idle first; each spends ``wake_s`` of
+        host work waking up before it looks for a task."""
+        for _ in range(min(count, len(self._idle_workers))):
+            i = self._idle_workers.popleft()
+            self._wake_s[i] = wake_s
+            self._clock.wake(self._worker_procs[i])
+
+    def _notify_control(self) -> None:
+        if self._control_blocked:
+            self._control_blocked = False
+            self._clock.wake(self._control_proc)
+
+    def _step_overheads(self, step: int) -> Overheads:
+        getter = getattr(self.costs, "overheads_for", None)
+        own = getter(step) if getter is not None else self.costs.overheads
+        return own.scaled(self.machine.cpu_speed)
+
+    def _control(self, steps: int, first_step: int):
+        plan, clock = self._plan, self._clock
+        yield _GIL  # the calling thread runs Python: it holds the lock but to block
+        for step in range(first_step, first_step + steps):
+            priority = plan.priorities(self.durations)
+            if step > first_step:
+                yield _work(self._ov.step_gap_s, 1)
+            self._ov = ov = self._step_overheads(step)
+            step_start = clock.now
+            self._state = state = StepState(plan, step, priority)
+            self._step_start = step_start
+            self._notify_workers(len(self._idle_workers), ov.worker_start_s)
+            measured: dict[str, float] = {}
+            yield _work(ov.control_start_s, 1)
+            idle_from = None
+            while True:
+                taken = None
+                if state.ready_gpu:
+                    name = state.pop_gpu()
+                elif state.must_wait():
+                    taken = state.pop_inflight()
+                    name = taken[-1][0]
+                elif state.finished:
+                    break
+                else:
+                    if idle_from is None:
+                        idle_from = clock.now
+                    self._control_blocked = True
+                    clock.release_gil(self._control_proc)
+                    yield _BLOCK
+                    yield _GIL
+                    yield _work(ov.control_wake_s, 1)
+                    continue
+                if idle_from is not None:
+                    cause = state.released_by.get(name, "") if taken is None else name
+                    self._emit(0, step, name, SpanKind.IDLE, idle_from, clock.now, cause)
+                    idle_from = None
+                if taken is None:
+                    yield from self._dispatch(state, name, measured)
+                else:
+                    yield from self._await(state, taken, measured)
+                yield _work(ov.control_gap_s, 1)
+            step_end = clock.now
+            self._step_bounds[step] = (step_start, step_end)
+            self.step_times_s.append(step_end - step_start)
+            self.durations.update(measured)
+            if self.observer is not None:
+                self.observer.on_step_end(step, _ns(step_start), _ns(step_end))
+            self.steps_done += 1
+        self._state = None
+        clock.release_gil(self._control_proc)
+
+    def _dispatch(self, state: StepState, name: str, measured: dict[str, float]):
+        clock, step = self._clock, state.step
+        t0 = clock.now
+        yield _work(self._dispatch_seconds(name, step), 1)
+        t1 = clock.now
+        self._emit(0, step, name, SpanKind.DISPATCH, t0, t1)
+        measured[name] = t1 - t0
+        commands = self._commands(name, step)
+        if commands:
+            launch = self.costs.launch_s(name)
+            if launch is not None:
+                ready = t0 + max(0.0, launch / self.machine.cpu_speed)
+            else:
+                ready = max(t0, t1 + self._ov.launch_s)
+            self._device_done.pop(name, None)
+            self._device_spans[name] = []
+            last = len(commands) - 1
+            for i, (label, kind, seconds, demand) in enumerate(commands):
+                self._fifo.append((name, label, kind, seconds, demand, ready, i == last))
+            if self._device_blocked:
+                self._device_blocked = False
+                clock.wake(self._device_proc)
+        woken = state.enqueued(name, commands)
+        if woken:
+            self._notify_workers(woken, self._ov.worker_wake_s)
+
+    def _await(self, state: StepState, taken, measured: dict[str, float]):
+        clock, step = self._clock, state.step
+        last = taken[-1][0]
+        t0 = clock.now
+        clock.release_gil(self._control_proc)  # a blocking call lets the lock go
+        if last in self._device_done:
+            yield _GIL
+            yield _work(self._ov.wait_done_s, 1)
+        else:
+            self._awaiting = last
+            yield _BLOCK  # until the device finishes `last`
+            yield _GIL
+            yield _work(self._ov.wait_blocked_s, 1)
+        t1 = clock.now
+        covered = ",".join(task for task, _ in taken)
+        self._emit(0, step, last, SpanKind.WAIT, t0, t1, covered)
+        count = 0
+        for task, _ in taken:
+            spans = self._device_spans.pop(task, [])
+            for label, kind, start, end in spans:
+                self._emit(self._queue_lane, step, task, SpanKind(kind), start, end, label)
+            device_s = sum(end - start for _, _, start, end in spans)
+            if device_s:
+                measured[task] = device_s
+            count += len(spans)
+        if count and self._ov.record_per_command_s:
+            yield _work(self._ov.record_per_command_s * count, 1)
+        woken = sum(state.completed(task) for task, _ in taken)
+        if woken:
+            self._notify_workers(woken, self._ov.worker_wake_s)
+
+    def _device(self):
+        clock = self._clock
+        while True:
+            if not self._fifo:
+                self._device_blocked = True
+                yield _BLOCK
+                continue
+            task, label, kind, seconds, demand, ready, last = self._fifo.popleft()
+            start = max(clock.now, ready)
+            if self._device_free is not None:
+                start = max(start, self._device_free + self._ov.command_gap_s)
+            if start > clock.now:
+                yield _delay(start - clock.now)
+            t0 = clock.now
+            yield _work(seconds, demand)
+            t1 = clock.now
+            self._device_spans.setdefault(task, []).append((label, kind, t0, t1))
+            self._device_free = t1
+            if last:
+                self._device_done[task] = t1
+                if self._awaiting == task:
+                    self._awaiting = None
+                    clock.wake(self._control_proc)
+
+    def _worker(self, index: int):
+        clock = self._clock
+        lane = index + 1
+        last_step: int | None = None
+        last_end = 0.0
+        idle_from = None
+        while True:
+            state = self._state
+            if state is None or not state.ready_cpu:
+                if idle_from is None:
+                    idle_from = clock.now
+                self._idle_workers.append(index)
+                clock.release_gil(self._worker_procs[index])
+                yield _BLOCK
+                yield _GIL
+                yield _work(self._wake_s[index], 1)
+                continue
+            name = state.pop_cpu()
+            t0 = clock.now
+            step_start = self._step_start
+            if state.step != last_step:
+                if self.observer is not None:
+                    self._idle_until(lane, last_step, last_end, state.step)
+                idle_from, last_end = step_start, step_start
+            if idle_from is not None:
+                cause = state.released_by.get(name, "")
+                self._emit(
+                    lane, state.step, name, SpanKind.IDLE, max(last_end, step_start), t0, cause
+                )
+            last_step = state.step
+            clock.release_gil(self._worker_procs[index])  # the kernel is nogil
+            yield _work(self._cpu_seconds(name, state.step), 1)
+            yield _GIL  # back in Python to return from the kernel
+            t1 = last_end = clock.now
+            self._worker_last[index] = (last_step, last_end)
+            self._emit(lane, state.step, name, SpanKind.CPU, t0, t1)
+            self.durations[name] = t1 - t0
+            woken = state.completed(name)
+            if woken:
+                self._notify_workers(woken, self._ov.worker_wake_s)
+            if state.ready_gpu or state.finished or state.must_wait():
+                self._notify_control()
+            idle_from = None
+            yield _work(self._ov.worker_gap_s, 1)
+
+    def _idle_until(self, lane: int, last_step, last_end: float, next_step) -> None:
+        """A worker's idle time to its last step's end and over every whole step it had
+        no task in, as ``ThreadedExecutor`` records it."""
+        bounds = self._step_bounds
+        if last_step is not None and last_step in bounds:
+            end = bounds[last_step][1]
+            if end > last_end:
+                self._emit(lane, last_step, "", SpanKind.IDLE, last_end, end, "step end")
+        first = min(bounds, default=0)  # the loop below runs only when bounds has steps
+        for step in sorted(bounds):
+            done = last_step is not None and step <= last_step
+            if done or (next_step is not None and step >= next_step) or step < first:
+                continue
+            start, end = bounds[step]
+            self._emit(lane, step, "", SpanKind.IDLE, start, end, "no task")
+
+
+def _ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
+def _describe_planned(graph: TaskGraph) -> dict[str, Any]:
+    return {
+        "name": graph.name,
+        "tasks": [
+            {
+                "name": t.name,
+                "affinity": t.affinity.value,
+                "reads": list(t.reads),
+                "writes": list(t.writes),
+                "after": list(t.after),
+            }
+            for t in graph
+        ],
+        "handles": {},
+    }
+
+
+def inserted_rows(inserted: Iterable[SyncTask]) -> list[list[str]]:
+    """A memory plan's inserted tasks as ``meta["inserted"]`` rows ``[name, kind, handle,
+    before]``."""
+    return [[s.name, s.kind, s.handle, s.before] for s in inserted]

@@ -1,0 +1,211 @@
+"""The machine a replay runs on: workers, speeds, host cores, the link, read from a
+preset or a machine file with errors that name the field."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, TypeGuard
+
+from ..errors import MachineError
+from ..task import task_family
+
+#: Task kinds the replay distinguishes: CPU work, a kernel launch, and the memory plan's
+#: synchronisation tasks.
+TASK_KINDS = ("cpu", "kernel", "map", "unmap", "h2d", "d2h")
+SYNC_KINDS = ("map", "unmap", "h2d", "d2h")
+#: ``svm`` is zero-copy memory without maps (``SVMPolicy``); ``shared`` maps it, and so
+#: does ``mapped`` (``SharedPolicy``'s name since issue 14; older timelines say shared).
+MEMORY_MODES = ("shared", "mapped", "svm", "copy", "host")
+ZERO_COPY_MODES = ("shared", "mapped", "svm")
+
+
+@dataclass(frozen=True)
+class Link:
+    """A host/device link: a copy of ``n`` bytes lasts ``latency_us * 1e-6 + n /
+    (bandwidth_gb_s * 1e9)`` seconds."""
+
+    bandwidth_gb_s: float  #: GB/s (10^9 bytes per second)
+    latency_us: float = 0.0  #: µs per copy command
+
+    def transfer_s(self, nbytes: int) -> float:
+        """Seconds to move ``nbytes`` bytes."""
+        return self.latency_us * 1e-6 + nbytes / (self.bandwidth_gb_s * 1e9)
+
+
+@dataclass(frozen=True)
+class Machine:
+    """The machine a graph is replayed on.
+
+    Speed factors are relative to the machine the costs were recorded on: 2.0 runs twice
+    as fast, 0.5 takes twice as long.
+
+    Attributes:
+        name: a short name (shown in reports).
+        cpu_workers: CPU worker threads; None: as many as the recording had.
+        host_cores: host cores that the workers, the control thread and (when
+            ``device_host_threads`` > 0) the device share; None: every thread has a core.
+        device_host_threads: host cores a device command occupies while it runs (PoCL's
+            CPU device: its thread cap); 0 for a device with its own processors.
+        cpu_speed: speed of host work: CPU tasks, dispatches, scheduling overheads.
+        gpu_speed: speed of the device's kernels.
+        task_speed: per task name or family (the name without ``[i]``), a speed factor
+            that replaces ``cpu_speed`` (CPU tasks) or ``gpu_speed`` (GPU kernels).
+        zero_copy: the device works on host memory in place, so shared mode is possible
+            (an APU, or PoCL's CPU device); False for a discrete GPU.
+        link: the copy link (copy mode); None: as fitted from the recording.
+        map_us: device time of one map or unmap command in µs; None: as recorded.
+        python_gil: model the interpreter lock the threads share (hetsim on CPython)
+            explicitly: the control thread holds it except while it blocks, a worker
+            except while it blocks or runs a nogil kernel, so a worker whose kernel ends
+            while the control thread dispatches waits for it. Off by default: fitted
+            overheads already contain the lock's typical waits, and on the 2-core
+            development machine turning it on predicted small scenes 10-25% slow.
+        description: what the machine is, in words.
+        source: where the figures come from.
+    """
+
+    name: str = "custom"
+    cpu_workers: int | None = None
+    host_cores: int | None = None
+    device_host_threads: int = 0
+    cpu_speed: float = 1.0
+    gpu_speed: float = 1.0
+    task_speed: Mapping[str, float] = field(default_factory=dict)
+    zero_copy: bool = True
+    link: Link | None = None
+    map_us: float | None = None
+    python_gil: bool = False
+    description: str = ""
+    source: str = ""
+
+    def speed(self, task: str, affinity: str) -> float:
+        """The speed factor of ``task``'s work (``affinity`` "cpu" or "gpu")."""
+        for key in (task, task_family(task)):
+            if key in self.task_speed:
+                return float(self.task_speed[key])
+        return self.cpu_speed if affinity == "cpu" else self.gpu_speed
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (JSON-serialisable) that :meth:`from_dict` reads back."""
+        out = asdict(self)
+        out["task_speed"] = dict(self.task_speed)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "machine") -> Machine:
+        """A machine from plain data (a parsed JSON or TOML file); unknown fields and bad
+        values raise :class:`MachineError` naming the field and the value."""
+        if not isinstance(data, Mapping):
+            raise MachineError(f"{where}: expected a table of fields, got {data!r}")
+        known = [f.name for f in fields(cls)]
+        for key in data:
+            if key not in known:
+                raise MachineError(
+                    f"{where}: unknown field {key!r} (fields are {', '.join(known)})"
+                )
+        values: dict[str, Any] = {}
+        for key, value in data.items():
+            values[key] = _check_field(where, key, value)
+        return cls(**values)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Machine:
+        """A machine from a ``.json`` or ``.toml`` file."""
+        path = Path(path)
+        if not path.exists():
+            raise MachineError(f"machine file {str(path)!r} does not exist")
+        text = path.read_text()
+        if path.suffix == ".json":
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise MachineError(f"{path}: not valid JSON ({exc})") from None
+        elif path.suffix == ".toml":
+            if sys.version_info >= (3, 11):
+                import tomllib
+            else:  # Python 3.10
+                import tomli as tomllib
+            try:
+                data = tomllib.loads(text)
+            except tomllib.TOMLDecodeError as exc:
+                raise MachineError(f"{path}: not valid TOML ({exc})") from None
+        else:
+            raise MachineError(f"machine file {str(path)!r}: expected a .json or .toml file")
+        return cls.from_dict(data, where=str(path))
+
+
+def _check_field(where: str, key: str, value: Any) -> Any:
+    def fail(expected: str) -> MachineError:
+        return MachineError(f"{where}: field {key!r} must be {expected}, got {value!r}")
+
+    def number(v: Any, minimum: float, strict: bool) -> TypeGuard[float]:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return False
+        return v > minimum if strict else v >= minimum
+
+    if key in ("name", "description", "source"):
+        if not isinstance(value, str):
+            raise fail("a string")
+        return value
+    if key in ("cpu_workers", "host_cores"):
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise fail("a positive integer (or absent)")
+        return value
+    if key == "device_host_threads":
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise fail("a non-negative integer")
+        return value
+    if key in ("cpu_speed", "gpu_speed"):
+        if not number(value, 0.0, strict=True):
+            raise fail("a positive number")
+        return float(value)
+    if key == "task_speed":
+        if not isinstance(value, Mapping):
+            raise fail("a table of task name -> positive number")
+        for task, v in value.items():
+            if not number(v, 0.0, strict=True):
+                raise MachineError(
+                    f"{where}: field 'task_speed' entry {task!r} must be a positive number, "
+                    f"got {v!r}"
+                )
+        return {str(k): float(v) for k, v in value.items()}
+    if key in ("zero_copy", "python_gil"):
+        if not isinstance(value, bool):
+            raise fail("true or false")
+        return value
+    if key == "link":
+        if value is None:
+            return None
+        if not isinstance(value, Mapping):
+            raise fail("a table with bandwidth_gb_s and latency_us")
+        for k in value:
+            if k not in ("bandwidth_gb_s", "latency_us"):
+                raise MachineError(
+                    f"{where}: field 'link' has unknown entry {k!r} "
+                    "(entries are bandwidth_gb_s, latency_us)"
+                )
+        bw = value.get("bandwidth_gb_s")
+        if not number(bw, 0.0, strict=True):
+            raise MachineError(
+                f"{where}: field 'link.bandwidth_gb_s' must be a positive number (GB/s), got {bw!r}"
+            )
+        lat = value.get("latency_us", 0.0)
+        if not number(lat, 0.0, strict=False):
+            raise MachineError(
+                f"{where}: field 'link.latency_us' must be a non-negative number (µs), got {lat!r}"
+            )
+        return Link(float(bw), float(lat))
+    if key == "map_us":
+        if value is None:
+            return None
+        if not number(value, 0.0, strict=False):
+            raise fail("a non-negative number (µs) or absent")
+        return float(value)
+    raise MachineError(f"{where}: unknown field {key!r}")  # pragma: no cover
