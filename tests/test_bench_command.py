@@ -6,8 +6,8 @@ import json
 
 import pytest
 
+from sim_tasks.app.cli import add_bench_parser
 from sim_tasks.app.cli import main as hetsim
-from sim_tasks.bench.command import add_bench_parser
 from sim_tasks.bench.results import FORMAT
 
 pytestmark = pytest.mark.timeout(60)

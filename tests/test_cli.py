@@ -99,7 +99,7 @@ def test_an_earlier_run_in_out_is_refused_before_any_compute(tmp_path, capsys, m
     def no_compute(*args, **kwargs):
         raise AssertionError("the folder must be checked before the scene is loaded")
 
-    monkeypatch.setattr("sim_tasks.app.cli.load_scene", no_compute)
+    monkeypatch.setattr("sim_tasks.app.commands.load_scene", no_compute)
     assert run_pile(tmp_path) == 2
     err = capsys.readouterr().err
     assert "holds an earlier run (summary.json, timeline.json, state.npz)" in err

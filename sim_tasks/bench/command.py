@@ -1,5 +1,4 @@
-"""The ``hetsim bench`` command: its options (:func:`add_bench_parser`, which
-``sim_tasks.app.cli`` plugs into the ``hetsim`` parser) and what it does (:func:`cmd_bench`)."""
+"""What ``hetsim bench`` does (:func:`cmd_bench`); its options are in ``sim_tasks.app.cli``."""
 
 from __future__ import annotations
 
@@ -11,48 +10,6 @@ from .config import FULL, QUICK
 from .report import format_comparison, format_number, format_results
 from .results import BenchFileError, compare, load_results, save_results
 from .suite import SECTIONS, run_suite
-
-
-def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true", help="the short suite (40-70 s on 2 cores)")
-    parser.add_argument("--json", metavar="FILE", help="write the results to FILE")
-    parser.add_argument(
-        "--baseline",
-        metavar="OLD.json",
-        help="compare with these results; exit 1 if a figure regresses beyond its threshold",
-    )
-    parser.add_argument(
-        "--results",
-        metavar="NEW.json",
-        help="compare these saved results with --baseline instead of running the suite",
-    )
-    parser.add_argument(
-        "--only",
-        metavar="SECTIONS",
-        default=None,
-        help=f"comma-separated sections to run ({','.join(SECTIONS)}; default: all)",
-    )
-    parser.add_argument(
-        "--all-rows", action="store_true", help="list every figure in the comparison table"
-    )
-    parser.add_argument(
-        "--require-targets",
-        action="store_true",
-        help="also exit 1 when a performance target is missed",
-    )
-    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-
-
-def add_bench_parser(subparsers) -> argparse.ArgumentParser:
-    """Add ``bench`` to the ``hetsim`` command's subparsers; returns its parser."""
-    parser = subparsers.add_parser(
-        "bench",
-        help="the regression-benchmark suite; --baseline compares (docs/benchmarks.md)",
-        description="Run the benchmark suite, write its figures as JSON, and compare them "
-        "with a baseline (docs/benchmarks.md).",
-    )
-    _add_arguments(parser)
-    return parser
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

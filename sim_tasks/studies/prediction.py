@@ -434,56 +434,7 @@ def _hints(description: dict, costs: FittedCosts, hints: dict[str, float] | None
     return out
 
 
-# -- hetsim replay -------------------------------------------------------------------------
-def _positive(value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {n}")
-    return n
-
-
-def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add ``hetsim replay`` to the ``hetsim`` command's subparsers."""
-    rep = subparsers.add_parser(
-        "replay", help="predict a recorded run on another machine, memory mode or worker count"
-    )
-    rep.add_argument("timeline", help="a recorded timeline.json")
-    rep.add_argument(
-        "--machine",
-        required=True,
-        help=f"a preset ({', '.join(preset_names())}) or a .json/.toml machine file",
-    )
-    rep.add_argument(
-        "--mode",
-        choices=["shared", "svm", "copy"],
-        default=None,
-        help="memory mode to predict: shared (zero-copy, mapped), svm (zero-copy, no maps) "
-        "or copy (default: the recorded one; copy without zero-copy)",
-    )
-    rep.add_argument(
-        "--cpu-workers", type=_positive, default=None, help="worker count (default: recorded)"
-    )
-    rep.add_argument("--steps", type=_positive, default=None, help="default: as recorded")
-    rep.add_argument(
-        "--scene",
-        default=None,
-        help="the recorded scene (preset or TOML), to rebuild the step graph for another "
-        "worker count when it is not a preset",
-    )
-    rep.add_argument(
-        "--variability",
-        choices=["steps", "sample", "median"],
-        default="steps",
-        help="each replayed step costs what a recorded step drawn at random did (default), "
-        "each task a draw from its own spread, or its median",
-    )
-    rep.add_argument("--out", required=True, help="output folder")
-    return rep
-
-
+# -- hetsim replay (its options are in sim_tasks.app.cli) -------------------------------
 def cmd_replay(args: argparse.Namespace) -> int:
     """``hetsim replay``: writes ``timeline.json`` (predicted), ``trace.json``,
     ``report.html`` (recorded above predicted) and ``summary.json`` under ``--out``."""

@@ -15,13 +15,13 @@ import pytest
 
 from profiles import Timeline, fit_costs
 from profiles.timeline import Event
+from sim_tasks.app.cli import add_replay_parser
 from sim_tasks.app.runner import run_scene
 from sim_tasks.bench.scenes import replay_scene
 from sim_tasks.errors import InputFileError, MachineError
 from sim_tasks.model.simulation import Simulation
 from sim_tasks.studies.prediction import (
     THIS_MACHINE_LINK,
-    add_replay_parser,
     cmd_replay,
     figure4_predictions,
     fit_timeline,
