@@ -40,6 +40,9 @@ def _non_negative(value: str) -> int:
     return n
 
 
+STEP_HELP = (
+    "the step to draw: median, typical (closest to every task's median), p90, max, or a step number"
+)
 DEVICE_HELP = (
     "OpenCL device: a substring of '<platform>: <device>' (default: $HETSIM_DEVICE, then "
     "$PYOPENCL_CTX, then the best device; 'hetsim devices' lists them)"
@@ -245,7 +248,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fig.add_argument("--pocl-threads", type=_positive, default=None)
     fig.add_argument("--device", default=None, help=DEVICE_HELP)
-    fig.add_argument("--step", default="median", help="the step to draw: 'median' or a step number")
+    fig.add_argument("--step", default="median", help=STEP_HELP)
+    fig.add_argument(
+        "--repeat",
+        type=_positive,
+        default=1,
+        help="run the modes this many times, interleaved, for the copy/shared ratio's spread",
+    )
     fig.add_argument(
         "--extent-ms",
         type=float,
@@ -299,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="OTHER",
         help="another timeline.json drawn below it (repeatable)",
     )
-    rep.add_argument("--step", default="median")
+    rep.add_argument("--step", default="median", help=STEP_HELP)
     rep.add_argument("--extent-ms", type=float, default=None)
     rep.add_argument("--title", default=None)
     rep.add_argument("--out", required=True, help="the HTML file to write")

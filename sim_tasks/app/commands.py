@@ -71,12 +71,16 @@ def cmd_run(args) -> int:
 
 
 def _step_arg(value: str):
-    if value == "median":
+    from profiles.report import STEP_CHOICES
+
+    if value in STEP_CHOICES:
         return value
     try:
         return int(value)
     except ValueError:
-        raise OptionError(f"--step must be 'median' or a step number, got {value!r}") from None
+        raise OptionError(
+            f"--step must be one of {', '.join(STEP_CHOICES)} or a step number, got {value!r}"
+        ) from None
 
 
 def cmd_figure4(args) -> int:
@@ -88,6 +92,9 @@ def cmd_figure4(args) -> int:
     check_step(step, args.steps)  # before any folder is made
     for mode in FIGURE4_MODES:  # each mode's run has a folder of its own
         prepare_out(Path(args.out) / mode, force=args.force)
+    for r in range(2, args.repeat + 1):
+        for mode in FIGURE4_MODES:
+            prepare_out(Path(args.out) / f"repeat-{r}" / mode, force=args.force)
     summary = run_figure4(
         load_scene(args.scene),
         args.out,
@@ -97,12 +104,18 @@ def cmd_figure4(args) -> int:
         step=step,
         extent_ms=args.extent_ms,
         progress=False if args.no_progress else None,
+        repeat=args.repeat,
     )
     print(format_figure4(summary))
     if args.predict:
         from ..studies.prediction import figure4_predictions
 
-        predicted = figure4_predictions(args.out, args.predict, step=step, extent_ms=args.extent_ms)
+        try:
+            predicted = figure4_predictions(
+                args.out, args.predict, step=step, extent_ms=args.extent_ms
+            )
+        except ValueError as exc:  # a step the predicted timelines cannot draw
+            raise OptionError(f"--step {args.step}: {exc}") from None
         for machine, modes in predicted.items():
             for mode, entry in modes.items():
                 median = entry["step_ms"]["median"]
@@ -176,7 +189,10 @@ def _load_timeline(path: str):
 def _check_step(step, path: str, timeline) -> None:
     """``--step N`` must name a step the timeline keeps."""
     if isinstance(step, int) and step not in {s for s, _, _ in timeline.steps}:
-        raise OptionError(f"--step {step}: {path} keeps steps {timeline.kept_steps_text()}")
+        raise OptionError(
+            f"--step {step}: {path} keeps steps {timeline.kept_steps_text()} "
+            "(or use median, typical, p90, max)"
+        )
 
 
 def _check_extent(extent_ms: float | None) -> None:
@@ -196,7 +212,10 @@ def cmd_report(args) -> int:
         tl = _load_timeline(path)
         _check_step(step, path, tl)
         label = " ".join(str(tl.meta.get(k)) for k in ("scene", "mode") if tl.meta.get(k))
-        panels.append((label or str(path), tl))
+        label = label or str(path)
+        if label in {lb for lb, _ in panels}:  # two runs of one scene and mode
+            label = f"{label} ({path})"
+        panels.append((label, tl))
     try:
         out = atomic_write(
             args.out,

@@ -7,6 +7,8 @@ its statistics from the aggregates of every step (``profiles.stats.whole_run``).
 
 from __future__ import annotations
 
+import html
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +25,8 @@ from profiles import (
     write_report,
 )
 from profiles.recorder import DEFAULT_KEEP_FIRST, DEFAULT_KEEP_LAST
+from profiles.report.compare import ratio_of_medians, ratio_text, step_ms
+from profiles.report.styles import fmt
 from taskgraph import DeviceError, open_device
 
 from ..app.runner import run_scene, write_json
@@ -85,12 +89,19 @@ def run_figure4(
     extent_ms: float | None = None,
     progress: bool | None = None,
     extra_panels: list[tuple[str, Timeline]] | None = None,
+    repeat: int = 1,
 ) -> dict[str, Any]:
     """Run ``scene`` in both memory modes and write the report, traces and summary.
 
     Writes ``out/figure4.html``, ``out/<mode>/timeline.json``, ``out/<mode>/trace.json``
-    and ``out/summary.json``; returns the summary.
+    and ``out/summary.json``; returns the summary. With ``repeat`` N > 1 the modes run N
+    times, interleaved (shared, copy, shared, copy, ...), the later runs' files under
+    ``out/repeat-<k>/<mode>/``; the page draws the first runs and the summary's
+    ``repeats`` and ``copy_over_shared_spread`` give the ratio's spread
+    (:func:`ratio_spread`).
     """
+    if repeat < 1:
+        raise OptionError(f"--repeat must be 1 or more, got {repeat}")
     check_step(step, steps)
     device = open_device() if scene.n_small else None
     if device is not None and not device.zero_copy:
@@ -107,41 +118,101 @@ def run_figure4(
         "modes": {},
     }
     panels: list[tuple[str, Timeline]] = []
-    for mode in MODES:
-        result = run_scene(
-            scene,
-            steps,
-            cpu_workers=cpu_workers,
-            mode=mode,
-            out=out / mode,
-            pocl_threads=pocl_threads,
-            progress=progress,
-        )
-        save_chrome_trace(result.timeline, out / mode / "trace.json")
-        s = result.summary
-        skip = s["warmup_steps"]
-        summary["device"] = s["device"]
-        summary["pocl_threads"] = s["pocl_threads"]
-        summary["modes"][mode] = {
-            "step_ms": s["step_ms"],
-            "phases_ms": s["phases_ms"],
-            **timeline_stats(result.timeline, skip),
-        }
-        summary[mode] = {"step_ms": s["step_ms"], "phases_ms": s["phases_ms"]}
-        panels.append((f"({'ab'[len(panels)]}) {mode} memory", result.timeline))
+    runs: dict[str, list[Timeline]] = {mode: [] for mode in MODES}
+    for k in range(1, repeat + 1):
+        for mode in MODES:
+            folder = out / mode if k == 1 else out / f"repeat-{k}" / mode
+            result = run_scene(
+                scene,
+                steps,
+                cpu_workers=cpu_workers,
+                mode=mode,
+                out=folder,
+                pocl_threads=pocl_threads,
+                progress=progress,
+            )
+            save_chrome_trace(result.timeline, folder / "trace.json")
+            runs[mode].append(result.timeline)
+            if k > 1:
+                continue
+            s = result.summary
+            skip = s["warmup_steps"]
+            summary["device"] = s["device"]
+            summary["pocl_threads"] = s["pocl_threads"]
+            summary["modes"][mode] = {
+                "step_ms": s["step_ms"],
+                "phases_ms": s["phases_ms"],
+                **timeline_stats(result.timeline, skip),
+            }
+            summary[mode] = {"step_ms": s["step_ms"], "phases_ms": s["phases_ms"]}
+            panels.append((f"({'ab'[len(panels)]}) {mode} memory", result.timeline))
     summary["copy_over_shared"] = (
         summary["copy"]["step_ms"]["median"] / summary["shared"]["step_ms"]["median"]
     )
+    spread = ratio_spread(runs["shared"], runs["copy"])
+    summary["repeats"] = spread["repeats"]
+    summary["copy_over_shared_spread"] = {k: v for k, v in spread.items() if k != "repeats"}
     panels += extra_panels or []
-    write_report(
-        panels,
-        out / "figure4.html",
-        step=step,
-        extent_ms=extent_ms,
-        title=f"hetsim Figure 4: {scene.name}, shared vs copy, {cpu_workers} CPU worker(s)",
-    )
+    try:
+        write_report(
+            panels,
+            out / "figure4.html",
+            step=step,
+            extent_ms=extent_ms,
+            title=f"hetsim Figure 4: {scene.name}, shared vs copy, {cpu_workers} CPU worker(s)",
+            sections=[repeat_section(summary)],
+        )
+    except ValueError as exc:  # a step the runs did not keep
+        raise OptionError(f"--step {step}: {exc}") from None
     write_json(out / "summary.json", summary)
     return summary
+
+
+def ratio_spread(shared: list[Timeline], copy: list[Timeline]) -> dict[str, Any]:
+    """The copy/shared ratio of median step times with its spread: per repeat (run k of
+    each mode) its ratio; over the repeats their median, min and max; over the pooled
+    kept measured steps of all repeats the bootstrap interval
+    (:func:`profiles.report.compare.ratio_of_medians`). Within noise when the bootstrap
+    interval or the repeats' range contains 1."""
+    repeats = []
+    for a, b in zip(shared, copy, strict=True):
+        ma, mb = statistics.median(step_ms(a)), statistics.median(step_ms(b))
+        repeats.append({"shared_ms": ma, "copy_ms": mb, "ratio": mb / ma})
+    ratios = [r["ratio"] for r in repeats]
+    pooled = ratio_of_medians(
+        [v for tl in shared for v in step_ms(tl)], [v for tl in copy for v in step_ms(tl)]
+    )
+    within = pooled["within_noise"] or min(ratios) <= 1 <= max(ratios)
+    return {
+        "repeats": repeats,
+        "median": statistics.median(ratios),
+        "min": min(ratios),
+        "max": max(ratios),
+        "pooled": pooled,
+        "within_noise": within,
+    }
+
+
+def repeat_section(summary: dict[str, Any]) -> str:
+    """HTML: the copy/shared ratio of each repeat and its spread."""
+    spread = summary["copy_over_shared_spread"]
+    rows = "".join(
+        f"<tr><td class='num'>{k}</td><td class='num'>{fmt(r['shared_ms'])}</td>"
+        f"<td class='num'>{fmt(r['copy_ms'])}</td><td class='num'>{fmt(r['ratio'])}</td></tr>"
+        for k, r in enumerate(summary["repeats"], start=1)
+    )
+    verdict = "within noise" if spread["within_noise"] else "outside the noise"
+    n = len(summary["repeats"])
+    return (
+        "<section class='repeats'><h2>copy / shared over repeated runs</h2>"
+        f"<p>copy / shared = <b>{fmt(spread['median'])}</b> (median of {n} interleaved "
+        f"run(s), range {fmt(spread['min'])}–{fmt(spread['max'])}; pooled steps: "
+        f"{html.escape(ratio_text(spread['pooled']))}): <b>{verdict}</b>. A ratio is "
+        "within noise when the bootstrap interval of the pooled steps or the range over "
+        "the repeats contains 1; run with --repeat N for a range.</p>"
+        "<table><thead><tr><th>run</th><th>shared median (ms)</th><th>copy median (ms)"
+        f"</th><th>copy / shared</th></tr></thead><tbody>{rows}</tbody></table></section>"
+    )
 
 
 def format_figure4(summary: dict[str, Any]) -> str:
@@ -157,5 +228,14 @@ def format_figure4(summary: dict[str, Any]) -> str:
             f"{mode:<8}{s['median']:>10.3f}{s['p10']:>8.3f}{s['p90']:>8.3f}"
             f"{100 * m['cpu_gpu_overlap']:>8.0f}%"
         )
-    lines.append(f"copy / shared = {summary['copy_over_shared']:.3f}")
+    spread = summary.get("copy_over_shared_spread")
+    if spread is None:
+        lines.append(f"copy / shared = {summary['copy_over_shared']:.3f}")
+    else:
+        verdict = "within noise" if spread["within_noise"] else "outside the noise"
+        lines.append(
+            f"copy / shared = {fmt(spread['median'])} over {len(summary['repeats'])} run(s) "
+            f"(range {fmt(spread['min'])}-{fmt(spread['max'])}; pooled steps "
+            f"{ratio_text(spread['pooled'])}): {verdict}"
+        )
     return "\n".join(lines)

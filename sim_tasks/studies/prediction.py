@@ -520,20 +520,24 @@ def replay_summary(recorded: Timeline, predicted: Timeline) -> dict[str, Any]:
 def predicted_panels(measured: dict[str, Timeline], preset: str | Path | Machine) -> list:
     """Panels ``(label, predicted timeline)`` for ``hetsim figure4 --predict PRESET``: each
     measured mode replayed on the machine in the same mode, and in copy mode only when the
-    machine has no zero-copy memory (from the copy recording, else the shared one)."""
+    machine has no zero-copy memory (from the copy recording, else the shared one). Each
+    predicted timeline's ``meta["replay"]["recorded_from"]`` names the measured mode it
+    was replayed from (the report draws it at that recording's step)."""
     machine = load_machine(preset)
     panels: list[tuple[str, Timeline]] = []
     modes = [m for m in ("shared", "copy") if m in measured]
     wanted = modes if machine.zero_copy else ["copy"]
     letters = "cdefghijklmnopqrstuvwxyz"
     for mode in wanted:
-        source = measured.get(mode) or measured.get("copy") or measured.get("shared")
-        if source is None:
+        source_mode = next((m for m in (mode, "copy", "shared") if m in measured), None)
+        if source_mode is None:
             continue
+        source = measured[source_mode]
         memory = mode
         if mode == "shared" and source.meta.get("memory") in ZERO_COPY_MODES:
             memory = source.meta["memory"]  # the mechanism the run used: maps or SVM
         predicted = replay_timeline(source, machine, mode=memory)
+        predicted.meta["replay"]["recorded_from"] = source_mode
         label = f"({letters[len(panels)]}) {mode} memory, predicted on {machine.name}"
         panels.append((label, predicted))
     return panels
@@ -561,6 +565,8 @@ def figure4_predictions(
     if not measured:
         raise InputFileError(f"no measured timelines under {out} (run figure4 first)")
     panels = [(f"({'ab'[i]}) {mode} memory", tl) for i, (mode, tl) in enumerate(measured.items())]
+    label_of = {mode: label for (label, _), mode in zip(panels, measured, strict=True)}
+    follows: dict[str, str] = {}
     entry: dict[str, Any] = {}
     for name in presets_wanted:
         extra = predicted_panels(measured, name)
@@ -568,6 +574,7 @@ def figure4_predictions(
             letter = "abcdefghijklmnopqrstuvwxyz"[len(panels)]
             label = f"({letter}) " + label.split(") ", 1)[1]
             panels.append((label, tl))
+            follows[label] = label_of[tl.meta["replay"]["recorded_from"]]
             machine = tl.meta["machine"]["name"]
             mode = "shared" if tl.meta["memory"] in ZERO_COPY_MODES else tl.meta["memory"]
             folder = out / "predicted" / f"{machine}-{mode}"
@@ -584,6 +591,7 @@ def figure4_predictions(
         step=step,
         extent_ms=extent_ms,
         title=f"hetsim Figure 4: {scene}, measured and predicted",
+        follows=follows,
     )
     summary_path = out / "summary.json"
     if summary_path.exists():
