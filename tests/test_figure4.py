@@ -8,7 +8,7 @@ from sim_tasks.errors import DeviceError, OptionError
 from sim_tasks.model.scene import load_scene
 from sim_tasks.studies.figure4 import check_step, run_figure4
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = pytest.mark.timeout(600)
 
 
 def test_figure4_writes_report_traces_and_summary(tmp_path):
@@ -58,6 +58,8 @@ def test_report_command_draws_any_timeline_against_another(tmp_path, capsys):
     )
     text = out.read_text()
     assert "pile shared" in text and "pile copy" in text
+    assert "<title>pile shared vs pile copy</title>" in text  # the title names both runs
+    assert "class='comparison'" in text and "ratio [95 % interval]" in text
 
 
 def test_report_of_a_missing_or_bad_file_is_a_clear_error(tmp_path, capsys):
@@ -93,3 +95,25 @@ def test_figure4_on_a_device_without_zero_copy_memory_says_what_to_run(
     with pytest.raises(DeviceError, match="has no zero-copy memory: compare `hetsim run --mode"):
         figure4.run_figure4(load_scene("pile"), tmp_path, steps=4)
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_figure4_repeat_gives_the_ratio_spread_and_the_page_its_tables(tmp_path):
+    summary = run_figure4(
+        load_scene("pile"), tmp_path, steps=6, cpu_workers=1, progress=False, repeat=2
+    )
+    assert len(summary["repeats"]) == 2
+    spread = summary["copy_over_shared_spread"]
+    ratios = [r["ratio"] for r in summary["repeats"]]
+    assert spread["min"] == min(ratios) and spread["max"] == max(ratios)
+    assert spread["pooled"]["low"] <= spread["pooled"]["ratio"] <= spread["pooled"]["high"]
+    assert (tmp_path / "repeat-2" / "copy" / "timeline.json").exists()
+    text = (tmp_path / "figure4.html").read_text()
+    assert "copy / shared over repeated runs" in text
+    assert "class='comparison'" in text and "(b) copy memory against (a) shared memory" in text
+
+
+def test_a_bad_step_choice_is_one_line(tmp_path, capsys):
+    assert main(["figure4", "--step", "fastest", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "median, typical, p90, max" in err and "fastest" in err

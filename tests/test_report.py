@@ -6,7 +6,8 @@ import sys
 import pytest
 
 from profiles import Event, Timeline, report_figure, write_report
-from profiles.report import STYLES, panel_rows, shown_step, span_classes
+from profiles.report import STYLES, class_styles, panel_rows, shown_step, span_classes
+from profiles.stats import complete_critical_path
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -93,8 +94,16 @@ def test_rows_and_colour_classes():
     assert panel_rows(serial()) == SERIAL_ROWS
     step = threaded().of_step(3)
     families = {e.task: cls for e, cls in zip(step, span_classes(step), strict=True)}
-    assert families["sort[0]"] == families["sort[1]"] == families["merge"] == "cpu_even"
-    assert families["ls[0]"] == families["ls[1]"] == "cpu_odd"
+    assert families["sort[0]"] == families["sort[1]"] == "cpu:sort"
+    assert families["ls[0]"] == families["ls[1]"] == "cpu:ls"
+    assert families["merge"] == "cpu:merge"
+    styles = class_styles([step])
+    assert [styles[k].legend for k in ("cpu:sort", "cpu:ls", "cpu:merge")] == [
+        "CPU: sort",
+        "CPU: ls",
+        "CPU: merge",
+    ]
+    assert len({styles[k].colour for k in ("cpu:sort", "cpu:ls", "cpu:merge")}) == 3
 
 
 def test_figure_panels_rows_colours_and_fixed_extent():
@@ -111,26 +120,30 @@ def test_figure_panels_rows_colours_and_fixed_extent():
     assert "step 3, 22.00 ms" in titles[0] and "PREDICTED" not in titles[0]
     assert "step 0, 15.00 ms" in titles[1] and "PREDICTED" in titles[1]
 
-    colours = {STYLES[k].legend: STYLES[k].colour for k in STYLES}
+    styles = class_styles([threaded().of_step(3), serial().of_step(0)])
+    colours = {s.legend: s.colour for s in styles.values()}
+    spans = [t for t in fig.data if t.type == "bar" and t.meta != "critical-path"]
     bars = 0
-    for trace in fig.data:
-        assert trace.type == "bar" and trace.orientation == "h"
+    for trace in spans:
+        assert trace.orientation == "h"
         assert trace.marker.color == colours[trace.name]
         bars += len(trace.x)
         assert all(0 <= b < 22.0 for b in trace.base)
         assert "customdata[4]" in trace.hovertemplate
     assert bars == len(threaded().of_step(3)) + len(serial().of_step(0))
-    legend = [t.name for t in fig.data if t.showlegend]
+    legend = [t.name for t in fig.data if t.showlegend is not False]
     assert len(legend) == len(set(legend)) == len({t.name for t in fig.data})
 
     def tasks(name, axis):
-        return {c[0] for t in fig.data if t.name == name and t.yaxis == axis for c in t.customdata}
+        return {c[0] for t in spans if t.name == name and t.yaxis == axis for c in t.customdata}
 
-    green, red = STYLES["cpu_even"].legend, STYLES["cpu_odd"].legend
-    assert tasks(green, "y") == {"sort[0]", "sort[1]", "merge"}
-    assert tasks(red, "y") == {"ls[0]", "ls[1]"}
-    assert tasks(green, "y2") == {"sort"} and tasks(red, "y2") == {"merge"}
-    copies = [t for t in fig.data if t.name == STYLES["copy"].legend and t.yaxis == "y"]
+    assert tasks("CPU: sort", "y") == {"sort[0]", "sort[1]"}
+    assert tasks("CPU: ls", "y") == {"ls[0]", "ls[1]"}
+    assert tasks("CPU: sort", "y2") == {"sort"} and tasks("CPU: merge", "y2") == {"merge"}
+    # the same family has the same colour in both panels; names written in the bars
+    assert tasks("CPU: merge", "y") == {"merge"}
+    assert "sort[0]" in next(t for t in spans if t.name == "CPU: sort").text
+    copies = [t for t in spans if t.name == STYLES["copy"].legend and t.yaxis == "y"]
     assert {int(y) for t in copies for y in t.y} == {THREADED_ROWS.index("opencl-copies")}
 
 
@@ -207,16 +220,55 @@ def test_browser_check_sees_javascript_errors(tmp_path):
     assert javascript_errors(console), "a JavaScript error went unnoticed; the check is blind"
 
 
+def div(dom: str, div_id: str) -> str:
+    """The part of ``dom`` from the element of id ``div_id`` to the next plot's div."""
+    start = dom.index(f'id="{div_id}"')
+    end = dom.find("<div id=", start + 1)
+    return dom[start : end if end > 0 else len(dom)]
+
+
 def test_report_renders_in_chromium(tmp_path):
-    path = write_report(two_runs(), tmp_path / "report.html")
+    path = write_report(
+        two_runs(), tmp_path / "report.html", follows={"serial, predicted": "threaded, copy"}
+    )
     dom, console = render(path, tmp_path)
     assert javascript_errors(console) == []
-    assert dom.count('class="main-svg"') >= 1, "plotly drew nothing"
-    ticks = re.findall(r'<g class="y\d*tick"><text[^>]*data-unformatted="([^"]*)"', dom)
+    timelines = div(dom, "timelines")
+    assert timelines.count('class="main-svg"') >= 1, "plotly drew nothing"
+    ticks = re.findall(r'<g class="y\d*tick"><text[^>]*data-unformatted="([^"]*)"', timelines)
     assert ticks == THREADED_ROWS + SERIAL_ROWS
-    bars = len(re.findall(r'<g class="point"><path d="M[\d.,-]+V[\d.-]+H[\d.-]+V[\d.-]+Z"', dom))
-    assert bars == len(threaded().of_step(3)) + len(serial().of_step(0))
+    bars = len(
+        re.findall(r'<g class="point"><path d="M[\d.,-]+V[\d.-]+H[\d.-]+V[\d.-]+Z"', timelines)
+    )
+    path_spans = len(complete_critical_path(threaded(), 3)["spans"])
+    assert bars == len(threaded().of_step(3)) + len(serial().of_step(0)) + path_spans
+    # the critical path is drawn and in the legend; the predicted panel is tinted
+    assert 'data-unformatted="critical path"' in timelines
+    assert 'data-unformatted="critical path: waits"' in timelines
+    assert "PREDICTED (replay from threaded, copy)" in timelines
+    assert "fill: rgb(255, 196, 0)" in timelines
     assert "Critical path of step 3" in dom
+    # a step series per timeline, each with stacked bars
+    for i in (0, 1):
+        series = div(dom, f"series-{i}")
+        assert "Step time over the run by cause" in series
+        assert 'class="point"' in series
+    # comparison table and the step-time distributions on one axis
+    assert 'class="comparison"' in dom and "within noise" in dom
+    assert 'class="boxlayer' in div(dom, "distributions")
+    assert 'class="predicted"' in dom  # the predicted section's styling
+
+
+def test_clicking_a_step_redraws_the_timelines_in_chromium(tmp_path):
+    path = write_report([("threaded", threaded())], tmp_path / "report.html")
+    page = tmp_path / "clicked.html"
+    script = "<script>window.addEventListener('load', function () { hetsimDrawStep(1); });"
+    page.write_text(path.read_text().replace("</body>", script + "</script></body>"))
+    dom, console = render(page, tmp_path)
+    assert javascript_errors(console) == []
+    timelines = div(dom, "timelines")
+    assert "step 1, 20.00 ms" in timelines and "step 3, 22.00 ms" not in timelines
+    assert "drawn: step 1" in dom
 
 
 def test_profiles_imports_neither_the_simulation_nor_plotly():

@@ -42,8 +42,11 @@ def ratio_of_medians(a: Sequence[float], b: Sequence[float]) -> Ratio:
     samples (resampling ``a`` and ``b`` independently) and whether it is within noise
     (the interval contains 1). NaN for an empty side or a zero median of ``a``."""
     xa, xb = np.asarray(a, float), np.asarray(b, float)
-    nan: Ratio = {"ratio": float("nan"), "low": float("nan"), "high": float("nan")} | {
-        "within_noise": True
+    nan: Ratio = {
+        "ratio": float("nan"),
+        "low": float("nan"),
+        "high": float("nan"),
+        "within_noise": True,
     }
     if not xa.size or not xb.size or np.median(xa) == 0:
         return nan

@@ -166,12 +166,11 @@ def p90_by_task(timeline: Timeline) -> dict[str, float]:
         from ..stats import whole_run
 
         try:
-            stats = whole_run(timeline, default_skip_steps(timeline)).task_stats()
+            agg = whole_run(timeline, default_skip_steps(timeline))
         except ValueError:
-            stats = whole_run(timeline, 0).task_stats()
-    else:
-        stats = task_stats(timeline, default_skip_steps(timeline))
-    return {t: s["p90_ms"] for t, s in stats.items()}
+            agg = whole_run(timeline, 0)
+        return {t: s["p90_ms"] for t, s in agg.task_stats().items()}
+    return {t: s["p90_ms"] for t, s in task_stats(timeline, default_skip_steps(timeline)).items()}
 
 
 def _work_in_step(events: Sequence[Event]) -> dict[str, float]:

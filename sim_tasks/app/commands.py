@@ -201,13 +201,13 @@ def _check_extent(extent_ms: float | None) -> None:
 
 
 def cmd_report(args) -> int:
-    from profiles import write_report
+    from profiles import Timeline, write_report
 
     _check_extent(args.extent_ms)
     step = _step_arg(args.step)
     if Path(args.out).is_dir():
         raise OutputError(f"--out {args.out!r} is a folder; name the HTML file to write")
-    panels = []
+    panels: list[tuple[str, Timeline]] = []
     for path in [args.timeline, *args.vs]:
         tl = _load_timeline(path)
         _check_step(step, path, tl)
