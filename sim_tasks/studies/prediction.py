@@ -470,6 +470,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         [(label_rec, recorded), (label_pred, predicted)],
         out / "report.html",
         title=f"hetsim replay: {recorded.graph} on {machine.name}",
+        follows={label_pred: label_rec},
     )
     summary = replay_summary(recorded, predicted)
     write_json(out / "summary.json", summary)
