@@ -7,6 +7,7 @@ from .aggregate import Histogram, RunAggregates
 from .costmodel import FittedCosts, TaskCost, fit_costs, fit_link
 from .recorder import Recorder
 from .report import report_figure, write_report
+from .run import InsertedTask, Particles, RunDescription
 from .stats import (
     critical_path,
     default_skip_steps,
@@ -19,6 +20,7 @@ from .stats import (
     task_stats,
     unrecorded_ms,
     utilisation,
+    warmup_steps,
     whole_run,
 )
 from .timeline import Event, Timeline, read_stream
@@ -28,8 +30,11 @@ __all__ = [
     "Event",
     "FittedCosts",
     "Histogram",
+    "InsertedTask",
+    "Particles",
     "Recorder",
     "RunAggregates",
+    "RunDescription",
     "TaskCost",
     "Timeline",
     "check_nesting",
@@ -50,6 +55,7 @@ __all__ = [
     "task_stats",
     "unrecorded_ms",
     "utilisation",
+    "warmup_steps",
     "whole_run",
     "write_report",
 ]

@@ -13,6 +13,7 @@ from taskgraph import QUEUE_LANE_NAME
 from taskgraph.observer import Observer, RunInfo, SpanKind
 
 from .aggregate import RunAggregates
+from .run import RunDescription
 from .timeline import Event, Timeline, stream_header
 
 #: Steps kept in full from the recording's first step on: warm-up and the first steps
@@ -66,13 +67,18 @@ class Recorder(Observer):
     or after the run).
 
     Device spans in the timeline are moved by the clock drift measured between the
-    calibrations at each run's start and end (``meta["clock"]`` keeps both, the drift and
+    calibrations at each run's start and end (``Timeline.clock`` keeps both, the drift and
     the residual uncertainty); the aggregates and the stream hold them uncorrected (the
     drift is a few ppm: it moves times, not durations).
 
+    The facts each run states at its start (``RunInfo.meta``, merged over ``meta``) become
+    the timeline's :class:`~profiles.run.RunDescription` (:meth:`description`).
+
     Args:
         device_times: read OpenCL profiling times for kernel and copy spans.
-        meta: extra metadata for the timeline.
+        meta: facts about the run that its executor does not state (``precision``, say),
+            by :class:`~profiles.run.RunDescription` field name; others go to its
+            ``extra``.
         keep_first: steps kept in full from the first recorded step on (warm-up included).
         keep_last: the most recent steps kept in full; None keeps every step (memory then
             grows with the run).
@@ -128,6 +134,7 @@ class Recorder(Observer):
             self.aggregates = RunAggregates(self.lanes, queue)
         self.graph, self.executor = run.graph, run.executor
         self.meta.update(run.meta)
+        self.description()  # a fact of the wrong type is refused before any task runs
         if self.stream is not None:
             self._open_stream(run)
         self._runs += 1
@@ -271,6 +278,14 @@ class Recorder(Observer):
         out["window"] = {"keep_first": self.keep_first, "keep_last": self.keep_last}
         return out
 
+    def description(self) -> RunDescription:
+        """The typed description of the recorded run (of the latest run, when several
+        appended to this recording).
+
+        Raises:
+            ValueError: a stated fact has the wrong type (the field is named)."""
+        return RunDescription.from_meta(self.meta)
+
     def kept_steps(self) -> list[int]:
         """Numbers of the completed steps whose events are kept, in order."""
         return sorted([*self._first, *self._last])
@@ -303,7 +318,8 @@ class Recorder(Observer):
             rows += kept
         rows += self._open
         value = _KIND_VALUE.get
-        roles = self.meta.get("lane_roles") or {}
+        run = self.description()
+        roles = run.lane_roles
         device_lanes = {i for i, name in enumerate(self.lanes) if roles.get(name) == "queue"}
         events = []
         for s, lane, t, k, t0, t1, d in rows:
@@ -312,11 +328,11 @@ class Recorder(Observer):
             events.append(Event(s, lane, t, value(k, k), t0, t1, d))
         events.sort(key=lambda e: (e.start_ns, e.lane))
         steps.sort()
-        meta = dict(self.meta)
+        clock = None
         if self._clocks:
             first, last = self._clocks[-1]
             span_s = max(last["host_ns"] - first["host_ns"], 1) * 1e-9
-            meta["clock"] = {
+            clock = {
                 "start": first,
                 "end": last,
                 "drift_ns": last["offset_ns"] - first["offset_ns"],
@@ -324,14 +340,15 @@ class Recorder(Observer):
                 # what the correction leaves: the looser of the two calibrations
                 "residual_ns": max(first["uncertainty_ns"], last["uncertainty_ns"]),
             }
-        if self.error is not None:
-            meta["error"] = f"{type(self.error).__name__}: {self.error}"
+        error = f"{type(self.error).__name__}: {self.error}" if self.error is not None else None
         return Timeline(
             lanes=list(self.lanes),
             events=events,
             steps=steps,
             graph=self.graph,
             executor=self.executor,
-            meta=meta,
+            run=run,
+            clock=clock,
+            error=error,
             aggregates=self._aggregates_dict(),
         )

@@ -112,8 +112,8 @@ def panel_rows(timeline: Timeline) -> list[str]:
 
 def _row_label(timeline: Timeline, row: str) -> str:
     """A row's tick text: the queue lane also shows how well its spans sit on the host
-    clock (``meta["clock"]["residual_ns"]``, recorded by ``Recorder``)."""
-    clock = timeline.meta.get("clock") or {}
+    clock (``Timeline.clock["residual_ns"]``, recorded by ``Recorder``)."""
+    clock = timeline.clock or {}
     queue = queue_lane(timeline)
     if queue is not None and row == timeline.lanes[queue] and "residual_ns" in clock:
         us = clock["residual_ns"] / 1e3
@@ -186,11 +186,11 @@ def _step_window(timeline: Timeline, step: int) -> tuple[int, int]:
 
 def panel_title(label: str, timeline: Timeline, step: int) -> str:
     start, end = _step_window(timeline, step)
-    facts = [str(timeline.meta[k]) for k in ("mode", "device") if timeline.meta.get(k)]
+    facts = [str(v) for v in (timeline.run.mode, timeline.run.device) if v]
     text = f"<b>{html.escape(label)}</b>: step {step}, {(end - start) * 1e-6:.2f} ms"
     if facts:
         text += " · " + html.escape(", ".join(facts))
-    if timeline.meta.get("predicted"):
+    if timeline.run.predicted:
         text += " · <i>PREDICTED (replay, not measured)</i>"
     return text
 
@@ -376,12 +376,11 @@ def timeline_tables(label: str, timeline: Timeline, step: int) -> str:
     skipped = len(tl.steps) - count
     agg, note = run_stats(tl)
     parts = [f"<h2>{html.escape(label)}</h2>"]
-    if tl.meta.get("predicted"):
+    if tl.run.predicted:
         parts.append("<p class='predicted'>Predicted timeline (a replay), not a measurement.</p>")
-    facts = {"graph": tl.graph, "executor": tl.executor}
-    for key in ("scene", "mode", "device", "cpu_workers"):
-        if key in tl.meta:
-            facts[key] = tl.meta[key]
+    run = tl.run
+    facts = {"graph": tl.graph, "executor": tl.executor, "scene": run.scene, "mode": run.mode}
+    facts.update({"device": run.device, "cpu_workers": run.cpu_workers})
     parts.append(
         "<p class='facts'>"
         + " · ".join(f"{html.escape(k)}: {html.escape(str(v))}" for k, v in facts.items() if v)
@@ -430,7 +429,7 @@ def timeline_tables(label: str, timeline: Timeline, step: int) -> str:
         else "<p>No idle or wait spans.</p>"
     )
     parts.append(f"<h3>Critical path of step {step} (ms from its start)</h3>")
-    if "edges" in tl.meta:
+    if tl.run.edges is not None:
         path = critical_path(tl, step)
         parts.append(
             _table(

@@ -155,13 +155,22 @@ def queue_lane(timeline: Timeline) -> int | None:
     return timeline.lanes.index(QUEUE_LANE_NAME) if QUEUE_LANE_NAME in timeline.lanes else None
 
 
+def warmup_steps(steps: int) -> int:
+    """How many of a run's ``steps`` completed steps are warm-up, left out of its timings:
+    the first (it pays for first-time kernel set-up) when there are more than 2, else
+    none. The one rule of the run summary, the report, the cost model and the replay."""
+    return 1 if steps > 2 else 0
+
+
 def default_skip_steps(timeline: Timeline) -> int:
-    """The ``skip_steps`` that leaves out the first step as warm-up when the timeline has
-    more than 3 steps, and nothing otherwise. A step number, like every ``skip_steps``."""
+    """The ``skip_steps`` that leaves out the :func:`warmup_steps` of the timeline's
+    steps (counted in its aggregates when it is trimmed) after its first. A step number,
+    like every ``skip_steps``."""
     if not timeline.steps:
         return 0
     first = min(s for s, _, _ in timeline.steps)
-    return first + 1 if len(timeline.steps) > 3 else first
+    count = timeline.aggregates["steps"] if timeline.trimmed else len(timeline.steps)
+    return first + warmup_steps(count)
 
 
 def measured_steps(timeline: Timeline, skip_steps: int = 0) -> list[tuple[int, int, int]]:
@@ -324,18 +333,15 @@ def task_stats(timeline: Timeline, skip_steps: int = 0) -> dict[str, TaskStats]:
 
 
 def graph_edges(timeline: Timeline) -> list[tuple[str, str]]:
-    """The graph's scheduling dependencies ``(before, after)`` from ``meta["edges"]``.
+    """The graph's scheduling dependencies ``(before, after)`` (``Timeline.run.edges``).
 
     Raises:
-        ValueError: naming the missing ``"edges"`` key (timelines recorded before the
-            executors stored the graph do not have it).
+        ValueError: the graph's edges were not recorded (timelines recorded before the
+            executors stored the graph).
     """
-    if "edges" not in timeline.meta:
-        raise ValueError(
-            "timeline meta has no 'edges' key: the graph's dependencies were not recorded "
-            f"(meta keys: {sorted(timeline.meta)})"
-        )
-    return [(u, v) for u, v in timeline.meta["edges"]]
+    if timeline.run.edges is None:
+        raise ValueError("the timeline's run description has no edges: not recorded")
+    return list(timeline.run.edges)
 
 
 def critical_path(timeline: Timeline, step: int) -> list[PathEntry]:

@@ -7,9 +7,11 @@ clock. The JSON keeps integers as integers, so a save and load loses nothing.
 
 A recorded timeline holds the events of the steps its recorder kept (a window, see
 :class:`~profiles.Recorder`) and, under ``aggregates``, statistics of every step of the
-run (:mod:`profiles.aggregate`). Version 1 files (no aggregates) still load. A recorder
-can also stream every event to a JSON-lines file (:data:`STREAM_FORMAT`, see
-``docs/timelines.md``); :meth:`Timeline.load` reads those too.
+run (:mod:`profiles.aggregate`), and under ``run`` the typed description of the run
+(:class:`~profiles.run.RunDescription`). Files of versions 1 (no aggregates) and 2 (the
+description as a free-form ``meta`` mapping) still load. A recorder can also stream every
+event to a JSON-lines file (:data:`STREAM_FORMAT`, see ``docs/timelines.md``);
+:meth:`Timeline.load` reads those too.
 """
 
 from __future__ import annotations
@@ -19,10 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .run import RunDescription
+
 FORMAT = "hetsim-timeline"
-VERSION = 2
-#: Versions :meth:`Timeline.from_dict` reads: 1 had no ``aggregates``.
-READABLE_VERSIONS = (1, 2)
+VERSION = 3
+#: Versions :meth:`Timeline.from_dict` reads: 1 had no ``aggregates``; 1 and 2 kept the
+#: run's description, its clock correction and its error in one ``meta`` mapping.
+READABLE_VERSIONS = (1, 2, 3)
 STREAM_FORMAT = "hetsim-timeline-stream"
 STREAM_VERSION = 1
 COLUMNS = ["step", "lane", "task", "kind", "start_ns", "end_ns", "detail"]
@@ -47,14 +52,19 @@ class Event:
 
 @dataclass
 class Timeline:
-    """Events of a run, the lane names, step boundaries and free-form metadata.
+    """Events of a run, the lane names, step boundaries and the run's description.
 
     Attributes:
         lanes: lane names; ``Event.lane`` indexes this list.
         events: sorted by start time.
         steps: ``(step, start_ns, end_ns)`` of every completed step.
         graph, executor: names from the run.
-        meta: JSON-serialisable facts (device, mode, scene, ...).
+        run: what the run was (scene, device, memory, workers, its graph, ...).
+        clock: the device clock's drift between the run's start and end and the
+            residual uncertainty (``start``, ``end``, ``drift_ns``, ``drift_ppm``,
+            ``residual_ns``; :class:`~profiles.Recorder` moved device spans by it), or
+            None (no device, or no second calibration).
+        error: ``"Type: message"`` of the failure that ended the run, or None.
         aggregates: statistics of every step of the run, kept or not
             (:meth:`profiles.aggregate.RunAggregates.to_dict`), or None.
     """
@@ -64,7 +74,9 @@ class Timeline:
     steps: list[tuple[int, int, int]] = field(default_factory=list)
     graph: str = ""
     executor: str = ""
-    meta: dict[str, Any] = field(default_factory=dict)
+    run: RunDescription = field(default_factory=RunDescription)
+    clock: dict[str, Any] | None = None
+    error: str | None = None
     aggregates: dict[str, Any] | None = None
 
     # -- the window -----------------------------------------------------------------
@@ -97,7 +109,9 @@ class Timeline:
             steps=[s for s in self.steps if first <= s[0] <= last],
             graph=self.graph,
             executor=self.executor,
-            meta=dict(self.meta),
+            run=self.run,
+            clock=self.clock,
+            error=self.error,
             aggregates=self.aggregates,
         )
 
@@ -122,7 +136,9 @@ class Timeline:
             "graph": self.graph,
             "executor": self.executor,
             "lanes": list(self.lanes),
-            "meta": self.meta,
+            "run": self.run.to_dict(),
+            "clock": self.clock,
+            "error": self.error,
             "steps": [list(s) for s in self.steps],
             "columns": list(COLUMNS),
             "events": [
@@ -142,13 +158,20 @@ class Timeline:
             )
         lanes = list(data["lanes"])
         events = [_event(i, row, len(lanes)) for i, row in enumerate(data["events"])]
+        if data["version"] >= 3:
+            run = RunDescription.from_dict(data.get("run") or {})
+            clock, error = data.get("clock"), data.get("error")
+        else:
+            run, clock, error = described(data.get("meta") or {})
         return cls(
             lanes=lanes,
             events=events,
             steps=[tuple(s) for s in data["steps"]],
             graph=data.get("graph", ""),
             executor=data.get("executor", ""),
-            meta=data.get("meta", {}),
+            run=run,
+            clock=clock,
+            error=error,
             aggregates=data.get("aggregates"),
         )
 
@@ -178,6 +201,14 @@ class Timeline:
             raise ValueError(f"{path}: not valid JSON ({exc})") from None
         out = cls.from_dict(data)
         return out.only_steps(*steps) if steps is not None else out
+
+
+def described(meta: dict[str, Any]) -> tuple[RunDescription, dict | None, str | None]:
+    """The description, clock correction and error held by a version 1 or 2 timeline's
+    (or an event stream's) ``meta`` mapping."""
+    clock = meta.get("clock")
+    drift = clock if isinstance(clock, dict) and "drift_ns" in clock else None
+    return RunDescription.from_meta(meta), drift, meta.get("error")
 
 
 def _event(i: int, row: Any, n_lanes: int, where: str = "timeline event") -> Event:
@@ -269,7 +300,6 @@ def read_stream(path: str | Path, steps: tuple[int, int] | None = None) -> Timel
                 error = row["end"].get("error")
             else:
                 raise ValueError(f"{path}: line {number} is not an event stream line: {line!r}")
-    if error:
-        meta = {**meta, "error": error}
+    run, clock, _ = described(meta)
     events.sort(key=lambda e: (e.start_ns, e.lane))
-    return Timeline(lanes, events, bounds, graph, executor, meta, aggregates)
+    return Timeline(lanes, events, bounds, graph, executor, run, clock, error or None, aggregates)

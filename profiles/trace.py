@@ -38,11 +38,11 @@ TOLERANCE_US = 1e-3
 
 
 def process_name(timeline: Timeline) -> str:
-    """``"scene / mode"`` from ``meta`` where present, else the graph's name (then the
+    """``"scene / mode"`` from the run's description where present, else the graph's name (then the
     executor's, then "hetsim"); ``" (predicted)"`` appended for a predicted timeline."""
-    parts = [str(timeline.meta[k]) for k in ("scene", "mode") if timeline.meta.get(k)]
+    parts = [str(v) for v in (timeline.run.scene, timeline.run.mode) if v]
     name = " / ".join(parts) or timeline.graph or timeline.executor or "hetsim"
-    if timeline.meta.get("predicted"):
+    if timeline.run.predicted:
         name += " (predicted)"
     return name
 
@@ -164,7 +164,9 @@ def chrome_trace(timeline: Timeline) -> dict[str, Any]:
         "otherData": {
             "graph": timeline.graph,
             "executor": timeline.executor,
-            "meta": timeline.meta,
+            "run": timeline.run.to_dict(),
+            "clock": timeline.clock,
+            "error": timeline.error,
             **(
                 {
                     "steps_kept": timeline.kept_steps_text(),

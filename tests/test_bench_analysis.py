@@ -3,6 +3,7 @@
 import pytest
 
 from profiles import Timeline
+from profiles.run import RunDescription
 from profiles.timeline import Event
 from sim_tasks.bench.analysis import analyse_timeline
 
@@ -23,7 +24,12 @@ def test_analyse_timeline_on_a_hand_made_step():
         Event(0, 2, "map:x", "map", 600, 610),
         Event(0, 1, "c", "cpu", 400, 700),
     ]
-    tl = Timeline(lanes, ev, steps=[(0, 0, 1000)], meta={"inserted": [["map:x", "map", "x", "c"]]})
+    tl = Timeline(
+        lanes,
+        ev,
+        steps=[(0, 0, 1000)],
+        run=RunDescription.from_meta({"inserted": [["map:x", "map", "x", "c"]]}),
+    )
     a = analyse_timeline(tl, 0)
     assert a["kernels"] == [2] and a["maps"] == [1] and a["copies"] == [0]
     assert a["enqueue_kernels_ms"] == [pytest.approx(80e-6)]

@@ -15,7 +15,7 @@ pytestmark = pytest.mark.timeout(300)
 
 
 def tl_memory(out):
-    return Timeline.load(out / "timeline.json").meta["memory"]
+    return Timeline.load(out / "timeline.json").run.memory
 
 
 def test_run_writes_summary_and_timeline(tmp_path, capsys):
@@ -48,7 +48,7 @@ def test_run_writes_summary_and_timeline(tmp_path, capsys):
     assert set(summary["step_ms"]) == {"median", "p10", "p90"}
     assert summary["steps"] == 20 and summary["steps_measured"] == 19
     tl = Timeline.load(out / "timeline.json")
-    assert len(tl.steps) == 20 and tl.meta["scene"] == "pile"
+    assert len(tl.steps) == 20 and tl.run.scene == "pile"
 
 
 def test_paper_scene_runs_from_the_command_line(tmp_path, capsys):

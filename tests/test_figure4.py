@@ -16,7 +16,7 @@ def test_figure4_writes_report_traces_and_summary(tmp_path):
     assert (tmp_path / "figure4.html").stat().st_size > 1_000_000  # plotly.js inlined
     for mode in ("shared", "copy"):
         tl = Timeline.load(tmp_path / mode / "timeline.json")
-        assert tl.meta["mode"] == mode and len(tl.steps) == 12
+        assert tl.run.mode == mode and len(tl.steps) == 12
         trace = json.loads((tmp_path / mode / "trace.json").read_text())
         assert check_nesting(trace) == []
         names = {e["args"]["name"] for e in trace["traceEvents"] if e.get("name") == "thread_name"}

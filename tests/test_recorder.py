@@ -7,6 +7,7 @@ import pytest
 
 from profiles import (
     Recorder,
+    RunDescription,
     Timeline,
     overlap_fraction,
     step_summary,
@@ -39,7 +40,7 @@ def test_recorder_buffers_per_lane_and_merges_sorted():
     tl = rec.timeline()
     assert [e.task for e in tl.events] == ["t0", "t1"]
     assert tl.events[0].kind == "dispatch" and tl.events[0].detail == "k"
-    assert tl.meta == {"scene": "x", "device": "d"}
+    assert tl.run == RunDescription(scene="x", device="d")
     assert tl.steps == [(0, 0, 70)]
 
 
@@ -184,7 +185,7 @@ def test_a_failed_run_keeps_the_events_of_its_unfinished_step():
         ThreadedExecutor(1, observer=rec).run(g, store_for(g), steps=6)
     tl = rec.timeline()
     assert [s for s, _, _ in tl.steps] == [0, 2] and tl.aggregates["steps"] == 3
-    assert 3 in {e.step for e in tl.events} and "boom" in tl.meta["error"]
+    assert 3 in {e.step for e in tl.events} and "boom" in tl.error
 
 
 # -- statistics of the whole run ---------------------------------------------------------
@@ -235,17 +236,15 @@ def test_a_stream_reads_back_as_every_event_and_matches_a_trimmed_summary(tmp_pa
     streamed = [e for e in back.events if e.step in kept]
     # The stream holds device spans as converted at the run's start; the timeline moves
     # them by the clock drift measured at its end (a few ns here), nothing else.
-    drift = abs(tl.meta.get("clock", {}).get("drift_ns", 0))
+    drift = abs((tl.clock or {}).get("drift_ns", 0))
     assert len(streamed) == len(tl.events)
     for a, b in zip(streamed, tl.events, strict=True):
         assert replace(a, start_ns=0, end_ns=0) == replace(b, start_ns=0, end_ns=0)
         assert abs(a.start_ns - b.start_ns) <= drift and abs(a.end_ns - b.end_ns) <= drift
     assert back.aggregates == tl.aggregates
 
-    def unclocked(meta):  # the stream knows the start calibration, not the end one
-        return {k: v for k, v in meta.items() if k != "clock"}
-
-    assert unclocked(back.meta) == unclocked(tl.meta)
+    # the stream knows the start calibration, not the drift measured at the end
+    assert back.run == tl.run and back.clock is None
     trimmed, exact = step_summary(tl, 1), step_summary(back, 1)
     assert trimmed["steps_measured"] == exact["steps_measured"] == 149
     assert all(close(trimmed["step_ms"][k], v) for k, v in exact["step_ms"].items())
@@ -290,6 +289,19 @@ def test_device_spans_are_moved_by_the_drift_between_the_two_clock_calibrations(
     dispatch = next(e for e in tl.events if e.kind == "dispatch")
     assert (kernel.start_ns, kernel.end_ns) == (2_000_500, 2_100_550)
     assert (dispatch.start_ns, dispatch.end_ns) == (2_000_000, 2_100_000)  # host clock
-    clock = tl.meta["clock"]
+    clock = tl.clock
+    assert clock is not None and tl.run.clock == start
     assert clock["drift_ns"] == 1000 and clock["residual_ns"] == 700
     assert abs(clock["drift_ppm"] - 500.0) < 1e-9
+
+
+def test_the_run_description_takes_each_fact_once_and_refuses_a_wrong_type():
+    rec = Recorder(meta={"precision": "float32"})
+    facts = {"scene": "s", "dt": 1e-5, "cpu_workers": 2, "particles": {"small": 3, "large": 1}}
+    rec.on_run_start(RunInfo("g", ("a",), "threaded", facts))
+    run = rec.timeline().run
+    assert (run.scene, run.dt_s, run.cpu_workers, run.precision) == ("s", 1e-5, 2, "float32")
+    assert run.particles is not None and run.particles.small == 3 and run.extra == {}
+    bad = Recorder()
+    with pytest.raises(ValueError, match="run description: cpu_workers is 'two'"):
+        bad.on_run_start(RunInfo("g", ("a",), "threaded", {"cpu_workers": "two"}))

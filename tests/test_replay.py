@@ -261,8 +261,8 @@ def test_the_predicted_timeline_is_an_ordinary_timeline(tmp_path):
         plan.graph, steps=5, meta={"memory": "copy", "graph": copy_description()}
     )
     tl = recorder.timeline()
-    assert tl.meta["predicted"] is True and tl.meta["machine"]["name"] == "m"
-    assert tl.meta["memory"] == "copy" and tl.meta["cpu_workers"] == 2
+    assert tl.run.predicted is True and tl.run.machine["name"] == "m"
+    assert tl.run.memory == "copy" and tl.run.cpu_workers == 2
     assert tl.executor == "replay" and len(tl.steps) == 5
     assert check_nesting(chrome_trace(tl)) == []
     assert step_summary(tl, 1)["step_ms"]["median"] == pytest.approx(4.11)

@@ -7,6 +7,7 @@ import pytest
 
 from profiles import Event, Timeline, report_figure, write_report
 from profiles.report import STYLES, panel_rows, shown_step, span_classes
+from profiles.run import RunDescription
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -64,7 +65,13 @@ def build(lanes, durations_ms, step_spans, meta, origin_ns=7 * 10**12) -> Timeli
             )
         t0 += int(duration * MS)
     events.sort(key=lambda e: (e.start_ns, e.lane))
-    return Timeline(lanes=lanes, events=events, steps=steps, graph="step:test", meta=meta)
+    return Timeline(
+        lanes=lanes,
+        events=events,
+        steps=steps,
+        graph="step:test",
+        run=RunDescription.from_meta(meta),
+    )
 
 
 def threaded() -> Timeline:
@@ -277,7 +284,7 @@ def test_a_step_that_was_not_kept_is_a_clear_error():
 def test_the_queue_row_shows_the_clock_residual():
     from profiles.report import _row_label
 
-    tl = Timeline(["gpu-control", "opencl-queue"], meta={"clock": {"residual_ns": 2400}})
+    tl = Timeline(["gpu-control", "opencl-queue"], clock={"residual_ns": 2400})
     assert _row_label(tl, "opencl-queue") == "opencl-queue<br>clock ±2.4 µs"
     assert _row_label(tl, "gpu-control") == "gpu-control"
     assert _row_label(Timeline(["opencl-queue"]), "opencl-queue") == "opencl-queue"

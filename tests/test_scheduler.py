@@ -237,7 +237,7 @@ def test_cpu_failure_stops_everything_and_names_task_and_step(device, kernels):
     assert not worker_threads()
     tl = rec.timeline()  # what was recorded before the failure is kept
     assert [s for s, _, _ in tl.steps] == [0, 1]
-    assert "error" in tl.meta
+    assert tl.error is not None
 
 
 def test_gpu_failure_stops_everything(device, kernels):
@@ -566,7 +566,7 @@ def test_workers_that_cannot_start_leave_no_thread_running(monkeypatch, refuse_a
     assert isinstance(info.value.__cause__, RuntimeError)
     assert not worker_threads()
     assert ran == []
-    assert "error" in rec.timeline().meta
+    assert rec.timeline().error is not None
 
 
 def test_more_workers_than_cores_warn_once_in_one_line(monkeypatch):
@@ -619,7 +619,7 @@ def test_stop_set_by_the_step_hook_ends_the_run_after_that_step(device, kernels,
     assert ex.run(mixed_graph(kernels), s, steps=10, on_step_end=hook, stop=stop) == 3
     assert hooked == [0, 1, 2]
     assert [step for step, _, _ in rec.timeline().steps] == [0, 1, 2]
-    assert "error" not in rec.timeline().meta
+    assert rec.timeline().error is None
     assert not worker_threads()
     reference = fresh_run(executor_kind, device, kernels, 3)
     for name in ("x", "y"):

@@ -14,6 +14,7 @@ import os
 import pytest
 
 from profiles import Timeline, fit_costs
+from profiles.run import InsertedTask, RunDescription
 from profiles.timeline import Event
 from sim_tasks.app.runner import run_scene
 from sim_tasks.bench.scenes import replay_scene
@@ -146,7 +147,14 @@ def synthetic_recording(keys_us=(2500,) * 6, graph=GRAPH, lanes=LANES, step=synt
         "inserted": [],
         "lane_roles": dict(zip(lanes, roles, strict=True)),
     }
-    return Timeline(lanes, events, steps, graph=graph["name"], executor="threaded", meta=meta)
+    return Timeline(
+        lanes,
+        events,
+        steps,
+        graph=graph["name"],
+        executor="threaded",
+        run=RunDescription.from_meta(meta),
+    )
 
 
 def step_ms(tl):
@@ -196,8 +204,8 @@ def test_replayed_as_recorded_it_predicts_the_recorded_step(workers):
     assert step_ms(rec) == pytest.approx([4.25] * 6, rel=1e-12)
     ms, tl = predicted_ms(rec, cpu_workers=workers)
     assert ms == pytest.approx(4.25, abs=NS)
-    assert tl.meta["cpu_workers"] == workers and tl.meta["memory"] == "svm"
-    assert tl.meta["replay"]["unmodelled"] == {} and tl.meta["inserted"] == []
+    assert tl.run.cpu_workers == workers and tl.run.memory == "svm"
+    assert tl.run.replay["unmodelled"] == {} and tl.run.inserted == ()
 
 
 def test_one_worker_runs_the_cpu_tasks_one_after_another():
@@ -206,7 +214,7 @@ def test_one_worker_runs_the_cpu_tasks_one_after_another():
     ms, tl = predicted_ms(synthetic_recording(), cpu_workers=1)
     assert ms == pytest.approx(5.62, abs=NS)
     assert tl.lanes == ["gpu-control", "cpu-worker-0", "opencl-queue"]
-    assert tl.meta["replay"]["graph_rebuilt_for_workers"] is False  # not a simulation's
+    assert tl.run.replay["graph_rebuilt_for_workers"] is False  # not a simulation's
 
 
 def test_faster_kernels_shorten_the_grid_and_the_integration():
@@ -239,8 +247,8 @@ def test_copy_mode_with_a_known_link():
         "h2d:fa": 210_000,
         "h2d:fb": 210_000,
     }
-    assert tl.meta["memory"] == "copy" and tl.meta["replay"]["link_source"] == "machine"
-    assert set(tl.meta["replay"]["unmodelled"]) == {s.name for s in plan.inserted}
+    assert tl.run.memory == "copy" and tl.run.replay["link_source"] == "machine"
+    assert set(tl.run.replay["unmodelled"]) == {s.name for s in plan.inserted}
 
 
 def test_a_discrete_gpu_preset_predicts_copy_mode_over_its_link():
@@ -249,7 +257,7 @@ def test_a_discrete_gpu_preset_predicts_copy_mode_over_its_link():
     # 2306.667; h2d:keys when keys ends (+20: 2520); h2d:fb at 3826.667-3870, integrate
     # dispatched 3826.667-3926.667, its kernel 3926.667-4426.667
     ms, tl = predicted_ms(synthetic_recording(), "pcie2-x16")
-    assert tl.meta["memory"] == "copy"
+    assert tl.run.memory == "copy"
     copy_ms = (1e6 / 6e9 + 10e-6) * 1e3  # d2h:cells
     assert ms == pytest.approx(2.1 + copy_ms + 0.03 + 1.5 + 0.02 + 0.6, abs=NS)
 
@@ -276,7 +284,9 @@ def test_mapped_zero_copy_with_a_known_map_time():
     assert ms == pytest.approx(5.65, abs=NS)
     maps = [e for e in tl.events if e.kind == "map" and e.step == 2]
     assert len(maps) == 8 and {e.duration_ns for e in maps} == {300_000}
-    assert tl.meta["inserted"] == [[s.name, s.kind, s.handle, s.before] for s in plan.inserted]
+    assert tl.run.to_dict()["inserted"] == [
+        [s.name, s.kind, s.handle, s.before] for s in plan.inserted
+    ]
 
 
 def test_a_machine_without_zero_copy_refuses_shared_mode():
@@ -375,27 +385,27 @@ def recordings():
 def test_a_shared_run_replayed_as_copy_mode_inserts_the_copies(recordings):
     _, runs = recordings
     tl = replay_timeline(runs["shared"], "this-machine", mode="copy")
-    assert tl.meta["memory"] == "copy" and tl.meta["predicted"]
+    assert tl.run.memory == "copy" and tl.run.predicted
     # a shared run has no copies to fit a link from: the development machine's is taken
-    assert str(THIS_MACHINE_LINK.bandwidth_gb_s) in tl.meta["replay"]["link_source"]
-    assert [row[1] for row in tl.meta["inserted"]].count("d2h") >= 4
-    assert tl.meta["inserted"] == runs["copy"].meta["inserted"]
+    assert str(THIS_MACHINE_LINK.bandwidth_gb_s) in tl.run.replay["link_source"]
+    assert [t.kind for t in tl.run.inserted].count("d2h") >= 4
+    assert tl.run.inserted == runs["copy"].run.inserted
     assert len(tl.steps) == STEPS and all(e > s for _, s, e in tl.steps)
 
 
 def test_another_worker_count_rebuilds_the_simulations_graph(recordings):
     scene, runs = recordings
     tl = replay_timeline(runs["shared"], "this-machine", cpu_workers=1, scene=scene)
-    assert tl.meta["replay"]["graph_rebuilt_for_workers"] is True
+    assert tl.run.replay["graph_rebuilt_for_workers"] is True
     assert tl.lanes == ["gpu-control", "cpu-worker-0", "opencl-queue"]
-    assert not any(t.startswith("merge") for t in tl.meta["tasks"])  # one group: no merge
-    assert tl.meta["replay"]["unmodelled"] == {}
+    assert not any(t.startswith("merge") for t in tl.run.tasks)  # one group: no merge
+    assert tl.run.replay["unmodelled"] == {}
 
 
 def test_another_worker_count_needs_the_recorded_graph(recordings):
     scene, runs = recordings
     changed = Timeline.from_dict(json.loads(json.dumps(runs["shared"].to_dict())))
-    changed.meta["graph"]["tasks"][0]["reads"].append("rad_L")  # a graph this hetsim does not build
+    changed.run.structure["tasks"][0]["reads"].append("rad_L")  # a graph this hetsim does not build
     with pytest.raises(InputFileError, match="record the run again"):
         replay_timeline(changed, "this-machine", cpu_workers=1, scene=scene)
     replay_timeline(changed, "this-machine", steps=3)  # the same worker count replays
@@ -404,14 +414,13 @@ def test_another_worker_count_needs_the_recorded_graph(recordings):
 def test_plans_rebuilt_from_a_timeline_match_the_recorded_plans(device, recordings):
     _, runs = recordings
     shared, copy = runs["shared"], runs["copy"]
-    assert shared.meta["memory"] == ("svm" if device.fine_grain_svm else "shared")
+    assert shared.run.memory == ("svm" if device.fine_grain_svm else "shared")
     for recorded, target in ((shared, copy), (copy, shared), (shared, shared)):
-        plan = plan_replay(recorded.meta["graph"], target.meta["memory"])
-        assert [[s.name, s.kind, s.handle, s.before] for s in plan.inserted] == target.meta[
-            "inserted"
-        ]
-        assert plan.graph.names == list(target.meta["tasks"])
-        edges = sorted(map(tuple, target.meta["edges"]))
+        plan = plan_replay(recorded.run.structure, target.run.memory)
+        inserted = [InsertedTask(s.name, s.kind, s.handle, s.before) for s in plan.inserted]
+        assert tuple(inserted) == target.run.inserted
+        assert plan.graph.names == list(target.run.tasks)
+        edges = sorted(target.run.edges or ())
         assert sorted(plan.graph.scheduling_dag().edges()) == edges
 
 
@@ -419,7 +428,7 @@ def test_a_mapped_plan_rebuilt_from_a_timeline_matches_the_policys(recordings):
     scene, runs = recordings
     sim = Simulation(scene, 3, mode="mapped")
     planned = sim.data.policy.plan(sim.graph, sim.data)
-    rebuilt = plan_replay(runs["copy"].meta["graph"], "shared")
+    rebuilt = plan_replay(runs["copy"].run.structure, "shared")
     assert planned.inserted and rebuilt.inserted == planned.inserted
     assert rebuilt.graph.names == planned.graph.names
 
@@ -446,11 +455,11 @@ def test_presets_load_and_bad_names_and_files_are_named(tmp_path):
     for mode in ("shared", "svm"):
         with pytest.raises(MachineError, match="zero-copy"):
             replay_timeline(
-                Timeline(lanes=[], meta={"graph": {}, "tasks": {}, "memory": mode}),
+                Timeline(lanes=[], run=RunDescription(memory=mode, structure={})),
                 "pcie2-x16",
                 mode=mode,
             )
-    with pytest.raises(InputFileError, match="meta\\['graph'\\]"):
+    with pytest.raises(InputFileError, match="no graph structure"):
         replay_timeline(Timeline(lanes=["gpu-control"]), "apu")
 
 
@@ -468,7 +477,7 @@ def test_hetsim_replay_writes_its_files(recordings, tmp_path):
     assert summary["predicted"]["memory"] == "copy"  # no zero-copy over PCIe
     assert summary["predicted"]["step_ms"]["median"] > 0
     assert summary["machine"]["name"] == "pcie2-x16"
-    assert Timeline.load(out / "timeline.json").meta["predicted"] is True
+    assert Timeline.load(out / "timeline.json").run.predicted is True
     assert "PREDICTED" in (out / "report.html").read_text()
     args = parser.parse_args(["replay", str(path), "--machine", "nowhere", "--out", str(out)])
     with pytest.raises(MachineError, match="no machine 'nowhere'"):
@@ -482,7 +491,7 @@ def test_figure4_predictions_add_panels_beside_the_measured_ones(recordings, tmp
         "(c) shared memory, predicted on apu",
         "(d) copy memory, predicted on apu",
     ]
-    assert [tl.meta["memory"] for _, tl in predicted_panels(runs, "pcie4-x16")] == ["copy"]
+    assert [tl.run.memory for _, tl in predicted_panels(runs, "pcie4-x16")] == ["copy"]
     for mode, tl in runs.items():
         tl.save(tmp_path / mode / "timeline.json")
     (tmp_path / "summary.json").write_text(json.dumps({"scene": "small-paper"}))

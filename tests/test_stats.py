@@ -17,8 +17,10 @@ from profiles import (
     task_stats,
     unrecorded_ms,
     utilisation,
+    warmup_steps,
     whole_run,
 )
+from profiles.run import RunDescription
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -123,7 +125,13 @@ def diamond(steps=(True, False, True), device_times=True, edges=True) -> Timelin
     meta = {"tasks": TASKS, "mode": "shared"}
     if edges:
         meta["edges"] = EDGES
-    return Timeline(lanes=LANES, events=events, steps=bounds, graph="diamond", meta=meta)
+    return Timeline(
+        lanes=LANES,
+        events=events,
+        steps=bounds,
+        graph="diamond",
+        run=RunDescription.from_meta(meta),
+    )
 
 
 def test_utilisation_counts_work_kinds_and_overlapping_spans_once():
@@ -203,7 +211,7 @@ def test_critical_path_uses_dispatch_without_device_spans():
 
 
 def test_critical_path_needs_edges_and_a_completed_step():
-    with pytest.raises(ValueError, match="'edges'"):
+    with pytest.raises(ValueError, match="no edges"):
         critical_path(diamond(edges=False), 0)
     with pytest.raises(ValueError, match="step 7"):
         critical_path(diamond(), 7)
@@ -238,9 +246,13 @@ def test_warm_up_and_median_step():
     five = steps_of([100, 10, 12, 11, 30])  # steps 5..9; step 5 is warm-up
     assert default_skip_steps(five) == 6
     assert median_step(five) == 8  # 10, 11, 12, 30: the lower middle, 11 ms
-    three = steps_of([100, 10, 12])  # too few to leave one out
-    assert default_skip_steps(three) == 5
-    assert median_step(three) == 7
+    three = steps_of([100, 10, 12])  # more than 2: the first is warm-up (warmup_steps)
+    assert default_skip_steps(three) == 6
+    assert median_step(three) == 6
+    two = steps_of([100, 10])  # too few to leave one out
+    assert default_skip_steps(two) == 5
+    assert median_step(two) == 6
+    assert [warmup_steps(n) for n in range(5)] == [0, 0, 0, 1, 1]
     with pytest.raises(ValueError):
         median_step(Timeline(lanes=["serial"]))
 

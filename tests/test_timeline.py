@@ -1,8 +1,12 @@
 import json
+from pathlib import Path
 
 import pytest
 
-from profiles import Event, Timeline
+from profiles import Event, Particles, RunDescription, Timeline
+from profiles.timeline import VERSION
+
+DATA = Path(__file__).parent / "data"
 
 
 def sample():
@@ -16,7 +20,11 @@ def sample():
         steps=[(0, 10**15, 10**15 + 100)],
         graph="g",
         executor="threaded",
-        meta={"device": "d", "nested": {"a": [1, 2]}},
+        run=RunDescription(
+            device="d", cpu_workers=1, edges=(("k", "c"),), extra={"nested": {"a": [1, 2]}}
+        ),
+        clock={"drift_ns": 3, "residual_ns": 2},
+        error="TaskFailed: boom",
     )
 
 
@@ -49,18 +57,47 @@ def test_step_durations():
     assert sample().step_durations_ms() == [pytest.approx(100e-6)]
 
 
-def test_version_1_files_still_load(tmp_path):
+def test_unknown_versions_are_refused(tmp_path):
     d = sample().to_dict()
-    d["version"] = 1
-    del d["aggregates"]
-    p = tmp_path / "old.json"
-    p.write_text(json.dumps(d))
-    back = Timeline.load(p)
-    assert back.events == sample().events and back.aggregates is None and not back.trimmed
     d["version"] = 7
+    p = tmp_path / "new.json"
     p.write_text(json.dumps(d))
     with pytest.raises(ValueError, match="timeline version 7 is not one of"):
         Timeline.load(p)
+
+
+def test_the_run_description_is_written_once_under_run():
+    d = sample().to_dict()
+    assert d["version"] == VERSION == 3 and "meta" not in d
+    assert d["run"]["device"] == "d" and d["run"]["edges"] == [["k", "c"]]
+    assert d["clock"] == {"drift_ns": 3, "residual_ns": 2} and d["error"] == "TaskFailed: boom"
+
+
+# Real files of the older versions (tests/data/README.md says how each was made): a pile
+# run of 4 steps in shared memory with one worker on PoCL.
+@pytest.mark.parametrize("name", ["timeline-v1.json", "timeline-v2.json", "events-v1.jsonl"])
+def test_older_files_load_into_the_typed_description(name, tmp_path):
+    tl = Timeline.load(DATA / name)
+    run = tl.run
+    assert run.scene == "pile" and run.mode == "shared" and run.cpu_workers == 1
+    assert run.particles == Particles(120, 4) and run.precision == "float32"
+    assert run.dt_s is not None and run.dt_s > 0
+    assert run.memory in ("svm", "mapped") and run.device
+    assert set(run.lane_roles.values()) == {"control", "worker", "queue"}
+    assert run.tasks and run.edges and run.structure and run.structure["handles"]
+    assert run.extra == {} and tl.error is None  # every fact has its field
+    assert len(tl.steps) == 4 and tl.events
+    # written again as the current version, it reads back the same
+    again = Timeline.load(tl.save(tmp_path / "again.json"))
+    assert again == tl
+
+
+def test_version_2_kept_the_clock_drift_in_meta():
+    tl = Timeline.load(DATA / "timeline-v2.json")
+    assert tl.clock is not None and set(tl.clock) >= {"start", "end", "drift_ns", "residual_ns"}
+    assert tl.run.clock == tl.clock["start"]  # the start calibration is the run's
+    assert Timeline.load(DATA / "timeline-v1.json").aggregates is None
+    assert Timeline.load(DATA / "timeline-v2.json").aggregates["steps"] == 4
 
 
 def test_kept_steps_as_ranges_and_a_window_of_steps(tmp_path):

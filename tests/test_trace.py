@@ -3,6 +3,7 @@ import json
 import pytest
 
 from profiles import Event, Timeline, check_nesting, chrome_trace, save_chrome_trace
+from profiles.run import RunDescription
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -39,7 +40,7 @@ def run_with_overlapping_device_spans(extra=()) -> Timeline:
         steps=[(0, ORIGIN_NS, ORIGIN_NS + 10 * MS), (1, ORIGIN_NS + 10 * MS, ORIGIN_NS + 20 * MS)],
         graph="g",
         executor="threaded",
-        meta={"scene": "paper", "mode": "copy"},
+        run=RunDescription(scene="paper", mode="copy"),
     )
 
 
@@ -142,7 +143,9 @@ def test_save_chrome_trace_writes_json(tmp_path):
 
 def test_empty_and_predicted_timelines():
     trace = chrome_trace(
-        Timeline(lanes=["serial", "opencl-queue"], meta={"predicted": True}, graph="step:paper")
+        Timeline(
+            lanes=["serial", "opencl-queue"], run=RunDescription(predicted=True), graph="step:paper"
+        )
     )
     assert check_nesting(trace) == []
     assert set(thread_names(trace).values()) == {"steps", "serial", "opencl-queue"}

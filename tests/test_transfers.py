@@ -209,7 +209,7 @@ def test_copies_are_recorded_on_the_queue_and_the_control_thread(device):
     assert names == {"d2h:x[0/2]", "d2h:x[1/2]", "d2h:y[0/2]", "d2h:y[1/2]", "h2d:x", "h2d:y"}
     assert {lanes[e.lane] for e in dispatched} == {"gpu-control"}
     assert len(on_queue) == 3 * len(names)
-    assert tl.meta["memory"] == "copy" and tl.meta["inserted"]
+    assert tl.run.memory == "copy" and tl.run.inserted
 
 
 def test_maps_are_recorded_in_shared_mode(device):
@@ -306,10 +306,10 @@ def test_timelines_keep_the_memory_facts_and_the_clock(any_device_or_double):
     rec = Recorder()
     device = any_device_or_double
     run_mixed(device, SharedPolicy, steps=2, observer=rec)
-    meta = rec.timeline().meta
-    assert meta["memory"] == "mapped" and meta["zero_copy"] == device.zero_copy
-    assert meta["device_memory"] == device.facts()
-    clock = meta["clock"]
+    tl = rec.timeline()
+    assert tl.run.memory == "mapped" and tl.run.zero_copy == device.zero_copy
+    assert tl.run.device_memory == device.facts()
+    clock = tl.clock
     assert clock["start"]["host_ns"] < clock["end"]["host_ns"]
     assert clock["residual_ns"] == max(
         clock["start"]["uncertainty_ns"], clock["end"]["uncertainty_ns"]

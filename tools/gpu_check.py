@@ -327,7 +327,7 @@ def timings(out: str, runs: list[str]) -> int:
             "kernel_us_median": {
                 k: round(statistics.median(v.values()) * 1e-3, 1) for k, v in kernel_us.items()
             },
-            "clock": tl.meta.get("clock", {}).get("residual_ns"),
+            "clock": (tl.clock or {}).get("residual_ns"),
         }
     dump(out, res)
     for name, v in res.items():

@@ -77,12 +77,11 @@ class _Sharing:
 
 
 def task_kinds(timeline: Timeline) -> dict[str, str]:
-    """Each task of the graph that ran (``meta["tasks"]``) with its replay kind:
-    ``cpu``, ``kernel``, or the inserted task's kind (``meta["inserted"]``)."""
-    meta = timeline.meta
-    inserted = {row[0]: row[1] for row in meta.get("inserted", [])}
+    """Each task of the graph that ran (``Timeline.run.tasks``) with its replay kind:
+    ``cpu``, ``kernel``, or the inserted task's kind (``Timeline.run.inserted``)."""
+    inserted = timeline.run.inserted_kinds
     out = {}
-    for name, affinity in meta.get("tasks", {}).items():
+    for name, affinity in timeline.run.tasks.items():
         if affinity == "cpu":
             out[name] = "cpu"
         elif name in inserted:
@@ -103,8 +102,8 @@ def fit_costs(
     """Fit a :class:`FittedCosts` to a threaded-executor timeline.
 
     Args:
-        timeline: a recording whose ``meta`` has ``tasks`` (and ``graph`` with handle
-            sizes, for the link).
+        timeline: a recording whose run description has its ``tasks`` (and the graph's
+            ``structure`` with handle sizes, for the link).
         skip_steps: steps numbered below it are left out (default:
             ``profiles.default_skip_steps``, the first step as warm-up).
         host_cores: cores the recorded threads shared (None: they did not share).
@@ -121,11 +120,9 @@ def fit_costs(
         ValueError: for a timeline the fit cannot use (no task metadata, a serial
             executor's recording, no measured step).
     """
-    meta = timeline.meta
-    if "tasks" not in meta:
-        raise ValueError(
-            f"timeline meta has no 'tasks': its graph was not recorded (meta keys: {sorted(meta)})"
-        )
+    run = timeline.run
+    if not run.tasks:
+        raise ValueError("the timeline's run description has no tasks: its graph was not recorded")
     if GPU_LANE_NAME not in timeline.lanes:
         raise ValueError(
             f"timeline lanes {timeline.lanes} have no {GPU_LANE_NAME!r} lane: only threaded "
@@ -140,7 +137,7 @@ def fit_costs(
     kinds = task_kinds(timeline)
     control = timeline.lanes.index(GPU_LANE_NAME)
     queue = timeline.lanes.index(QUEUE_LANE_NAME) if QUEUE_LANE_NAME in timeline.lanes else -1
-    roles = meta.get("lane_roles", {})
+    roles = run.lane_roles
     workers = [
         i
         for i, name in enumerate(timeline.lanes)
@@ -273,10 +270,10 @@ def fit_costs(
     link, note = fit_link([timeline], tasks=tasks)
     step_ms = [(e - s) * 1e-6 for _, s, e in steps]
     recorded = {
-        "memory": meta.get("memory"),
-        "cpu_workers": meta.get("cpu_workers"),
-        "device": meta.get("device"),
-        "scene": meta.get("scene"),
+        "memory": run.memory,
+        "cpu_workers": run.cpu_workers,
+        "device": run.device,
+        "scene": run.scene,
         "graph": timeline.graph,
         "steps_measured": len(steps),
         "skip_steps": skip_steps,
@@ -312,8 +309,8 @@ def fit_link(
     """
     points: list[tuple[int, float]] = []
     for tl in timelines:
-        handles = tl.meta.get("graph", {}).get("handles", {})
-        labels = {row[0]: row[2] for row in tl.meta.get("inserted", []) if row[1] in ("h2d", "d2h")}
+        handles = tl.run.handles
+        labels = {t.name: t.handle for t in tl.run.inserted if t.kind in ("h2d", "d2h")}
         if not labels:
             continue
         costs = (

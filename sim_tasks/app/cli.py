@@ -440,7 +440,7 @@ def cmd_report(args) -> int:
     for path in [args.timeline, *args.vs]:
         tl = _load_timeline(path)
         _check_step(step, path, tl)
-        label = " ".join(str(tl.meta.get(k)) for k in ("scene", "mode") if tl.meta.get(k))
+        label = " ".join(str(v) for v in (tl.run.scene, tl.run.mode) if v)
         panels.append((label or str(path), tl))
     try:
         out = atomic_write(

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from profiles import Recorder, Timeline, step_summary
+from profiles import Recorder, Timeline, step_summary, warmup_steps
 from profiles.recorder import DEFAULT_KEEP_FIRST
 from taskgraph import RunFailure, TaskFailed, confine_pocl, open_device
 
@@ -43,23 +43,27 @@ def default_pocl_threads() -> int:
 
 
 def summarise(sim: Simulation, timeline: Timeline, steps: int, warmup: int) -> dict[str, Any]:
-    """The ``summary.json`` of a run (keys documented in ``docs/simulation.md``)."""
+    """The ``summary.json`` of a run (keys documented in ``docs/simulation.md``): the
+    timeline's run description, the step times of the ``steps`` steps of this run less
+    its first ``warmup``, and what only the simulation knows (why its memory mode, the
+    device's PoCL threads)."""
+    run = timeline.run
     stats = step_summary(timeline, skip_steps=sim.steps_done - steps + warmup)
     return {
-        "scene": sim.scene.name,
-        "mode": sim.mode,
+        "scene": run.scene,
+        "mode": run.mode,
         "mode_reason": sim.mode_reason,
-        "memory": sim.data.policy.name if sim.data.policy is not None else "host",
-        "zero_copy": sim.data.policy.zero_copy if sim.data.policy is not None else True,
+        "memory": run.memory,
+        "zero_copy": run.zero_copy if run.zero_copy is not None else True,
         "steps": steps,
         "warmup_steps": warmup,
         "steps_measured": stats["steps_measured"],
-        "cpu_workers": sim.cpu_workers,
-        "device": sim.device.name if sim.device is not None else None,
+        "cpu_workers": run.cpu_workers,
+        "device": run.device,
         "pocl_threads": sim.device.pocl_threads if sim.device is not None else None,
-        "precision": sim.scene.precision,
-        "dt_s": sim.dt,
-        "particles": {"small": sim.scene.n_small, "large": sim.scene.n_large},
+        "precision": run.precision,
+        "dt_s": run.dt_s,
+        "particles": asdict(run.particles) if run.particles is not None else None,
         "step_ms": stats["step_ms"],
         "phases_ms": dict(sorted(stats["phases_ms"].items(), key=lambda kv: -kv[1])),
     }
@@ -145,7 +149,7 @@ def run_scene(
         step = sim.load_checkpoint(resume)
         if log is not None:
             log(f"resumed from {resume} after {step} steps")
-    warmup = (1 if steps > 2 else 0) if warmup is None else warmup
+    warmup = warmup_steps(steps) if warmup is None else warmup
     # Recorder keyword arguments (ints); Any, as ** could name any of its parameters.
     window: dict[str, Any] = {
         "keep_first": DEFAULT_KEEP_FIRST if keep_first is None else keep_first
@@ -160,7 +164,7 @@ def run_scene(
         raise OutputError("stream needs an output folder")
     try:
         recorder = Recorder(
-            meta={"dt_s": sim.dt, "precision": scene.precision},
+            meta={"precision": scene.precision},
             stream=out / "events.jsonl" if stream and out is not None else None,
             **window,
         )

@@ -44,7 +44,7 @@ def analyse_timeline(timeline, skip_steps: int) -> dict[str, Any]:
 
     control = 0
     queue = queue_lane(timeline)
-    sync_tasks = {row[0] for row in timeline.meta.get("inserted", [])}
+    sync_tasks = {t.name for t in timeline.run.inserted}
     by_step: dict[int, list] = defaultdict(list)
     for e in timeline.events:
         by_step[e.step].append(e)

@@ -39,13 +39,20 @@ from __future__ import annotations
 import argparse
 import os
 import warnings
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from profiles import Recorder, Timeline, save_chrome_trace, step_summary, write_report
+from profiles import (
+    Recorder,
+    Timeline,
+    default_skip_steps,
+    save_chrome_trace,
+    step_summary,
+    write_report,
+)
 from profiles.costmodel import FittedCosts, fit_costs
 from taskgraph.replay import (
     MEMORY_MODES,
@@ -197,7 +204,7 @@ def recorded_on(timeline: Timeline) -> Machine:
     """The machine a timeline was recorded on, as far as the fit needs it: PoCL's CPU
     device shares this machine's cores (:func:`this_machine`); any other device is
     assumed to have processors of its own and the threads a core each."""
-    device = str(timeline.meta.get("device") or "")
+    device = timeline.run.device or ""
     if "Portable Computing Language" in device or device.lower().startswith("pocl"):
         return this_machine()
     return Machine(name="recorded", host_cores=None, device_host_threads=0)
@@ -245,7 +252,7 @@ def _simulation_graph(scene: Scene, workers: int, mode: str) -> tuple[dict, dict
 def _scene_for(timeline: Timeline, scene: Scene | str | Path | None) -> Scene:
     if isinstance(scene, Scene):
         return scene
-    name = scene if scene is not None else timeline.meta.get("scene")
+    name = scene if scene is not None else timeline.run.scene
     assert name is not None  # called only when the timeline records a scene
     try:
         loaded = load_scene(name)
@@ -254,14 +261,11 @@ def _scene_for(timeline: Timeline, scene: Scene | str | Path | None) -> Scene:
             f"the step graph for another worker count is rebuilt from the recorded scene: {exc}"
             " (pass the scene's TOML file with --scene)"
         ) from None
-    particles = timeline.meta.get("particles")
-    if particles and (particles.get("small"), particles.get("large")) != (
-        loaded.n_small,
-        loaded.n_large,
-    ):
+    particles = timeline.run.particles
+    if particles and (particles.small, particles.large) != (loaded.n_small, loaded.n_large):
         raise SceneError(
             f"scene {name!r} has {loaded.n_small} + {loaded.n_large} discs, the recording "
-            f"{particles.get('small')} + {particles.get('large')}: pass the recorded scene"
+            f"{particles.small} + {particles.large}: pass the recorded scene"
         )
     return loaded
 
@@ -281,7 +285,7 @@ def replay_timeline(
     """Predict ``timeline``'s run on ``machine`` (a :class:`Machine`, preset name or file).
 
     Args:
-        timeline: a recorded threaded run with ``meta["graph"]``.
+        timeline: a recorded threaded run whose description has the graph's ``structure``.
         machine: where to replay it.
         mode: memory mode ``shared`` (zero-copy through maps), ``svm`` (zero-copy with no
             maps) or ``copy`` (default: the recorded one, or ``copy`` on a machine without
@@ -299,21 +303,23 @@ def replay_timeline(
         seed: the draws' seed.
         costs: a fitted cost model to use instead of fitting ``timeline``.
 
-    Returns the predicted timeline (``meta["predicted"]`` true, ``meta["machine"]``,
-    ``meta["replay"]`` with the recording's facts, the link's source and any task the
+    Returns the predicted timeline (``run.predicted`` true, ``run.machine``,
+    ``run.replay`` with the recording's facts, the link's source and any task the
     cost model had no figure for).
     """
     machine = load_machine(machine)
-    meta = timeline.meta
-    if "graph" not in meta or "tasks" not in meta:
+    recorded = timeline.run
+    if recorded.structure is None:
         raise InputFileError(
-            "the timeline has no meta['graph']: it was recorded before timelines carried "
-            "their graph; record it again"
+            "the timeline's run description has no graph structure: it was recorded before "
+            "timelines carried their graph; record it again"
         )
-    recorded_mode = meta.get("memory", "host")
+    recorded_mode = recorded.memory
     # What the recording's device really did: maps on a device without host-unified
     # memory copied whole handles (older timelines lack the field: go by the mode).
-    recorded_zero_copy = bool(meta.get("zero_copy", recorded_mode in ZERO_COPY_MODES))
+    recorded_zero_copy = (
+        recorded.zero_copy if recorded.zero_copy is not None else recorded_mode in ZERO_COPY_MODES
+    )
     if mode is None:
         zero_copy_recorded = recorded_mode in ZERO_COPY_MODES
         mode = recorded_mode if (machine.zero_copy or not zero_copy_recorded) else "copy"
@@ -324,7 +330,7 @@ def replay_timeline(
         and machine.map_us is None
     ):
         warnings.warn(
-            f"the recording's maps copied whole handles ({meta.get('device')} has no "
+            f"the recording's maps copied whole handles ({recorded.device} has no "
             "host-unified memory): its map costs are copy costs; give the machine a map_us "
             "to predict zero-copy maps",
             stacklevel=2,
@@ -341,14 +347,14 @@ def replay_timeline(
             costs = fit_timeline(timeline, variability, seed)
         except ValueError as exc:
             raise InputFileError(f"cannot fit a cost model to the timeline: {exc}") from None
-    recorded_workers = int(meta.get("cpu_workers") or 1)
+    recorded_workers = recorded.cpu_workers or 1
     workers = cpu_workers or machine.cpu_workers or recorded_workers
     machine = replace(machine, cpu_workers=workers)
-    description, hints = meta["graph"], None
+    description, hints = recorded.structure, None
     rebuilt = False
-    if workers != recorded_workers and "scene" in meta:
+    if workers != recorded_workers and recorded.scene is not None:
         loaded = _scene_for(timeline, scene)
-        _check_same_graph(meta["graph"], _simulation_graph(loaded, recorded_workers, mode)[0])
+        _check_same_graph(recorded.structure, _simulation_graph(loaded, recorded_workers, mode)[0])
         description, hints = _simulation_graph(loaded, workers, mode)
         costs = costs.repartitioned([t["name"] for t in description["tasks"]], FAMILY_SCALING)
         rebuilt = True
@@ -364,21 +370,23 @@ def replay_timeline(
     recorder = Recorder()
     executor = ReplayExecutor(machine, costs, recorder)
     recorded_steps = [(e - s) * 1e-6 for _, s, e in timeline.steps]
-    run_meta: dict[str, Any] = {
-        k: meta[k] for k in ("scene", "particles", "dt", "dt_s", "precision") if k in meta
-    }
+    # The recording's facts the replay keeps (RunDescription field names).
+    kept = {"scene": recorded.scene, "dt_s": recorded.dt_s, "precision": recorded.precision}
+    run_meta: dict[str, Any] = {k: v for k, v in kept.items() if v is not None}
+    if recorded.particles is not None:
+        run_meta["particles"] = asdict(recorded.particles)
     run_meta.update(
         {
             "mode": mode,
             "memory": mode,
             "device": f"{machine.name} (predicted)",
-            "recorded_device": meta.get("device"),
+            "recorded_device": recorded.device,
             "graph": description,
             "inserted": inserted_rows(plan.inserted),
             "replay": {
                 "recorded_mode": recorded_mode,
                 "recorded_zero_copy": recorded_zero_copy,
-                "recorded_device_memory": meta.get("device_memory"),
+                "recorded_device_memory": recorded.device_memory,
                 "recorded_cpu_workers": recorded_workers,
                 "recorded_steps": len(timeline.steps),
                 "recorded_step_ms_median": float(np.median(recorded_steps))
@@ -393,7 +401,8 @@ def replay_timeline(
     )
     executor.run(plan.graph, steps=len(timeline.steps) if steps is None else steps, meta=run_meta)
     out = recorder.timeline()
-    out.meta["replay"]["unmodelled"] = dict(executor.unmodelled)
+    replayed = {**(out.run.replay or {}), "unmodelled": dict(executor.unmodelled)}
+    out.run = replace(out.run, replay=replayed)
     return out
 
 
@@ -508,12 +517,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     out = Path(args.out)
     predicted.save(out / "timeline.json")
     save_chrome_trace(predicted, out / "trace.json")
-    label_rec = (
-        f"recorded: {recorded.meta.get('memory', '')}, {recorded.meta.get('cpu_workers')} worker(s)"
-    )
+    label_rec = f"recorded: {recorded.run.memory}, {recorded.run.cpu_workers} worker(s)"
     label_pred = (
-        f"predicted on {machine.name}: {predicted.meta['memory']}, "
-        f"{predicted.meta['cpu_workers']} worker(s)"
+        f"predicted on {machine.name}: {predicted.run.memory}, "
+        f"{predicted.run.cpu_workers} worker(s)"
     )
     write_report(
         [(label_rec, recorded), (label_pred, predicted)],
@@ -533,7 +540,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"worker(s) on {machine.name}: median step {pred['median']:.3f} ms "
         f"(p10 {pred['p10']:.3f}, p90 {pred['p90']:.3f})"
     )
-    unmodelled = predicted.meta["replay"].get("unmodelled")
+    unmodelled = (predicted.run.replay or {}).get("unmodelled")
     if unmodelled:
         print(f"no recorded cost for: {', '.join(sorted(unmodelled))} (cost hints used)")
     print(f"\nwrote {out / 'timeline.json'}, trace.json, report.html and summary.json")
@@ -542,14 +549,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def replay_summary(recorded: Timeline, predicted: Timeline) -> dict[str, Any]:
     """``summary.json`` of a replay: step-time percentiles (ms) of both timelines, warm-up
-    step left out, and the machine."""
+    steps left out (:func:`profiles.default_skip_steps`), and the machine."""
 
     def part(tl: Timeline) -> dict[str, Any]:
-        skip = min(s for s, _, _ in tl.steps) + 1 if len(tl.steps) > 2 else 0
-        stats = step_summary(tl, skip_steps=skip)
+        stats = step_summary(tl, skip_steps=default_skip_steps(tl))
         return {
-            "memory": tl.meta.get("memory"),
-            "cpu_workers": tl.meta.get("cpu_workers"),
+            "memory": tl.run.memory,
+            "cpu_workers": tl.run.cpu_workers,
             "steps_measured": stats["steps_measured"],
             "step_ms": stats["step_ms"],
             "phases_ms": dict(sorted(stats["phases_ms"].items(), key=lambda kv: -kv[1])),
@@ -557,11 +563,11 @@ def replay_summary(recorded: Timeline, predicted: Timeline) -> dict[str, Any]:
 
     rec, pred = part(recorded), part(predicted)
     return {
-        "machine": predicted.meta.get("machine"),
+        "machine": predicted.run.machine,
         "recorded": rec,
         "predicted": pred,
         "predicted_over_recorded": pred["step_ms"]["median"] / rec["step_ms"]["median"],
-        "replay": predicted.meta.get("replay"),
+        "replay": predicted.run.replay,
     }
 
 
@@ -580,8 +586,8 @@ def predicted_panels(measured: dict[str, Timeline], preset: str | Path | Machine
         if source is None:
             continue
         memory = mode
-        if mode == "shared" and source.meta.get("memory") in ZERO_COPY_MODES:
-            memory = source.meta["memory"]  # the mechanism the run used: maps or SVM
+        if mode == "shared" and source.run.memory in ZERO_COPY_MODES:
+            memory = source.run.memory  # the mechanism the run used: maps or SVM
         predicted = replay_timeline(source, machine, mode=memory)
         label = f"({letters[len(panels)]}) {mode} memory, predicted on {machine.name}"
         panels.append((label, predicted))
@@ -617,16 +623,15 @@ def figure4_predictions(
             letter = "abcdefghijklmnopqrstuvwxyz"[len(panels)]
             label = f"({letter}) " + label.split(") ", 1)[1]
             panels.append((label, tl))
-            machine = tl.meta["machine"]["name"]
-            mode = "shared" if tl.meta["memory"] in ZERO_COPY_MODES else tl.meta["memory"]
+            machine = (tl.run.machine or {})["name"]
+            mode = "shared" if tl.run.memory in ZERO_COPY_MODES else tl.run.memory
             folder = out / "predicted" / f"{machine}-{mode}"
             tl.save(folder / "timeline.json")
             save_chrome_trace(tl, folder / "trace.json")
-            skip = min(s for s, _, _ in tl.steps) + 1 if len(tl.steps) > 2 else 0
             entry.setdefault(machine, {})[mode] = {
-                "step_ms": step_summary(tl, skip_steps=skip)["step_ms"]
+                "step_ms": step_summary(tl, skip_steps=default_skip_steps(tl))["step_ms"]
             }
-    scene = next(iter(measured.values())).meta.get("scene", "")
+    scene = next(iter(measured.values())).run.scene or ""
     write_report(
         panels,
         out / "figure4.html",

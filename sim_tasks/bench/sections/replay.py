@@ -36,7 +36,7 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
     target, measured seconds apart), so that a change in the machine's speed between
     rounds cancels; the figure is the median of the rounds' ratios.
     """
-    from profiles import step_summary
+    from profiles import default_skip_steps, step_summary
     from sim_tasks.app.runner import run_scene
     from sim_tasks.studies.prediction import THIS_MACHINE_LINK, replay_timeline
 
@@ -46,8 +46,7 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
     log(progress, f"replay: {rounds} rounds of shared 3 workers, copy 3 workers, shared 1")
 
     def median_ms(tl) -> float:
-        skip = min(s for s, _, _ in tl.steps) + 1 if len(tl.steps) > 2 else 0
-        return step_summary(tl, skip_steps=skip)["step_ms"]["median"]
+        return step_summary(tl, skip_steps=default_skip_steps(tl))["step_ms"]["median"]
 
     measured: dict[str, list[float]] = {key: [] for key, _, _ in REPLAY_RUNS}
     predicted: dict[str, list[float]] = {key: [] for key in REPLAY_PREDICTIONS}
@@ -72,7 +71,7 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
             tl = replay_timeline(recording, "this-machine", **args, **extra)
             predicted[key].append(median_ms(tl))
             if args.get("mode") == "copy":
-                link_source = tl.meta["replay"]["link_source"]
+                link_source = (tl.run.replay or {})["link_source"]
     section: dict[str, Any] = {
         "scene": scene.name,
         "particles": [scene.n_small, scene.n_large],
