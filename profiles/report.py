@@ -379,7 +379,8 @@ def timeline_tables(label: str, timeline: Timeline, step: int) -> str:
     if tl.run.predicted:
         parts.append("<p class='predicted'>Predicted timeline (a replay), not a measurement.</p>")
     run = tl.run
-    facts = {"graph": tl.graph, "executor": tl.executor, "scene": run.scene, "mode": run.mode}
+    facts: dict[str, Any] = {"graph": tl.graph, "executor": tl.executor}
+    facts.update({"scene": run.scene, "mode": run.mode})
     facts.update({"device": run.device, "cpu_workers": run.cpu_workers})
     parts.append(
         "<p class='facts'>"

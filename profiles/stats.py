@@ -169,7 +169,10 @@ def default_skip_steps(timeline: Timeline) -> int:
     if not timeline.steps:
         return 0
     first = min(s for s, _, _ in timeline.steps)
-    count = timeline.aggregates["steps"] if timeline.trimmed else len(timeline.steps)
+    aggregates = timeline.aggregates
+    count = (
+        aggregates["steps"] if aggregates is not None and timeline.trimmed else len(timeline.steps)
+    )
     return first + warmup_steps(count)
 
 
