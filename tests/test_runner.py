@@ -182,3 +182,19 @@ def test_resume_says_where_it_starts(tmp_path, capsys, good_checkpoint):
     assert main([*argv, "--out", str(tmp_path)]) == 0
     assert f"resumed from {path} after 4 steps" in capsys.readouterr().err
     assert json.loads((tmp_path / "summary.json").read_text())["step_reached"] == 6
+
+
+def test_the_summary_states_the_runs_description_and_its_warm_up(tmp_path):
+    result = run_scene(load_scene("pile"), 3, cpu_workers=1, progress=False)
+    run, summary = result.timeline.run, result.summary
+    assert (summary["scene"], summary["mode"], summary["memory"]) == (
+        run.scene,
+        run.mode,
+        run.memory,
+    )
+    assert summary["cpu_workers"] == run.cpu_workers == 1
+    assert summary["dt_s"] == run.dt_s == result.simulation.dt
+    assert summary["precision"] == run.precision and summary["device"] == run.device
+    assert summary["particles"] == {"small": 120, "large": 4}
+    assert run.extra == {}  # every fact the run stated has its field, once
+    assert summary["warmup_steps"] == 1 and summary["steps_measured"] == 2  # warmup_steps(3)
