@@ -4,6 +4,7 @@ with known answers."""
 import pytest
 
 from profiles import Event, Timeline
+from profiles.run import RunDescription
 from profiles.stats import complete_critical_path, path_frequency
 
 MS = 1_000_000
@@ -20,7 +21,7 @@ def timeline(spans, edges, step_ms=10.0, steps=1) -> Timeline:
                 Event(k, LANES.index(lane), task, kind, t0 + int(start * MS), t0 + int(end * MS))
             )
     events.sort(key=lambda e: (e.start_ns, e.lane))
-    return Timeline(LANES, events, bounds, meta={"edges": edges})
+    return Timeline(LANES, events, bounds, run=RunDescription.from_meta({"edges": edges}))
 
 
 def causes(path):

@@ -70,8 +70,8 @@ def panel_rows(timeline: Timeline) -> list[str]:
 
 def _row_label(timeline: Timeline, row: str) -> str:
     """A row's tick text: the queue lane also shows how well its spans sit on the host
-    clock (``meta["clock"]["residual_ns"]``, recorded by ``Recorder``)."""
-    clock = timeline.meta.get("clock") or {}
+    clock (``Timeline.clock["residual_ns"]``, recorded by ``Recorder``)."""
+    clock = timeline.clock or {}
     queue = queue_lane(timeline)
     if queue is not None and row == timeline.lanes[queue] and "residual_ns" in clock:
         us = clock["residual_ns"] / 1e3
@@ -93,14 +93,14 @@ def describe(e: Event) -> str:
 
 
 def is_predicted(timeline: Timeline) -> bool:
-    return bool(timeline.meta.get("predicted"))
+    return bool(timeline.run.predicted)
 
 
 def panel_title(label: str, timeline: Timeline, step: int, source: str | None = None) -> str:
     """A panel's title: label, step and its duration, mode and device; a predicted one
     says so and names the recording it comes from."""
     start, end = step_window(timeline, step)
-    facts = [str(timeline.meta[k]) for k in ("mode", "device") if timeline.meta.get(k)]
+    facts = [str(v) for v in (timeline.run.mode, timeline.run.device) if v]
     text = f"<b>{html.escape(label)}</b>: step {step}, {(end - start) * 1e-6:.2f} ms"
     if facts:
         text += " · " + html.escape(", ".join(facts))
@@ -252,7 +252,7 @@ def _panel_traces(
             }
         )
         in_legend.add(cls)
-    if "edges" in tl.meta:
+    if tl.run.edges is not None:
         traces += _path_traces(p, axis, row_of, in_legend)
     return traces
 

@@ -100,16 +100,16 @@ def timeline_tables(label: str, timeline: Timeline, step: int, source: str | Non
     parts.append(f"<h2>{html.escape(label)}{' (predicted)' if predicted else ''}</h2>")
     if predicted:
         origin = f", replayed from {source}" if source else ""
-        recorded = tl.meta.get("recorded_device")
+        recorded = tl.run.extra.get("recorded_device")
         on = f" recorded on {recorded}" if recorded else ""
         parts.append(
             f"<p class='predicted'>Predicted timeline (a replay{html.escape(origin)}"
             f"{html.escape(on)}), not a measurement.</p>"
         )
-    facts = {"graph": tl.graph, "executor": tl.executor}
-    for key in ("scene", "mode", "device", "cpu_workers"):
-        if key in tl.meta:
-            facts[key] = tl.meta[key]
+    run = tl.run
+    facts: dict[str, Any] = {"graph": tl.graph, "executor": tl.executor}
+    facts.update({"scene": run.scene, "mode": run.mode})
+    facts.update({"device": run.device, "cpu_workers": run.cpu_workers})
     parts.append(
         "<p class='facts'>"
         + " · ".join(f"{html.escape(k)}: {html.escape(str(v))}" for k, v in facts.items() if v)
@@ -178,7 +178,7 @@ def path_tables(tl: Timeline, step: int, skip: int) -> str:
     """The critical path of ``step`` (spans and waits, ms from its start), its time by
     cause, and each task's share of the kept measured steps' paths."""
     head = f"<h3>Critical path of step {step} (ms from its start)</h3>"
-    if "edges" not in tl.meta:
+    if tl.run.edges is None:
         return head + "<p>Not available: the timeline has no dependency edges.</p>"
     path = complete_critical_path(tl, step)
     items: list[tuple[float, list[Any]]] = []

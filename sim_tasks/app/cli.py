@@ -65,7 +65,7 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--only",
-        metavar="bench_sections()",
+        metavar="SECTIONS",
         default=None,
         help=f"comma-separated sections to run ({','.join(bench_sections())}; default: all)",
     )
