@@ -6,7 +6,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from sim_tasks.model import scene as scene_module
+from sim_tasks.model.scene import layout as scene_layout
 from sim_tasks.model.scene import SCENE_DIR, SceneError, load_scene, preset_names, scene_from_dict
 
 BASE = {
@@ -47,7 +47,7 @@ def test_presets_load():
         ("small.radius", float("nan"), r"small.radius must be finite"),
         ("gravity", [0.0], r"gravity must be a pair \[x, y\]"),
         ("time.dt", -1e-6, r"time.dt must be a positive number"),
-        ("sort.block", 0, r"sort.block must be an integer >= 1, got 0"),
+        ("sort.block", 0, r"sort.block must be a positive integer, got 0"),
         ("sort.enabled", "yes", r"sort.enabled must be true or false"),
         ("precision", "float16", r"precision must be 'float32' or 'float64'"),
         ("material.stifness", 1.0, r"unknown field 'material.stifness'"),
@@ -144,7 +144,7 @@ def test_lattice_chunks_do_not_change_the_discs(monkeypatch, chunk):
     data["box"] = {"width": 0.05, "height": 0.04, "origin": [1.5, -2.0]}
     data["large"] = {"count": 3, "radius_min": 0.002, "radius_max": 0.004, "seed": 9}
     whole = scene_from_dict(data)
-    monkeypatch.setattr(scene_module, "LATTICE_CHUNK", chunk)
+    monkeypatch.setattr(scene_layout, "LATTICE_CHUNK", chunk)
     assert layout_digest(scene_from_dict(data)) == layout_digest(whole)
 
 
@@ -210,7 +210,7 @@ def test_extreme_sizes_are_refused_before_they_overflow():
         (
             "small",
             {"radius": 0.001, "count": 5, "jitter": 0.6},
-            r"small.jitter must be at most 0.5",
+            r"small.jitter must be in \[0, 0.5\] \(more can make neighbours overlap\)",
         ),
         ("material.stiffness", 10**400, r"material.stiffness must be finite"),
         ("small.positions", [[10**400, 0.005]], r"small.positions\[0\]\[0\] must be finite"),
