@@ -315,17 +315,31 @@ def test_machine_round_trips_through_dict_json_and_toml(tmp_path):
     "data, message",
     [
         ({"cpu_wokers": 3}, "unknown field 'cpu_wokers'"),
-        ({"cpu_workers": 0}, "'cpu_workers' must be a positive integer"),
-        ({"cpu_speed": -1}, "'cpu_speed' must be a positive number"),
-        ({"zero_copy": "yes"}, "'zero_copy' must be true or false"),
-        ({"link": {"bandwidth_gb_s": 0}}, "'link.bandwidth_gb_s' must be a positive number"),
-        ({"link": {"bandwidth_gb_s": 1, "lat": 2}}, "unknown entry 'lat'"),
-        ({"task_speed": {"a": "fast"}}, "'task_speed' entry 'a'"),
+        ({"cpu_workers": 0}, "cpu_workers must be a positive integer, got 0"),
+        ({"cpu_workers": True}, "cpu_workers must be a positive integer, got True"),
+        ({"device_host_threads": -1}, "device_host_threads must be a non-negative integer"),
+        ({"cpu_speed": -1}, "cpu_speed must be a positive number, got -1"),
+        ({"gpu_speed": 10**400}, "gpu_speed must be finite, got ~10"),
+        ({"zero_copy": "yes"}, "zero_copy must be true or false, got 'yes'"),
+        ({"name": 3}, "name must be a string, got 3"),
+        ({"link": {"bandwidth_gb_s": 0}}, "link.bandwidth_gb_s must be a positive number"),
+        ({"link": {"latency_us": 1}}, "missing field link.bandwidth_gb_s"),
+        ({"link": 6.0}, r"\[link\] must be a table, got 6.0"),
+        ({"link": {"bandwidth_gb_s": 1, "lat": 2}}, "unknown field 'link.lat'"),
+        ({"task_speed": {"a": "fast"}}, r"task_speed\['a'\] must be a number, got 'fast'"),
+        ({"task_speed": {"a": 0}}, r"task_speed\['a'\] must be a positive number, got 0"),
+        ({"map_us": -1.0}, "map_us must be a non-negative number"),
     ],
 )
 def test_bad_machine_fields_are_named(data, message):
-    with pytest.raises(MachineError, match=message):
+    with pytest.raises(MachineError, match=f"^machine: {message}"):
         Machine.from_dict(data)
+
+
+def test_absent_and_null_machine_fields_keep_the_defaults():
+    assert Machine.from_dict({}) == Machine()
+    assert Machine.from_dict({"cpu_workers": None, "link": None, "map_us": None}) == Machine()
+    assert Machine.from_dict({"link": {"bandwidth_gb_s": 2}}).link == Link(2.0, 0.0)
 
 
 def test_bad_machine_files_are_named(tmp_path):
@@ -335,6 +349,12 @@ def test_bad_machine_files_are_named(tmp_path):
     bad.write_text("{")
     with pytest.raises(MachineError, match="not valid JSON"):
         Machine.load(bad)
+    toml = tmp_path / "bad.toml"
+    toml.write_text("cpu_speed = 0\n")
+    with pytest.raises(MachineError, match=r"machine file '.*bad.toml': cpu_speed must be a positive"):
+        Machine.load(toml)
+    with pytest.raises(MachineError, match="expected a .json or .toml file"):
+        Machine.load(tmp_path)
     with pytest.raises(MachineError, match="cpu_workers"):
         ReplayExecutor(Machine(), FixedCosts())
 

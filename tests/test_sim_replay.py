@@ -441,7 +441,7 @@ def test_presets_load_and_bad_names_and_files_are_named(tmp_path):
         load_machine("h100")
     bad = tmp_path / "bad.toml"
     bad.write_text("cpu_workers = 'three'\n")
-    with pytest.raises(MachineError, match="'cpu_workers' must be a positive integer"):
+    with pytest.raises(MachineError, match="cpu_workers must be a positive integer"):
         load_machine(bad)
     for mode in ("shared", "svm"):
         with pytest.raises(MachineError, match="zero-copy"):

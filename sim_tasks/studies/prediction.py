@@ -32,11 +32,15 @@ Presets (speed factors are relative to the recorded machine: 1.0 keeps its proce
                           says how these were chosen), 3 CPU workers as in the seed.
 ``seed-pcie2``            ``pcie2-x16`` with the same processors as ``seed-apu``.
 ========================  ===================================================================
+
+Each preset but ``this-machine`` is a machine file in ``sim_tasks/studies/machines/``
+(:data:`MACHINE_DIR`), named by its stem.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import warnings
 from dataclasses import replace
@@ -72,9 +76,9 @@ THIS_MACHINE_LINK = Link(bandwidth_gb_s=15.8, latency_us=0.1)
 #: sums every group's local buffer over its rows, so its work stays the same per part.
 FAMILY_SCALING = {"merge": 1.0}
 
-#: The seed's processors relative to the 2-core development machine (docs/replay.md).
-SEED_CPU_SPEED = 0.4
-SEED_GPU_SPEED = 0.066
+#: The preset machines' files, one per preset named by its stem (``this-machine`` aside:
+#: it is read from the machine hetsim runs on).
+MACHINE_DIR = Path(__file__).resolve().parent / "machines"
 
 
 def _pocl_threads(cores: int) -> int:
@@ -104,72 +108,24 @@ def this_machine() -> Machine:
     )
 
 
-APU = Machine(
-    name="apu",
-    host_cores=4,
-    device_host_threads=0,
-    zero_copy=True,
-    link=Link(bandwidth_gb_s=8.0, latency_us=10.0),
-    description="an APU: 4 CPU cores and a GPU on one die sharing one DRAM (zero-copy)",
-    source=(
-        "the seed's AMD A8-3510MX (4 cores, Radeon HD 6620G on die); copies within DRAM at "
-        "8 GB/s, an assumed third of dual-channel DDR3-1600's 25.6 GB/s peak"
-    ),
-)
-PCIE2_X16 = Machine(
-    name="pcie2-x16",
-    host_cores=4,
-    device_host_threads=0,
-    zero_copy=False,
-    link=Link(bandwidth_gb_s=6.0, latency_us=10.0),
-    description="a discrete GPU over PCIe 2.0 x16 on a quad-core host",
-    source=(
-        "PCIe 2.0: 5 GT/s x 16 lanes, 8b/10b coding = 8 GB/s per direction; ~6 GB/s "
-        "measured with pinned memory; ~10 us per copy command"
-    ),
-)
-PCIE4_X16 = Machine(
-    name="pcie4-x16",
-    host_cores=8,
-    device_host_threads=0,
-    zero_copy=False,
-    link=Link(bandwidth_gb_s=25.0, latency_us=8.0),
-    description="a discrete GPU over PCIe 4.0 x16 on an 8-core host",
-    source=(
-        "PCIe 4.0: 16 GT/s x 16 lanes, 128b/130b coding = 31.5 GB/s per direction; ~25 GB/s "
-        "measured with pinned memory; ~8 us per copy command"
-    ),
-)
-SEED_APU = replace(
-    APU,
-    name="seed-apu",
-    cpu_workers=3,
-    cpu_speed=SEED_CPU_SPEED,
-    gpu_speed=SEED_GPU_SPEED,
-    description="the seed's AMD A8-3510MX APU relative to the 2-core development machine",
-    source=APU.source + "; speed factors: docs/replay.md",
-)
-SEED_PCIE2 = replace(
-    PCIE2_X16,
-    name="seed-pcie2",
-    cpu_workers=3,
-    cpu_speed=SEED_CPU_SPEED,
-    gpu_speed=SEED_GPU_SPEED,
-    description="the seed's processors with the GPU on PCIe 2.0 x16 instead of on die",
-    source=PCIE2_X16.source + "; speed factors: docs/replay.md",
-)
+@functools.cache
+def _file_presets() -> dict[str, Machine]:
+    """The presets in :data:`MACHINE_DIR`, by file stem, in name order."""
+    out = {}
+    for path in sorted(MACHINE_DIR.glob("*.toml")):
+        machine = Machine.load(path)
+        if machine.name != path.stem:
+            raise MachineError(
+                f"machine file {str(path)!r}: name {machine.name!r} is not the file's stem"
+            )
+        out[path.stem] = machine
+    return out
 
 
 def presets() -> dict[str, Machine]:
-    """Every preset by name (``this-machine`` read from this machine now)."""
-    return {
-        "this-machine": this_machine(),
-        "apu": APU,
-        "pcie2-x16": PCIE2_X16,
-        "pcie4-x16": PCIE4_X16,
-        "seed-apu": SEED_APU,
-        "seed-pcie2": SEED_PCIE2,
-    }
+    """Every preset by name: ``this-machine`` read from this machine now, then the files
+    of :data:`MACHINE_DIR`."""
+    return {"this-machine": this_machine(), **_file_presets()}
 
 
 def preset_names() -> list[str]:

@@ -4,14 +4,14 @@ preset or a machine file with errors that name the field."""
 from __future__ import annotations
 
 import json
-import math
 import sys
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, TypeGuard
+from typing import Any
 
 from ..errors import MachineError
+from ..schema import OMIT, Boolean, Entries, Field, Integer, Number, Reader, Table, Text
 from ..task import task_family
 
 #: Task kinds the replay distinguishes: CPU work, a kernel launch, and the memory plan's
@@ -98,34 +98,35 @@ class Machine:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "machine") -> Machine:
-        """A machine from plain data (a parsed JSON or TOML file); unknown fields and bad
-        values raise :class:`MachineError` naming the field and the value."""
+        """A machine from plain data (a parsed JSON or TOML file) checked against
+        :data:`MACHINE_FIELDS`; unknown fields and bad values raise :class:`MachineError`
+        naming ``where``, the field and the value."""
         if not isinstance(data, Mapping):
             raise MachineError(f"{where}: expected a table of fields, got {data!r}")
-        known = [f.name for f in fields(cls)]
-        for key in data:
-            if key not in known:
-                raise MachineError(
-                    f"{where}: unknown field {key!r} (fields are {', '.join(known)})"
-                )
-        values: dict[str, Any] = {}
-        for key, value in data.items():
-            values[key] = _check_field(where, key, value)
+        values = Reader(where, MachineError).table(MACHINE_FIELDS, data)
+        if values.get("link") is not None:
+            values["link"] = Link(**values["link"])
         return cls(**values)
 
     @classmethod
     def load(cls, path: str | Path) -> Machine:
         """A machine from a ``.json`` or ``.toml`` file."""
         path = Path(path)
+        where = f"machine file {str(path)!r}"
         if not path.exists():
-            raise MachineError(f"machine file {str(path)!r} does not exist")
-        text = path.read_text()
+            raise MachineError(f"{where} does not exist")
+        if path.suffix not in (".json", ".toml"):
+            raise MachineError(f"{where}: expected a .json or .toml file")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise MachineError(f"{where} cannot be read: {exc}") from None
         if path.suffix == ".json":
             try:
                 data = json.loads(text)
             except json.JSONDecodeError as exc:
-                raise MachineError(f"{path}: not valid JSON ({exc})") from None
-        elif path.suffix == ".toml":
+                raise MachineError(f"{where}: not valid JSON ({exc})") from None
+        else:
             if sys.version_info >= (3, 11):
                 import tomllib
             else:  # Python 3.10
@@ -133,79 +134,40 @@ class Machine:
             try:
                 data = tomllib.loads(text)
             except tomllib.TOMLDecodeError as exc:
-                raise MachineError(f"{path}: not valid TOML ({exc})") from None
-        else:
-            raise MachineError(f"machine file {str(path)!r}: expected a .json or .toml file")
-        return cls.from_dict(data, where=str(path))
+                raise MachineError(f"{where}: not valid TOML ({exc})") from None
+        return cls.from_dict(data, where=where)
 
 
-def _check_field(where: str, key: str, value: Any) -> Any:
-    def fail(expected: str) -> MachineError:
-        return MachineError(f"{where}: field {key!r} must be {expected}, got {value!r}")
+_POSITIVE = Number(low=0, low_open=True)
+_NON_NEGATIVE = Number(low=0)
 
-    def number(v: Any, minimum: float, strict: bool) -> TypeGuard[float]:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            return False
-        return v > minimum if strict else v >= minimum
-
-    if key in ("name", "description", "source"):
-        if not isinstance(value, str):
-            raise fail("a string")
-        return value
-    if key in ("cpu_workers", "host_cores"):
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise fail("a positive integer (or absent)")
-        return value
-    if key == "device_host_threads":
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise fail("a non-negative integer")
-        return value
-    if key in ("cpu_speed", "gpu_speed"):
-        if not number(value, 0.0, strict=True):
-            raise fail("a positive number")
-        return float(value)
-    if key == "task_speed":
-        if not isinstance(value, Mapping):
-            raise fail("a table of task name -> positive number")
-        for task, v in value.items():
-            if not number(v, 0.0, strict=True):
-                raise MachineError(
-                    f"{where}: field 'task_speed' entry {task!r} must be a positive number, "
-                    f"got {v!r}"
+#: Every field of a machine file, as :meth:`Machine.from_dict` reads it (absent fields
+#: keep :class:`Machine`'s defaults).
+MACHINE_FIELDS = Table(
+    (
+        Field("name", Text(), default=OMIT, doc="a short name, shown in reports"),
+        Field("cpu_workers", Integer(1), default=OMIT, nullable=True, doc="CPU worker threads"),
+        Field("host_cores", Integer(1), default=OMIT, nullable=True, doc="host cores shared"),
+        Field("device_host_threads", Integer(0), default=OMIT, doc="host cores a command takes"),
+        Field("cpu_speed", _POSITIVE, default=OMIT, doc="speed of host work"),
+        Field("gpu_speed", _POSITIVE, default=OMIT, doc="speed of the device's kernels"),
+        Field("task_speed", Entries(_POSITIVE, "task name"), default=OMIT, doc="per task"),
+        Field("zero_copy", Boolean(), default=OMIT, doc="the device works on host memory"),
+        Field(
+            "link",
+            Table(
+                (
+                    Field("bandwidth_gb_s", _POSITIVE, unit="GB/s", doc="copy bandwidth"),
+                    Field("latency_us", _NON_NEGATIVE, default=0.0, unit="µs", doc="per copy"),
                 )
-        return {str(k): float(v) for k, v in value.items()}
-    if key in ("zero_copy", "python_gil"):
-        if not isinstance(value, bool):
-            raise fail("true or false")
-        return value
-    if key == "link":
-        if value is None:
-            return None
-        if not isinstance(value, Mapping):
-            raise fail("a table with bandwidth_gb_s and latency_us")
-        for k in value:
-            if k not in ("bandwidth_gb_s", "latency_us"):
-                raise MachineError(
-                    f"{where}: field 'link' has unknown entry {k!r} "
-                    "(entries are bandwidth_gb_s, latency_us)"
-                )
-        bw = value.get("bandwidth_gb_s")
-        if not number(bw, 0.0, strict=True):
-            raise MachineError(
-                f"{where}: field 'link.bandwidth_gb_s' must be a positive number (GB/s), got {bw!r}"
-            )
-        lat = value.get("latency_us", 0.0)
-        if not number(lat, 0.0, strict=False):
-            raise MachineError(
-                f"{where}: field 'link.latency_us' must be a non-negative number (µs), got {lat!r}"
-            )
-        return Link(float(bw), float(lat))
-    if key == "map_us":
-        if value is None:
-            return None
-        if not number(value, 0.0, strict=False):
-            raise fail("a non-negative number (µs) or absent")
-        return float(value)
-    raise MachineError(f"{where}: unknown field {key!r}")  # pragma: no cover
+            ),
+            default=OMIT,
+            nullable=True,
+            doc="the copy link",
+        ),
+        Field("map_us", _NON_NEGATIVE, default=OMIT, nullable=True, unit="µs", doc="per map"),
+        Field("python_gil", Boolean(), default=OMIT, doc="model the interpreter lock"),
+        Field("description", Text(), default=OMIT, doc="what the machine is, in words"),
+        Field("source", Text(), default=OMIT, doc="where the figures come from"),
+    )
+)
