@@ -351,7 +351,9 @@ def test_bad_machine_files_are_named(tmp_path):
         Machine.load(bad)
     toml = tmp_path / "bad.toml"
     toml.write_text("cpu_speed = 0\n")
-    with pytest.raises(MachineError, match=r"machine file '.*bad.toml': cpu_speed must be a positive"):
+    with pytest.raises(
+        MachineError, match=r"machine file '.*bad.toml': cpu_speed must be a positive"
+    ):
         Machine.load(toml)
     with pytest.raises(MachineError, match="expected a .json or .toml file"):
         Machine.load(tmp_path)

@@ -6,8 +6,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from sim_tasks.model.scene import layout as scene_layout
 from sim_tasks.model.scene import SCENE_DIR, SceneError, load_scene, preset_names, scene_from_dict
+from sim_tasks.model.scene import layout as scene_layout
 
 BASE = {
     "name": "t",

@@ -144,44 +144,6 @@ def _read_scene_text(path: Path, limit: tuple[int | None, str]) -> tuple[str, tu
         ) from None
 
 
-def _read_scene_text(path: Path, limit: tuple[int | None, str]) -> tuple[str, tuple[int, int]]:
-    """The file's text, UTF-8, and its size and longest number-like token in bytes; a
-    SceneError naming the file and what is wrong with it."""
-    where = f"scene file {str(path)!r}"
-    try:
-        info = path.stat()
-    except FileNotFoundError:
-        raise SceneError(f"{where} does not exist") from None
-    except OSError as exc:
-        raise SceneError(f"{where} cannot be read: {exc.strerror or exc}") from None
-    if stat.S_ISDIR(info.st_mode):
-        raise SceneError(f"{where} is a directory, not a scene file")
-    if not stat.S_ISREG(info.st_mode):
-        raise SceneError(f"{where} is not a regular file")
-    size = SceneSize(0, 0, (1.0, 1.0), 1.0, 8, text_bytes=info.st_size)
-    needed = footprint(size, 1)["file"]
-    limit_bytes, limit_source = limit
-    if limit_bytes is not None and needed > limit_bytes:
-        raise SceneError(
-            f"{where} is {info.st_size:,} bytes; reading it needs about {human(needed)} "
-            f"({needed:,} bytes), more than the {human(limit_bytes)} ({limit_bytes:,} bytes) "
-            f"{limit_source}"
-        )
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise SceneError(f"{where} cannot be read: {exc.strerror or exc}") from None
-    try:
-        return raw.decode("utf-8"), (len(raw), longest_token(raw))
-    except UnicodeDecodeError as exc:
-        line = raw.count(b"\n", 0, exc.start) + 1
-        column = exc.start - (raw.rfind(b"\n", 0, exc.start) + 1) + 1
-        raise SceneError(
-            f"{where} is not UTF-8 text: byte 0x{raw[exc.start]:02x} at offset {exc.start} "
-            f"(line {line}, column {column})"
-        ) from None
-
-
 def scene_from_dict(
     data: dict[str, Any],
     source: str = "<dict>",
