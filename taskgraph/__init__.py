@@ -55,7 +55,7 @@ from .scheduler import (
     available_cores,
     default_cpu_workers,
 )
-from .task import Affinity, Task, part, part_range
+from .task import Affinity, In, InOut, Out, Task, Unused, kernel_access, part, part_range
 from .transfers import MemoryPlan, SyncTask, gpu_only_handles
 
 __all__ = [
@@ -115,4 +115,9 @@ __all__ = [
     "policy_for",
     "resolve_mode",
     "shared_policy",
+    "In",
+    "InOut",
+    "Out",
+    "Unused",
+    "kernel_access",
 ]

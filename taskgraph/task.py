@@ -4,6 +4,11 @@ A :class:`Task` is one phase of a step: a function, the device it runs on, and t
 handles it reads and writes. Handles are plain names. A handle may be split into equal
 parts with the suffix ``[i/n]`` ("part i of n"): ``force[0/2]`` and ``force[1/2]`` are
 disjoint, so two tasks may write them at once, while ``force`` overlaps every part.
+
+A GPU task's kernel arguments can be declared once with their access mode (:class:`In`,
+:class:`Out`, :class:`InOut`, :class:`Unused`; any other argument is a scalar), and the
+task's reads and writes derived from them (:func:`kernel_access`), so the two cannot
+disagree.
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Any
+from typing import Any, ClassVar
 
 from .errors import GraphError
 
@@ -138,3 +143,71 @@ def task_family(name: str) -> str:
     (``collide_ls[2]`` -> ``collide_ls``, ``d2h:force[0/2]`` -> ``d2h:force``)."""
     m = _FAMILY.match(name)
     return m["base"] if m and m["base"] else name
+
+
+# -- kernel arguments ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class HandleArg:
+    """A kernel argument that is a handle's buffer, with what the kernel does to it.
+
+    A kernel gets a whole buffer, so ``handle`` is a whole handle name (no ``[i/n]``).
+    The subclasses say the access: :class:`In`, :class:`Out`, :class:`InOut`, :class:`Unused`.
+    """
+
+    handle: str
+    reads: ClassVar[bool] = False
+    writes: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        if type(self) is HandleArg:
+            raise GraphError("a kernel argument's access is In, Out, InOut or Unused")
+        if not isinstance(self.handle, str) or not self.handle or "[" in self.handle:
+            raise GraphError(
+                f"{type(self).__name__}: a kernel argument is a whole handle name, "
+                f"got {self.handle!r}"
+            )
+
+
+class In(HandleArg):
+    """A buffer the kernel reads."""
+
+    reads = True
+
+
+class Out(HandleArg):
+    """A buffer the kernel writes, none of whose values it reads from before the task."""
+
+    writes = True
+
+
+class InOut(HandleArg):
+    """A buffer the kernel reads and writes."""
+
+    reads = True
+    writes = True
+
+
+class Unused(HandleArg):
+    """A buffer bound to an argument that this build of the kernel ignores (a variant
+    compiled without the feature that uses it): neither read nor written."""
+
+
+def kernel_access(kernels: Iterable[Iterable[Any]]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The ``(reads, writes)`` of a GPU task whose kernels run in order with these
+    argument lists (non-:class:`HandleArg` arguments are scalars and ignored).
+
+    A handle is read when a kernel reads it before any kernel of the task has written it
+    (a value the task takes in; one that an earlier kernel of the task produced is
+    internal); a handle is written when any kernel writes it. Each in first-use order.
+    """
+    reads: dict[str, None] = {}
+    writes: dict[str, None] = {}
+    for args in kernels:
+        handles = [a for a in args if isinstance(a, HandleArg)]
+        for arg in handles:
+            if arg.reads and arg.handle not in writes:
+                reads[arg.handle] = None
+        for arg in handles:
+            if arg.writes:
+                writes[arg.handle] = None
+    return tuple(reads), tuple(writes)

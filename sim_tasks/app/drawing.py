@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from taskgraph import TaskGraph
+from taskgraph import DeviceError, TaskGraph, open_device, plan_replay, shared_policy
 
 from ..model.scene import Scene
+from ..model.stepgraph import StepGraph
 
 
 def _id(name: str) -> str:
@@ -42,12 +43,31 @@ def graph_text(graph: TaskGraph, fmt: str = "mermaid") -> str:
 def step_graph_text(
     scene: Scene, cpu_workers: int, fmt: str = "mermaid", mode: str = "none"
 ) -> str:
-    """The step graph of ``scene`` with ``cpu_workers`` workers, as text; with ``mode``
-    ``shared`` or ``copy``, the graph that runs, with the memory mode's inserted tasks."""
-    from ..model.simulation import Simulation
+    """The step graph of ``scene`` with ``cpu_workers`` workers, as text, built without a
+    device (``sim_tasks.model.stepgraph``). With ``mode`` ``mapped`` or ``copy``, the graph
+    that runs, with the memory mode's inserted tasks, planned as the memory policies plan
+    them (``taskgraph.plan_replay``); ``shared`` is the device's best zero-copy mechanism,
+    so it asks the device which (SVM inserts no task; mapped buffers insert maps).
 
-    sim = Simulation(scene, cpu_workers=cpu_workers, mode=None if mode == "none" else mode)
-    policy = sim.data.policy
-    assert policy is not None  # a Simulation always attaches one
-    graph = sim.graph if mode == "none" else policy.plan(sim.graph, sim.data).graph
-    return graph_text(graph, fmt)
+    Raises:
+        DeviceError: ``mode`` ``shared`` and no OpenCL device to ask.
+        GraphError: ``mode`` ``shared`` on a device without zero-copy memory.
+    """
+    steps = StepGraph(scene, cpu_workers)
+    if mode == "none":
+        return graph_text(steps.graph, fmt)
+    memory = _shared_mechanism() if mode == "shared" else mode
+    return graph_text(plan_replay(steps.describe(), memory).graph, fmt)
+
+
+def _shared_mechanism() -> str:
+    """``svm`` or ``mapped``: what ``shared`` is on the device ``open_device`` opens."""
+    try:
+        device = open_device()
+    except DeviceError as exc:
+        raise DeviceError(
+            f"--mode shared draws the device's zero-copy mechanism (SVM or mapped "
+            f"buffers), and there is no device to ask ({exc}); --mode mapped draws the "
+            "maps without one"
+        ) from None
+    return shared_policy(device).name

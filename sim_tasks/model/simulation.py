@@ -1,22 +1,10 @@
-"""The coupled simulation as a task graph: small discs on OpenCL, large discs on CPU workers.
+"""The coupled simulation: the step graph bound to a device, its data, and its runs.
 
-The step follows the seed's Figure 3 (Figure 2 is the same graph with one worker):
-
-1. the GPU builds the small discs' grid (cell ids, count, scan, scatter, in-cell sort)
-   while CPU workers compute Z-order keys and advance the block transition sort;
-2. first sync: the large-small collision needs the grid;
-3. the GPU computes small-small collision while CPU workers compute large-small
-   collision (large discs in groups, one local force buffer per group), large-large
-   collision, and merge the local buffers by slices of the small-disc range (with one
-   worker there is one group, which writes the merged buffer itself);
-4. second sync: the small-disc integration needs the merged force;
-5. integration on both sides. The small-disc integration writes disc ``perm[q]`` to slot
-   ``q``, which applies the sort at the one point where no other task reads the small
-   discs' state. It writes the ``_next`` handles, which the executor swaps in between
-   steps (double buffering, ``SMALL_STATE_SWAPS``): no copy kernel.
-
-Only the phases a scene needs are built: no large discs, no large-disc tasks; sorting
-off, no sort tasks; no shear, no shear term compiled.
+:class:`Simulation` takes the device-free step graph (``sim_tasks.model.stepgraph``: the
+tasks of the seed's Figure 3, their handles, each GPU task's kernel declarations), opens
+the OpenCL device when the scene has small discs, builds the kernels and binds them to
+the GPU tasks (:func:`bind_kernels`), fills the data store
+(``sim_tasks.model.state``) and attaches it to the device under the memory mode's policy.
 
 In float32 every position is a compensated pair: ``pos_s`` + ``pos_s_lo`` (and
 ``pos_L`` + ``pos_L_lo``), the float32 value and the rounding error it carries, so a
@@ -27,23 +15,15 @@ In float64 the low parts stay zero and no kernel reads them.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
 import threading
-import zipfile
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from kernels import guard as guard_k
-from kernels import large as large_k
 from kernels import opencl as cl_kernels
-from kernels import zorder
-from kernels.contact import damping_ratio_from_restitution
-from kernels.grid_cpu import grid_dims
 from taskgraph import (
     DataStore,
     GraphError,
@@ -52,29 +32,45 @@ from taskgraph import (
     TaskFailed,
     TaskGraph,
     ThreadedExecutor,
-    default_cpu_workers,
     gpu_only_handles,
     open_device,
-    part,
-    part_range,
     policy_for,
     resolve_mode,
 )
 from taskgraph.memory import MODES
+from taskgraph.task import HandleArg
 
-from ..errors import CheckpointError
-from .contact import time_step
-from .guard import ENERGY_CHECK_EVERY, GuardError, check_energy, energy_budget
+from . import state
+from .guard import GuardError
 from .scene import Scene, SceneError
+from .state import STATE_HANDLES
+from .stepgraph import (
+    LOW_PART_SWAP,
+    NEAREST_CHUNK,
+    SMALL_STATE_SWAPS,
+    DeviceLayout,
+    KernelCall,
+    StepGraph,
+    checked_workers,
+    guard_check,
+    guard_reads,
+)
 
-#: The handles that carry a simulation from one step to the next: a checkpoint.
-STATE_HANDLES = ("pos_s", "pos_s_lo", "vel_s", "ids_s", "pos_L", "pos_L_lo", "vel_L")
+__all__ = [
+    "MODES",
+    "NEAREST_CHUNK",
+    "STATE_HANDLES",
+    "Simulation",
+    "bind_kernels",
+]
 
-#: Memory modes (``taskgraph.memory.MODES``; ``policy_for`` gives each its policy):
-#: ``shared`` is the seed's APU mode by the best mechanism the device has (fine-grained
-#: SVM, else mapped buffers), only where the device has zero-copy memory; ``mapped``
-#: forces mapped buffers (which copy on a discrete GPU); ``copy`` copies explicitly.
-NEAREST_CHUNK = 1024  # discs per work-group of the guard's nearest-distance reduction
+# Memory modes (MODES, from taskgraph.memory; policy_for gives each its policy): shared
+# is the seed's APU mode by the best mechanism the device has (fine-grained SVM, else
+# mapped buffers), only where the device has zero-copy memory; mapped forces mapped
+# buffers (which copy on a discrete GPU); copy copies explicitly.
+
+#: Handles that change buffers between steps: kernel arguments re-pointed when they do.
+_SWAPPED = {h for pair in (*SMALL_STATE_SWAPS, LOW_PART_SWAP) for h in pair}
 
 
 class Simulation:
@@ -104,7 +100,8 @@ class Simulation:
             ``compensated``); grid and force buffers.
         compensated: whether positions are compensated pairs (float32 and
             ``compensate``).
-        graph: the step's ``TaskGraph``.
+        step_graph: the device-free :class:`~sim_tasks.model.stepgraph.StepGraph`.
+        graph: the step's ``TaskGraph``, its GPU tasks bound to the device.
         mode: the memory mode it runs in; mode_reason: why (one line).
         dt: time step in s.
         steps_done: completed steps.
@@ -120,50 +117,36 @@ class Simulation:
     ):
         if mode is not None and mode not in MODES:
             raise GraphError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-        workers = default_cpu_workers() if cpu_workers is None else cpu_workers
-        if not isinstance(workers, int) or workers < 1:
-            raise GraphError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
-        self.scene = scene
-        self.cpu_workers = workers
-        self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
-        self.compensated = bool(compensate) and self.real == np.float32
-        self.dt = time_step(scene)
-        self.zeta = damping_ratio_from_restitution(scene.material.restitution)
+        workers = checked_workers(cpu_workers)
         if device is None and scene.n_small:
             device = open_device()
         self.device = device
-        if device is not None and self.real == np.float64 and not device.fp64:
+        if device is not None and scene.precision == "float64" and not device.fp64:
             raise SceneError(
                 f"precision = 'float64' needs cl_khr_fp64, which {device.name} lacks: "
                 "use float32, or another device ('hetsim devices' lists them)"
             )
         self.mode, self.mode_reason = resolve_mode(mode, device)
+        steps = StepGraph(scene, workers, compensate, DeviceLayout.of(device))
+        self.step_graph = steps
+        self.scene, self.cpu_workers = scene, workers
+        self.real, self.compensated = steps.real, steps.compensated
+        self.dt, self.zeta = steps.dt, steps.zeta
         # The scan's and the guard reduction's shape (kernels.opencl.shape_for): serial
         # chunks on a CPU device, work-groups in local memory on a GPU.
-        self.shape = cl_kernels.shape_for(device.cl_device) if device is not None else "chunks"
-        self.group = cl_kernels.group_size([device.cl_device]) if device is not None else 1
-        self.compute_units = device.cl_device.max_compute_units if device is not None else 1
+        self.shape = steps.layout.shape
+        self.group, self.compute_units = steps.layout.group, steps.layout.compute_units
+        self.cell, self.grid_w, self.grid_h = steps.cell, steps.grid_w, steps.grid_h
+        self.n_cells, self.scan_parts = steps.n_cells, steps.scan_parts
+        self.groups, self.slices = steps.groups, steps.slices
         self.steps_done = 0
         self._scratch_dirty = False  # a failed run may leave the grid's counts non-zero
-        # A hair over the diameter: touching discs on a cell border stay neighbours
-        # despite rounding of the cell coordinate.
-        self.cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
-        self.grid_w, self.grid_h = grid_dims(*scene.box_size, self.cell)
-        self.n_cells = self.grid_w * self.grid_h
-        if self.shape == "chunks":
-            self.scan_parts, self.scan_chunk = cl_kernels.chunk_plan(
-                self.n_cells, self.compute_units
-            )
-        else:
-            self.scan_parts = cl_kernels.n_scan_blocks(self.n_cells, self.group)
-        self.groups = min(workers, max(scene.n_large, 1))
-        self.slices = workers
         self.data = self._initial_data()
         # What the guard's energy check allows, from the initial state (sim_tasks.model.guard).
-        self.energy_budget = energy_budget(scene) if scene.checks.guard else None
+        self.energy_budget = steps.energy_budget
         # Kernel arguments are bound at the first launch, so the graph can be built
         # first: the handles only its GPU tasks use then stay on the device, unmapped.
-        self.graph = build_step_graph(self)
+        self.graph = bind_kernels(steps, device) if device is not None else steps.graph
         if device is not None:
             self.data.attach(
                 policy_for(self.mode, device), device_only=gpu_only_handles(self.graph)
@@ -171,175 +154,30 @@ class Simulation:
 
     # -- data ----------------------------------------------------------------------
     def _initial_data(self) -> DataStore:
-        s, real = self.scene, self.real
-        origin = np.asarray(s.box_origin)
-        pos_s = s.small_pos - origin
-        vel_s = s.small_vel.copy()
-        ids = np.arange(s.n_small, dtype=np.int32)
-        if s.sort.enabled and s.n_small:
-            # Start in Z-order; the incremental sort then only has to keep it so.
-            keys = np.zeros(s.n_small, np.uint32)
-            zorder.morton_keys(pos_s.astype(real), 0, s.n_small, 1.0 / self.cell, keys)
-            order = np.argsort(keys, kind="stable")
-            pos_s, vel_s, ids = pos_s[order], vel_s[order], ids[order]
-        n, n_l = s.n_small, s.n_large
-        pos_s, pos_s_lo = self._split(pos_s)
-        pos_L, pos_L_lo = self._split(s.large_pos - origin)
-        # Radii and masses live on the CPU only: float64 when compensating, since a
-        # float32 radius alone is off by 1.9e-10 m at 4 mm, 0.2% of a stiff resting
-        # overlap.
-        body = np.float64 if self.compensated else real
-        arrays = {
-            "pos_s": pos_s,
-            "pos_s_lo": pos_s_lo,
-            "vel_s": vel_s.astype(real),
-            "ids_s": ids,
-            "pos_s_next": np.zeros((n, 2), real),
-            "vel_s_next": np.zeros((n, 2), real),
-            "ids_s_next": np.zeros(n, np.int32),
-            "perm": np.arange(n, dtype=np.int32),
-            "zkeys": np.zeros(n, np.uint32),
-            "cell_of": np.zeros(n, np.int32),
-            "rank_in_cell": np.zeros(n, np.int32),
-            "cell_count": np.zeros(self.n_cells, np.int32),
-            "cell_start": np.zeros(self.n_cells + 1, np.int32),
-            "scan_sum": np.zeros(self.scan_parts, np.int32),  # per scanned chunk or block
-            "scattered_idx": np.zeros(n, np.int32),
-            "sorted_idx": np.zeros(n, np.int32),
-            "force_ss": np.zeros((n, 2), real),
-            # 3 radii: "no neighbour closer", what the collision kernel writes for none.
-            "nearest_s": np.full(n, 3.0 * s.small_radius, real),
-            "nearest_min": np.full(-(-n // NEAREST_CHUNK), 3.0 * s.small_radius, real),
-            "nearest_disc": np.zeros(-(-n // NEAREST_CHUNK), np.int32),
-            "force_ls": np.zeros((n, 2), real),
-            # One group writes the merged force directly; several need local buffers.
-            "ls_local": np.zeros((self.groups if self.groups > 1 else 0, n, 2), real),
-            "pos_L": pos_L,
-            "pos_L_lo": pos_L_lo,
-            "vel_L": s.large_vel.astype(real),
-            "rad_L": s.large_radii.astype(body),
-            "mass_L": s.large_masses.astype(body),
-            "force_LL": np.zeros((n_l, 2), real),
-            "force_LS_L": np.zeros((n_l, 2), real),
-            "deepest_ls": np.zeros(self.groups, np.float64),
-            "deepest_ll": np.zeros(1, np.float64),
-        }
-        if self.compensated:
-            arrays["pos_s_lo_next"] = np.zeros((n, 2), real)
-        return DataStore(arrays)
-
-    def _split(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Float64 positions (n, 2) as the stored pair ``(pos, pos_lo)``: the value in the
-        run's precision and, when compensated, what it misses of ``pos`` (else zeros)."""
-        hi = pos.astype(self.real)
-        if not self.compensated:
-            return hi, np.zeros_like(hi)
-        return hi, (pos - hi).astype(self.real)
+        return state.initial_data(self.step_graph)
 
     def state(self) -> dict[str, np.ndarray]:
-        """Positions and velocities in float64, absolute, in the scene's disc order:
-        ``small_pos``, ``small_vel`` (n, 2), ``large_pos``, ``large_vel`` (n_large, 2).
-        Positions are value plus low part (``pos_s + pos_s_lo``), summed in float64."""
-        read, origin = self.data.read, np.asarray(self.scene.box_origin)
-        small_pos = np.empty((self.scene.n_small, 2))
-        small_vel = np.empty((self.scene.n_small, 2))
-        ids = read("ids_s")
-        small_pos[ids] = read("pos_s").astype(np.float64) + read("pos_s_lo")
-        small_vel[ids] = read("vel_s")
-        large_pos = read("pos_L").astype(np.float64) + read("pos_L_lo")
-        return {
-            "small_pos": small_pos + origin,
-            "small_vel": small_vel,
-            "large_pos": large_pos + origin,
-            "large_vel": read("vel_L").astype(np.float64),
-        }
+        """Positions and velocities in float64, absolute, in the scene's disc order
+        (``sim_tasks.model.state.scene_state``): ``small_pos``, ``small_vel`` (n, 2) in m
+        and m/s, ``large_pos``, ``large_vel`` (n_large, 2)."""
+        return state.scene_state(self.data, self.step_graph)
 
     # -- checkpoints ---------------------------------------------------------------
     def fingerprint(self) -> dict[str, Any]:
         """What a checkpoint must agree on to continue this simulation bit for bit."""
-        s = self.scene
-        return {
-            "scene": s.name,
-            "n_small": s.n_small,
-            "n_large": s.n_large,
-            "dt": self.dt,
-            "precision": s.precision,
-            "compensated": self.compensated,
-            "box": [*s.box_size, *s.box_origin],
-            "gravity": list(s.gravity),
-            "material": [
-                s.material.stiffness,
-                s.material.restitution,
-                s.material.density,
-                s.material.shear,
-            ],
-            "small_radius": s.small_radius,
-            "large_radii": hashlib.sha256(s.large_radii.tobytes()).hexdigest(),
-            "sort": [s.sort.enabled, s.sort.phases_per_step, s.sort.block],
-        }
+        return state.fingerprint(self.step_graph)
 
     def save_checkpoint(self, path: str | Path) -> Path:
         """Write the state after ``steps_done`` steps to ``path`` (``.npz``), atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # Any: numpy's stub would read an array named allow_pickle as that flag.
-        arrays: dict[str, Any] = {name: self.data.read(name) for name in STATE_HANDLES}
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(
-                fh,
-                step=np.int64(self.steps_done),
-                fingerprint=json.dumps(self.fingerprint(), sort_keys=True),
-                **arrays,
-            )
-        os.replace(tmp, path)
-        return path
+        return state.save_checkpoint(self.data, self.steps_done, self.fingerprint(), path)
 
     def load_checkpoint(self, path: str | Path) -> int:
         """Continue from a checkpoint written by :meth:`save_checkpoint`; returns its step.
 
         Raises:
-            CheckpointError: the file is missing, unreadable or damaged, was written for
-                another configuration (the differing fields are named), or holds a step
-                or arrays this simulation cannot take (the array, its shape and dtype,
-                and the expected ones are named).
+            CheckpointError: see ``sim_tasks.model.state.load_checkpoint``.
         """
-        where = f"checkpoint {str(path)!r}"
-        try:
-            with np.load(path) as z:
-                stored = json.loads(str(z["fingerprint"]))
-                arrays = {name: z[name] for name in STATE_HANDLES}
-                step_array = z["step"]
-        except FileNotFoundError:
-            raise CheckpointError(f"{where} does not exist") from None
-        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            reason = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-            raise CheckpointError(f"{where} is not a hetsim checkpoint: {reason}") from None
-        if not isinstance(stored, dict):
-            raise CheckpointError(
-                f"{where} is not a hetsim checkpoint: its fingerprint is not a table"
-            )
-        mine = json.loads(json.dumps(self.fingerprint(), sort_keys=True))
-        differ = sorted(k for k in set(mine) | set(stored) if mine.get(k) != stored.get(k))
-        if differ:
-            detail = "; ".join(
-                f"{k}: checkpoint {stored.get(k)!r}, run {mine.get(k)!r}" for k in differ
-            )
-            raise CheckpointError(f"{where} belongs to another configuration ({detail})")
-        if step_array.shape != () or step_array.dtype.kind not in "iu" or int(step_array) < 0:
-            raise CheckpointError(
-                f"{where}: step must be a non-negative integer, got {step_array.tolist()!r}"
-            )
-        for name in STATE_HANDLES:
-            want, got = self.data[name], arrays[name]
-            if got.shape != want.shape or got.dtype != want.dtype:
-                raise CheckpointError(
-                    f"{where}: {name} is {got.dtype}{list(got.shape)}, this scene needs "
-                    f"{want.dtype}{list(want.shape)}"
-                )
-        for name in STATE_HANDLES:
-            self.data.write(name, arrays[name])
-        self.steps_done = int(step_array)
+        self.steps_done = state.load_checkpoint(self.data, self.fingerprint(), path)
         return self.steps_done
 
     # -- running -------------------------------------------------------------------
@@ -403,7 +241,7 @@ class Simulation:
         if not self.scene.checks.guard:
             return
         try:
-            arrays = {n: self.data.read(n) for n in _guard_reads(self.scene)}
+            arrays = {n: self.data.read(n) for n in guard_reads(self.scene)}
             guard_check(self, arrays, self.steps_done - 1, energy=True)
         except GuardError as exc:
             self._name_disc(exc)
@@ -419,97 +257,60 @@ class Simulation:
             error.name_disc(error.slot)
 
 
-def build_step_graph(sim: Simulation) -> TaskGraph:
-    """The step's tasks for ``sim``'s scene (see the module docstring)."""
-    s = sim.scene
-    g = TaskGraph(f"step:{s.name}")
-    n, n_l = s.n_small, s.n_large
-    workers = sim.cpu_workers
-    if s.checks.guard:
-        _add_guard(sim, g)
-    if n:
-        _add_grid(sim, g)
-        if s.sort.enabled and s.sort.phases_per_step > 0:
-            _add_zsort(sim, g, workers)
-    if n_l and n:
-        _add_large_small(sim, g)
-    if n_l >= 2:
-        _add_large_large(sim, g)
-    if n:
-        _add_small_small(sim, g)
-    if n_l and n and sim.groups > 1:
-        _add_merge(sim, g)
-    if n:
-        _add_integrate_small(sim, g)
-    if n_l:
-        _add_integrate_large(sim, g)
-    return g
+# -- binding -------------------------------------------------------------------------------
+def bind_kernels(steps: StepGraph, device: Any) -> TaskGraph:
+    """``steps.graph`` with its GPU tasks bound to ``device``: each task's kernels built
+    (once per device and variant) and launched in declaration order. The CPU tasks, the
+    order, the reads, writes and swaps are the step graph's."""
+    bound = TaskGraph(steps.graph.name)
+    for task in steps.graph:
+        if task.affinity.value == "gpu":
+            launches = [_Launch(steps, device, call) for call in steps.kernels[task.name]]
+            task = replace(task, fn=_enqueue_all(launches), meta=dict(task.meta))
+        bound.add(task)
+    for a, b in steps.graph.swaps:
+        bound.swap_after_step(a, b)
+    return bound
 
 
-# -- GPU tasks ---------------------------------------------------------------------------
-#: The small discs' state is double-buffered: the integration writes the ``_next``
-#: handles and the executor swaps them in between steps, so no copy kernel runs.
-#: The positions' low parts swap too when compensated (:data:`LOW_PART_SWAP`).
-SMALL_STATE_SWAPS = (("pos_s", "pos_s_next"), ("vel_s", "vel_s_next"), ("ids_s", "ids_s_next"))
-LOW_PART_SWAP = ("pos_s_lo", "pos_s_lo_next")
-_SWAPPED = {h for pair in (*SMALL_STATE_SWAPS, LOW_PART_SWAP) for h in pair}
-
-
-def _program(sim: Simulation):
-    real = "float" if sim.real == np.float32 else "double"
-    shear = sim.scene.material.shear > 0
-    comp = sim.compensated
-    return sim.device.program(
+def _program(steps: StepGraph, device: Any):
+    real = "float" if steps.real == np.float32 else "double"
+    shear = steps.scene.material.shear > 0
+    comp = steps.compensated
+    return device.program(
         ("hetsim", real, shear, comp),
         lambda ctx: cl_kernels.build_program(ctx, real=real, shear=shear, compensated=comp),
     )
 
 
-def _radius_lo(sim: Simulation):
-    """What the small radius in the run's precision misses (0 unless compensated)."""
-    if not sim.compensated:
-        return sim.real.type(0.0)
-    return cl_kernels.wall_lows(sim.scene.small_radius, *sim.scene.box_size)[0]
-
-
-def _low_parts(sim: Simulation, *handles: str) -> list[str]:
-    """``handles`` where the positions' low parts are in play, else none."""
-    return list(handles) if sim.compensated else []
-
-
 class _Launch:
-    """One kernel of a GPU task, its arguments set at its first launch.
+    """One kernel of a GPU task (a :class:`KernelCall`), its arguments set at its first
+    launch.
 
-    ``args`` are numpy scalars or handle names (``str``), which become the handles'
-    buffers. Double-buffered handles change buffers between steps, so those arguments are
-    re-pointed at the current buffer before a launch, when it changed.
+    The declared buffers (``taskgraph.In``, ``Out``...) become the handles' buffers;
+    scalars pass as they are. Double-buffered handles change buffers between steps, so
+    those arguments are re-pointed at the current buffer before a launch, when it changed.
 
     An element-wise kernel covers ``items`` work items in groups of the kernel's
     preferred size (``kernels.opencl.local_size``; it ignores the items past its size);
-    a work-group kernel runs ``groups`` groups of ``sim.group`` items; a "chunks" kernel
-    (``local`` given) ``items`` items in groups of ``local``.
+    a work-group kernel runs ``groups`` groups of ``layout.group`` items; a "chunks"
+    kernel (``local`` given) ``items`` items in groups of ``local``.
     """
 
-    def __init__(
-        self,
-        sim: Simulation,
-        name: str,
-        items: int,
-        *args: Any,
-        groups: int | None = None,
-        local: int | None = None,
-    ):
+    def __init__(self, steps: StepGraph, device: Any, call: KernelCall):
         import pyopencl as cl
 
-        self.name, self.args = name, args
-        self.kernel = cl.Kernel(_program(sim), name)
-        if groups is not None:
-            local = sim.group
-            self.size, self.local = (max(groups, 1) * local,), (local,)
+        self.name = call.kernel
+        self.args = tuple(a.handle if isinstance(a, HandleArg) else a for a in call.args)
+        self.kernel = cl.Kernel(_program(steps, device), call.kernel)
+        local = call.local
+        if call.groups is not None:
+            local = steps.layout.group
+            self.size, self.local = (max(call.groups, 1) * local,), (local,)
         else:
             if local is None:
-                local = cl_kernels.local_size(self.kernel, sim.device.cl_device)
-            self.size, self.local = (max(local, -(-items // local) * local),), (local,)
+                local = cl_kernels.local_size(self.kernel, device.cl_device)
+            self.size, self.local = (max(local, -(-call.items // local) * local),), (local,)
         self.swapped: list[tuple[int, str, Any]] | None = None  # bound at the first launch
 
     def _bind(self, ctx) -> None:
@@ -538,442 +339,3 @@ class _Launch:
 def _enqueue_all(launches: list[_Launch]):
     """A GPU task's function: enqueue ``launches`` in order; their ``(name, event)``s."""
     return lambda ctx: [launch.enqueue(ctx) for launch in launches]
-
-
-def _add_grid(sim: Simulation, g: TaskGraph) -> None:
-    n, r, i32 = sim.scene.n_small, sim.real.type, np.int32
-    cells, w, h = i32(sim.n_cells), i32(sim.grid_w), i32(sim.grid_h)
-    parts = sim.scan_parts
-    if sim.shape == "chunks":
-        local = cl_kernels.chunk_local_size(parts, sim.compute_units)
-        chunk = i32(sim.scan_chunk)
-        scan = [
-            _Launch(
-                sim, "scan_chunks", parts, "cell_count", cells, chunk, "cell_start", "scan_sum",
-                local=local,
-            ),
-            _Launch(
-                sim, "add_chunk_offsets", parts, "cell_start", cells, chunk, "scan_sum",
-                local=local,
-            ),
-        ]  # fmt: skip
-    else:
-        scan = [
-            _Launch(
-                sim, "scan_blocks", 0, "cell_count", cells, "cell_start", "scan_sum", groups=parts
-            ),
-            _Launch(sim, "add_block_offsets", 0, "cell_start", cells, "scan_sum", groups=parts),
-        ]
-    # cell_count is zero at every step's start: it starts so, and order_cells zeroes each
-    # count after the scan has read it (Simulation.run zeroes it again after a failed run).
-    launches = [
-        _Launch(
-            sim,
-            "count_cells",
-            n,
-            "pos_s",
-            i32(n),
-            r(1.0 / sim.cell),
-            w,
-            h,
-            "cell_of",
-            "rank_in_cell",
-            "cell_count",
-        ),
-        *scan,
-        _Launch(
-            sim,
-            "scatter",
-            n,
-            "cell_of",
-            "rank_in_cell",
-            "cell_start",
-            i32(n),
-            "scattered_idx",
-        ),
-        _Launch(
-            sim,
-            "order_cells",
-            n,
-            "cell_of",
-            "cell_start",
-            "scattered_idx",
-            i32(n),
-            "sorted_idx",
-            "cell_count",
-        ),
-    ]
-    g.add_task(
-        "build_grid",
-        _enqueue_all(launches),
-        "gpu",
-        reads=["pos_s"],
-        writes=[
-            "cell_of",
-            "rank_in_cell",
-            "cell_count",
-            "cell_start",
-            "scan_sum",
-            "scattered_idx",
-            "sorted_idx",
-        ],
-        cost_hint=5e-4,
-    )
-
-
-def _add_small_small(sim: Simulation, g: TaskGraph) -> None:
-    s, r, n = sim.scene, sim.real.type, sim.scene.n_small
-    m = s.small_mass
-    c_ss = 2.0 * sim.zeta * np.sqrt(s.material.stiffness * m / 2.0)
-    collide = _Launch(
-        sim,
-        "collide_small",
-        n,
-        "pos_s",
-        "pos_s_lo",
-        "vel_s",
-        np.int32(n),
-        "cell_start",
-        "sorted_idx",
-        r(1.0 / sim.cell),
-        np.int32(sim.grid_w),
-        np.int32(sim.grid_h),
-        r(s.small_radius),
-        _radius_lo(sim),
-        r(s.material.stiffness),
-        r(c_ss),
-        r(s.material.shear),
-        "force_ss",
-        "nearest_s",
-    )
-    g.add_task(
-        "collide_ss",
-        _enqueue_all([collide]),
-        "gpu",
-        reads=["pos_s", *_low_parts(sim, "pos_s_lo"), "vel_s", "cell_start", "sorted_idx"],
-        writes=["force_ss", "nearest_s"],
-        cost_hint=2e-3,
-    )
-    if s.checks.guard:
-        # The guard reads per-chunk minima of the nearest-neighbour distances, a task of
-        # their own: the guard then holds a few values, never an array collide_ss writes,
-        # so the big kernel never waits for it. Each minimum's disc is stored as its scene
-        # index, read before the integration re-sorts the slots.
-        n_chunks = len(sim.data["nearest_min"])
-        args: tuple[Any, ...] = ("nearest_s", "ids_s", np.int32(n), np.int32(NEAREST_CHUNK))
-        args += ("nearest_min", "nearest_disc")
-        if sim.shape == "chunks":
-            local = cl_kernels.chunk_local_size(n_chunks, sim.compute_units)
-            chunks = _Launch(sim, "nearest_chunks", n_chunks, *args, local=local)
-        else:
-            chunks = _Launch(sim, "nearest_blocks", 0, *args, groups=n_chunks)
-        g.add_task(
-            "nearest_chunks",
-            _enqueue_all([chunks]),
-            "gpu",
-            reads=["nearest_s", "ids_s"],
-            writes=["nearest_min", "nearest_disc"],
-            cost_hint=2e-5,
-        )
-
-
-def _add_integrate_small(sim: Simulation, g: TaskGraph) -> None:
-    s, r, n = sim.scene, sim.real.type, sim.scene.n_small
-    m = s.small_mass
-    c_wall = 2.0 * sim.zeta * np.sqrt(s.material.stiffness * m)
-    if sim.compensated:
-        lows = cl_kernels.wall_lows(s.small_radius, *s.box_size)
-    else:
-        lows = (r(0.0),) * 3
-    integrate = _Launch(
-        sim,
-        "integrate_small",
-        n,
-        "pos_s",
-        "pos_s_lo",
-        "vel_s",
-        "force_ss",
-        "force_ls",
-        "perm",
-        np.int32(n),
-        r(m),
-        r(sim.dt),
-        r(s.gravity[0]),
-        r(s.gravity[1]),
-        r(s.box_size[0]),
-        r(s.box_size[1]),
-        r(s.small_radius),
-        *lows,
-        r(s.material.stiffness),
-        r(c_wall),
-        "pos_s_next",
-        # ignored by the plain kernel, which has no pos_s_lo_next
-        "pos_s_lo_next" if sim.compensated else "pos_s_lo",
-        "vel_s_next",
-        "ids_s",
-        "ids_s_next",
-    )
-    g.add_task(
-        "integrate_small",
-        _enqueue_all([integrate]),
-        "gpu",
-        reads=["pos_s", *_low_parts(sim, "pos_s_lo"), "vel_s", "force_ss", "force_ls", "perm"]
-        + ["ids_s"],
-        writes=["pos_s_next", *_low_parts(sim, "pos_s_lo_next"), "vel_s_next", "ids_s_next"],
-        cost_hint=3e-4,
-    )
-    for a, b in SMALL_STATE_SWAPS + ((LOW_PART_SWAP,) if sim.compensated else ()):
-        g.swap_after_step(a, b)
-
-
-# -- CPU tasks ---------------------------------------------------------------------------
-def _add_zsort(sim: Simulation, g: TaskGraph, workers: int) -> None:
-    s, d = sim.scene, sim.data
-    n, block, phases = s.n_small, s.sort.block, s.sort.phases_per_step
-    inv_cell = 1.0 / sim.cell
-    parts = min(workers, n)
-
-    for w in range(parts):
-        lo, hi = part_range(n, w, parts)
-
-        def keys(ctx, lo=lo, hi=hi):
-            zorder.morton_keys(ctx["pos_s"], lo, hi, inv_cell, ctx["zkeys"])
-            zorder.identity(ctx["perm"], lo, hi)
-
-        g.add_task(
-            f"zsort_keys[{w}]",
-            keys,
-            "cpu",
-            reads=["pos_s"],
-            writes=[part("zkeys", w, parts), part("perm", w, parts)],
-            cost_hint=1e-4,
-        )
-    previous = [f"zsort_keys[{w}]" for w in range(parts)]
-    for p in range(phases):
-        current = []
-        for w in range(parts):
-
-            def phase(ctx, p=p, w=w):
-                parity = (ctx.step * phases + p) % 2
-                pairs = zorder.n_pairs(n, block, parity)
-                lo, hi = part_range(pairs, w, parts)
-                zorder.block_transition_phase(ctx["zkeys"], ctx["perm"], block, parity, lo, hi)
-
-            name = f"zsort_phase{p}[{w}]"
-            # Pairs of neighbouring blocks cross the parts' boundaries, so each phase
-            # waits for every part of the phase before it.
-            g.add_task(
-                name,
-                phase,
-                "cpu",
-                reads=[part("zkeys", w, parts)],
-                writes=[part("zkeys", w, parts), part("perm", w, parts)],
-                after=previous,
-                cost_hint=1e-4,
-            )
-            current.append(name)
-        previous = current
-    del d
-
-
-def _add_large_small(sim: Simulation, g: TaskGraph) -> None:
-    s = sim.scene
-    k, kt, zeta = s.material.stiffness, s.material.shear, sim.zeta
-    inv_cell, ms, rs = 1.0 / sim.cell, s.small_mass, s.small_radius
-    groups = sim.groups
-    for grp in range(groups):
-        lo, hi = part_range(s.n_large, grp, groups)
-
-        local = part("ls_local", grp, groups) if groups > 1 else "force_ls"
-
-        def collide(ctx, grp=grp, lo=lo, hi=hi):
-            out = ctx["ls_local"][grp] if groups > 1 else ctx["force_ls"]
-            ctx["deepest_ls"][grp] = large_k.collide_large_small(
-                lo,
-                hi,
-                ctx["pos_L"],
-                ctx["pos_L_lo"],
-                ctx["vel_L"],
-                ctx["rad_L"],
-                ctx["mass_L"],
-                ctx["pos_s"],
-                ctx["pos_s_lo"],
-                ctx["vel_s"],
-                rs,
-                ms,
-                ctx["cell_start"],
-                ctx["sorted_idx"],
-                inv_cell,
-                sim.grid_w,
-                sim.grid_h,
-                k,
-                zeta,
-                kt,
-                out,
-                ctx["force_LS_L"],
-            )
-
-        g.add_task(
-            f"collide_ls[{grp}]",
-            collide,
-            "cpu",
-            reads=[
-                "pos_L",
-                *_low_parts(sim, "pos_L_lo"),
-                "vel_L",
-                "rad_L",
-                "mass_L",
-                "pos_s",
-                *_low_parts(sim, "pos_s_lo"),
-                "vel_s",
-                "cell_start",
-                "sorted_idx",
-            ],
-            writes=[local, part("force_LS_L", grp, groups), part("deepest_ls", grp, groups)],
-            cost_hint=1e-3,
-        )
-
-
-def _add_large_large(sim: Simulation, g: TaskGraph) -> None:
-    s = sim.scene
-    k, kt, zeta = s.material.stiffness, s.material.shear, sim.zeta
-
-    def collide(ctx):
-        ctx["deepest_ll"][0] = large_k.collide_large_large(
-            ctx["pos_L"],
-            ctx["pos_L_lo"],
-            ctx["vel_L"],
-            ctx["rad_L"],
-            ctx["mass_L"],
-            k,
-            zeta,
-            kt,
-            ctx["force_LL"],
-        )
-
-    g.add_task(
-        "collide_ll",
-        collide,
-        "cpu",
-        reads=["pos_L", *_low_parts(sim, "pos_L_lo"), "vel_L", "rad_L", "mass_L"],
-        writes=["force_LL", "deepest_ll"],
-        cost_hint=2e-4,
-    )
-
-
-def _add_merge(sim: Simulation, g: TaskGraph) -> None:
-    n, slices = sim.scene.n_small, sim.slices
-    for sl in range(slices):
-        lo, hi = part_range(n, sl, slices)
-
-        def merge(ctx, lo=lo, hi=hi):
-            large_k.merge_local_forces(ctx["ls_local"], lo, hi, ctx["force_ls"])
-
-        g.add_task(
-            f"merge[{sl}]",
-            merge,
-            "cpu",
-            reads=["ls_local"],
-            writes=[part("force_ls", sl, slices)],
-            cost_hint=2e-4,
-        )
-
-
-def _add_integrate_large(sim: Simulation, g: TaskGraph) -> None:
-    s = sim.scene
-    k, zeta, dt = s.material.stiffness, sim.zeta, sim.dt
-    (gx, gy), (bw, bh) = s.gravity, s.box_size
-    has_ll = s.n_large >= 2
-    has_ls = s.n_small > 0
-    compensate = sim.compensated
-
-    def integrate(ctx):
-        large_k.integrate_large(
-            ctx["pos_L"],
-            ctx["pos_L_lo"],
-            ctx["vel_L"],
-            ctx["force_LL"],
-            ctx["force_LS_L"],
-            ctx["mass_L"],
-            ctx["rad_L"],
-            dt,
-            gx,
-            gy,
-            bw,
-            bh,
-            k,
-            zeta,
-            compensate,
-        )
-
-    reads = ["pos_L", *_low_parts(sim, "pos_L_lo"), "vel_L", "mass_L", "rad_L"]
-    reads += ["force_LL"] if has_ll else []
-    reads += ["force_LS_L"] if has_ls else []
-    writes = ["pos_L", *_low_parts(sim, "pos_L_lo"), "vel_L"]
-    g.add_task("integrate_large", integrate, "cpu", reads=reads, writes=writes, cost_hint=5e-5)
-
-
-def guard_check(sim: Simulation, arrays, step: int, energy: bool = False) -> None:
-    """Check the state after ``step`` (``sim_tasks.model.guard``); raise :class:`GuardError`.
-
-    ``arrays`` maps handle names to host arrays: a task context, or ``DataStore.read``
-    through a dict after a run. The energy is checked every ``ENERGY_CHECK_EVERY`` steps,
-    or with ``energy``.
-    """
-    s = sim.scene
-    r = s.small_radius
-    limit = s.checks.max_overlap
-    (bw, bh) = s.box_size
-
-    def check(body, pos, vel, radii):
-        code, i, depth = guard_k.first_bad_disc(pos, vel, radii, r, bw, bh, limit * r)
-        if code == guard_k.OK:
-            return
-        if code == guard_k.OUTSIDE_BOX:
-            raise GuardError(step, body, int(i), "wall depth", depth / r, limit)
-        kind = "position" if code == guard_k.POSITION_NOT_FINITE else "velocity"
-        raise GuardError(step, body, int(i), kind, (pos if kind == "position" else vel)[i].tolist())
-
-    if s.n_small:
-        check("small", arrays["pos_s"], arrays["vel_s"], _NO_RADII)
-        chunk, nearest = guard_k.closest_pair(arrays["nearest_min"])
-        if 2.0 * r - nearest > limit * r:
-            # nearest_disc holds scene indices: the slots it was measured in are re-sorted
-            # by the integration that followed.
-            disc = int(arrays["nearest_disc"][chunk])
-            depth = (2 * r - nearest) / r
-            raise GuardError(step, "small", -1, "overlap", depth, limit, disc=disc)
-    if s.n_large:
-        check("large", arrays["pos_L"], arrays["vel_L"], arrays["rad_L"])
-        deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
-        if deepest > limit * r:
-            raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
-    if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:
-        assert sim.energy_budget is not None  # set whenever scene.checks.guard is
-        check_energy(s, sim.energy_budget, arrays, step)
-
-
-_NO_RADII = np.zeros(0)
-
-
-def _guard_reads(scene: Scene) -> list[str]:
-    reads = []
-    if scene.n_small:
-        reads += ["pos_s", "vel_s", "nearest_min", "nearest_disc"]
-    if scene.n_large:
-        reads += ["pos_L", "vel_L", "rad_L", "deepest_ls", "deepest_ll"]
-    return reads
-
-
-def _add_guard(sim: Simulation, g: TaskGraph) -> None:
-    """The guard, first in the step: it checks the state the previous step left (its
-    positions, velocities and the contact depths its collisions measured) on a worker
-    while the device builds the grid, so it costs the step next to nothing. The last
-    step's state is checked by ``Simulation.run`` after the run."""
-    g.add_task(
-        "guard",
-        lambda ctx: guard_check(sim, ctx, ctx.step - 1),
-        "cpu",
-        reads=_guard_reads(sim.scene),
-        cost_hint=5e-5,
-    )

@@ -57,7 +57,6 @@ from taskgraph.replay import (
     inserted_rows,
     plan_replay,
 )
-from taskgraph.scheduler import describe_graph
 
 from ..errors import InputFileError, OptionError
 from ..model.scene import Scene, SceneError, load_scene
@@ -218,11 +217,11 @@ _GRAPHS: dict[tuple, tuple[dict, dict[str, float]]] = {}
 
 def _simulation_graph(scene: Scene, workers: int, mode: str) -> tuple[dict, dict[str, float]]:
     """The step graph of ``scene`` for ``workers`` workers, as ``describe_graph`` writes it
-    into a timeline, and its tasks' cost hints (s). Building it opens the OpenCL device
-    and builds the kernels (about a second), so it is kept per scene and worker count."""
-    from ..model.simulation import Simulation
+    into a timeline, and its tasks' cost hints (s). Built without a device
+    (``sim_tasks.model.stepgraph``); ``mode`` does not change it (the replay plans the
+    mode's tasks). Kept per scene and worker count."""
+    from ..model.stepgraph import StepGraph
 
-    mode = "copy" if mode == "copy" else "mapped"  # mapped: allowed on every device
     key = (
         scene.name,
         scene.n_small,
@@ -230,15 +229,12 @@ def _simulation_graph(scene: Scene, workers: int, mode: str) -> tuple[dict, dict
         scene.sort,
         tuple(scene.box_size),
         scene.small_radius,
+        scene.precision,
         workers,
-        mode,
     )
     if key not in _GRAPHS:
-        sim = Simulation(scene, cpu_workers=workers, mode=mode)
-        _GRAPHS[key] = (
-            describe_graph(sim.graph, sim.data),
-            {t.name: t.cost_hint for t in sim.graph},
-        )
+        steps = StepGraph(scene, cpu_workers=workers)
+        _GRAPHS[key] = (steps.describe(), {t.name: t.cost_hint for t in steps.graph})
     return _GRAPHS[key]
 
 

@@ -1,0 +1,586 @@
+"""The step graph from the scene alone: tasks, handles and kernel declarations, no device.
+
+The step follows the seed's Figure 3 (Figure 2 is the same graph with one worker):
+
+1. the GPU builds the small discs' grid (cell ids, count, scan, scatter, in-cell sort)
+   while CPU workers compute Z-order keys and advance the block transition sort;
+2. first sync: the large-small collision needs the grid;
+3. the GPU computes small-small collision while CPU workers compute large-small
+   collision (large discs in groups, one local force buffer per group), large-large
+   collision, and merge the local buffers by slices of the small-disc range (with one
+   worker there is one group, which writes the merged buffer itself);
+4. second sync: the small-disc integration needs the merged force;
+5. integration on both sides. The small-disc integration writes disc ``perm[q]`` to slot
+   ``q``, which applies the sort at the one point where no other task reads the small
+   discs' state. It writes the ``_next`` handles, which the executor swaps in between
+   steps (double buffering, :data:`SMALL_STATE_SWAPS`): no copy kernel.
+
+Only the phases a scene needs are built: no large discs, no large-disc tasks; sorting
+off, no sort tasks; no shear, no shear term compiled.
+
+:class:`StepGraph` builds all of it without OpenCL: the CPU tasks are complete (numba
+functions, compiled at their first call), each GPU task is a list of :class:`KernelCall`
+declarations whose arguments say their access mode once (``taskgraph.In``, ``Out``...),
+its reads and writes derived from them (``taskgraph.kernel_access``). Binding the
+kernels to a device is ``sim_tasks.model.simulation``'s step. The device's only say in
+the graph is the scan's shape (:class:`DeviceLayout`), which sets the length of
+``scan_sum``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from kernels import guard as guard_k
+from kernels import large as large_k
+from kernels import opencl as cl_kernels
+from kernels import zorder
+from kernels.contact import damping_ratio_from_restitution
+from kernels.grid_cpu import grid_dims
+from taskgraph import (
+    DataStore,
+    GraphError,
+    In,
+    InOut,
+    Out,
+    TaskGraph,
+    Unused,
+    default_cpu_workers,
+    kernel_access,
+    part,
+    part_range,
+)
+from taskgraph.scheduler import describe_graph
+
+from .contact import time_step
+from .guard import ENERGY_CHECK_EVERY, GuardError, check_energy, energy_budget
+from .scene import Scene
+
+NEAREST_CHUNK = 1024  # discs per work-group of the guard's nearest-distance reduction
+
+#: The small discs' state is double-buffered: the integration writes the ``_next``
+#: handles and the executor swaps them in between steps, so no copy kernel runs.
+#: The positions' low parts swap too when compensated (:data:`LOW_PART_SWAP`).
+SMALL_STATE_SWAPS = (("pos_s", "pos_s_next"), ("vel_s", "vel_s_next"), ("ids_s", "ids_s_next"))
+LOW_PART_SWAP = ("pos_s_lo", "pos_s_lo_next")
+
+
+def checked_workers(cpu_workers: Any) -> int:
+    """``cpu_workers``, or the default for None; raises ``GraphError`` unless positive."""
+    workers = default_cpu_workers() if cpu_workers is None else cpu_workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise GraphError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
+    return workers
+
+
+@dataclass(frozen=True)
+class DeviceLayout:
+    """How the scan and the guard's reduction are cut for a device
+    (``kernels.opencl.shape_for``): ``chunks`` (serial chunks, a CPU device, one per
+    compute unit's share) or ``groups`` (work-groups of ``group`` items in local memory,
+    a GPU). Without a device: chunks on one compute unit."""
+
+    shape: str = "chunks"
+    group: int = 1
+    compute_units: int = 1
+
+    @classmethod
+    def of(cls, device: Any) -> DeviceLayout:
+        """The layout of a ``taskgraph.Device`` (or of no device, for None)."""
+        if device is None:
+            return cls()
+        cl_device = device.cl_device
+        return cls(
+            cl_kernels.shape_for(cl_device),
+            cl_kernels.group_size([cl_device]),
+            cl_device.max_compute_units,
+        )
+
+
+@dataclass(frozen=True)
+class HandleSpec:
+    """One handle of the data store: its shape, dtype and the value it starts with
+    (``fill``, unless the initial state sets it: ``sim_tasks.model.state``)."""
+
+    shape: tuple[int, ...]
+    dtype: np.dtype
+    fill: float = 0.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64)) * self.dtype.itemsize
+
+
+@dataclass(frozen=True)
+class KernelCall:
+    """One kernel launch of a GPU task: the kernel's name, its arguments in order
+    (``taskgraph.In``/``Out``/``InOut``/``Unused`` for buffers, numpy scalars), and its
+    size: ``items`` work items in groups of the kernel's preferred size (element-wise),
+    ``groups`` work-groups of ``DeviceLayout.group`` items, or ``items`` items in groups
+    of ``local`` (the chunked kernels)."""
+
+    kernel: str
+    args: tuple[Any, ...]
+    items: int = 0
+    groups: int | None = None
+    local: int | None = None
+
+
+def _unbound(ctx: Any) -> None:
+    raise GraphError("this GPU task is not bound to a device (sim_tasks.model.simulation binds it)")
+
+
+class StepGraph:
+    """The step of ``scene`` as a task graph and its handles, built without a device.
+
+    Args:
+        scene: what to simulate.
+        cpu_workers: CPU worker threads (and large-disc groups and merge slices); None
+            for ``taskgraph.default_cpu_workers()``.
+        compensate: in float32, carry each position's rounding error (``*_lo`` handles,
+            see ``sim_tasks.model.simulation``). No effect in float64.
+        layout: the device's cut of the scan (:class:`DeviceLayout`); None: no device.
+
+    Attributes:
+        graph: the ``TaskGraph``; its GPU tasks' functions refuse to run until bound.
+        kernels: each GPU task's :class:`KernelCall` list, in launch order.
+        handles: each handle's :class:`HandleSpec`, in the data store's order.
+        real: the run's float dtype; compensated: positions are compensated pairs.
+        dt: time step (s); zeta: damping ratio; cell: grid cell side (m); grid_w,
+            grid_h, n_cells: the grid; groups: large-disc groups; slices: merge slices.
+        energy_budget: what the guard's energy check allows (None, guard off).
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        cpu_workers: int | None = None,
+        compensate: bool = True,
+        layout: DeviceLayout | None = None,
+    ):
+        workers = checked_workers(cpu_workers)
+        self.scene, self.cpu_workers = scene, workers
+        self.layout = layout or DeviceLayout()
+        self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
+        self.compensated = bool(compensate) and self.real == np.float32
+        self.dt = time_step(scene)
+        self.zeta = damping_ratio_from_restitution(scene.material.restitution)
+        # A hair over the diameter: touching discs on a cell border stay neighbours
+        # despite rounding of the cell coordinate.
+        self.cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
+        self.grid_w, self.grid_h = grid_dims(*scene.box_size, self.cell)
+        self.n_cells = self.grid_w * self.grid_h
+        self.scan_chunk = 0
+        if self.layout.shape == "chunks":
+            self.scan_parts, self.scan_chunk = cl_kernels.chunk_plan(
+                self.n_cells, self.layout.compute_units
+            )
+        else:
+            self.scan_parts = cl_kernels.n_scan_blocks(self.n_cells, self.layout.group)
+        self.groups = min(workers, max(scene.n_large, 1))
+        self.slices = workers
+        self.energy_budget = energy_budget(scene) if scene.checks.guard else None
+        self.handles = self._handle_specs()
+        self.kernels: dict[str, tuple[KernelCall, ...]] = {}
+        self.graph = TaskGraph(f"step:{scene.name}")
+        self._build()
+
+    def _handle_specs(self) -> dict[str, HandleSpec]:
+        s, real, i32, u32 = self.scene, self.real, np.dtype(np.int32), np.dtype(np.uint32)
+        n, n_l, groups = s.n_small, s.n_large, self.groups
+        # Radii and masses live on the CPU only: float64 when compensating, since a
+        # float32 radius alone is off by 1.9e-10 m at 4 mm, 0.2% of a stiff resting
+        # overlap.
+        body = np.dtype(np.float64) if self.compensated else real
+        # 3 radii: "no neighbour closer", what the collision kernel writes for none.
+        far, chunks = 3.0 * s.small_radius, -(-n // NEAREST_CHUNK)
+        shapes: dict[str, tuple[tuple[int, ...], np.dtype]] = {
+            "pos_s": ((n, 2), real),
+            "pos_s_lo": ((n, 2), real),
+            "vel_s": ((n, 2), real),
+            "ids_s": ((n,), i32),
+            "pos_s_next": ((n, 2), real),
+            "vel_s_next": ((n, 2), real),
+            "ids_s_next": ((n,), i32),
+            "perm": ((n,), i32),
+            "zkeys": ((n,), u32),
+            "cell_of": ((n,), i32),
+            "rank_in_cell": ((n,), i32),
+            "cell_count": ((self.n_cells,), i32),
+            "cell_start": ((self.n_cells + 1,), i32),
+            "scan_sum": ((self.scan_parts,), i32),  # per scanned chunk or block
+            "scattered_idx": ((n,), i32),
+            "sorted_idx": ((n,), i32),
+            "force_ss": ((n, 2), real),
+            "nearest_s": ((n,), real),
+            "nearest_min": ((chunks,), real),
+            "nearest_disc": ((chunks,), i32),
+            "force_ls": ((n, 2), real),
+            # One group writes the merged force directly; several need local buffers.
+            "ls_local": ((groups if groups > 1 else 0, n, 2), real),
+            "pos_L": ((n_l, 2), real),
+            "pos_L_lo": ((n_l, 2), real),
+            "vel_L": ((n_l, 2), real),
+            "rad_L": ((n_l,), body),
+            "mass_L": ((n_l,), body),
+            "force_LL": ((n_l, 2), real),
+            "force_LS_L": ((n_l, 2), real),
+            "deepest_ls": ((groups,), np.dtype(np.float64)),
+            "deepest_ll": ((1,), np.dtype(np.float64)),
+        }
+        if self.compensated:
+            shapes["pos_s_lo_next"] = ((n, 2), real)
+        fills = {"nearest_s": far, "nearest_min": far}
+        return {k: HandleSpec(shape, dt, fills.get(k, 0.0)) for k, (shape, dt) in shapes.items()}
+
+    def describe(self) -> dict[str, Any]:
+        """The graph as ``taskgraph.scheduler.describe_graph`` writes it into a timeline,
+        the handles' sizes from their specs."""
+        description = describe_graph(self.graph, DataStore())
+        description["handles"] = {
+            name: [spec.nbytes, spec.shape[0] if spec.shape else 1]
+            for name, spec in self.handles.items()
+        }
+        return description
+
+    # -- the graph ---------------------------------------------------------------------
+    def _build(self) -> None:
+        s, g = self.scene, self.graph
+        n, n_l = s.n_small, s.n_large
+        if s.checks.guard:
+            g.add_task(
+                # First in the step: it checks the state the previous step left (its
+                # positions, velocities and the contact depths its collisions measured)
+                # on a worker while the device builds the grid, so it costs the step
+                # next to nothing. The last step's state is checked after the run.
+                "guard",
+                lambda ctx: guard_check(self, ctx, ctx.step - 1),
+                "cpu",
+                reads=guard_reads(s),
+                cost_hint=5e-5,
+            )
+        if n:
+            self._add_grid()
+            if s.sort.enabled and s.sort.phases_per_step > 0:
+                self._add_zsort()
+        if n_l and n:
+            self._add_large_small()
+        if n_l >= 2:
+            self._add_large_large()
+        if n:
+            self._add_small_small()
+        if n_l and n and self.groups > 1:
+            self._add_merge()
+        if n:
+            self._add_integrate_small()
+        if n_l:
+            self._add_integrate_large()
+
+    def _add_gpu(self, name: str, calls: list[KernelCall], cost_hint: float) -> None:
+        reads, writes = kernel_access(c.args for c in calls)
+        self.kernels[name] = tuple(calls)
+        self.graph.add_task(name, _unbound, "gpu", reads, writes, cost_hint=cost_hint)
+
+    def _low(self, handle: str) -> In | Unused:
+        """The positions' low part ``handle``: read when compensated, else ignored."""
+        return In(handle) if self.compensated else Unused(handle)
+
+    def _low_parts(self, *handles: str) -> list[str]:
+        """``handles`` where the positions' low parts are in play, else none."""
+        return list(handles) if self.compensated else []
+
+    # -- GPU tasks -----------------------------------------------------------------------
+    def _add_grid(self) -> None:
+        n, r, i32 = self.scene.n_small, self.real.type, np.int32
+        cells, w, h = i32(self.n_cells), i32(self.grid_w), i32(self.grid_h)
+        parts = self.scan_parts
+        if self.layout.shape == "chunks":
+            local = cl_kernels.chunk_local_size(parts, self.layout.compute_units)
+            chunk = i32(self.scan_chunk)
+            scan = [
+                KernelCall("scan_chunks", (In("cell_count"), cells, chunk, Out("cell_start"),
+                           Out("scan_sum")), parts, local=local),
+                KernelCall("add_chunk_offsets", (InOut("cell_start"), cells, chunk,
+                           In("scan_sum")), parts, local=local),
+            ]  # fmt: skip
+        else:
+            scan = [
+                KernelCall("scan_blocks", (In("cell_count"), cells, Out("cell_start"),
+                           Out("scan_sum")), groups=parts),
+                KernelCall("add_block_offsets", (InOut("cell_start"), cells, In("scan_sum")),
+                           groups=parts),
+            ]  # fmt: skip
+        # cell_count is Out: counted up from zero, which it is at every step's start (it
+        # starts so, and order_cells zeroes each count after the scan has read it;
+        # Simulation.run zeroes it again after a failed run): no value enters the task.
+        count: tuple[Any, ...] = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, Out("cell_of"))
+        count += (Out("rank_in_cell"), Out("cell_count"))
+        scatter = (In("cell_of"), In("rank_in_cell"), In("cell_start"), i32(n))
+        order = (In("cell_of"), In("cell_start"), In("scattered_idx"), i32(n))
+        calls = [
+            KernelCall("count_cells", count, n),
+            *scan,
+            KernelCall("scatter", (*scatter, Out("scattered_idx")), n),
+            KernelCall("order_cells", (*order, Out("sorted_idx"), InOut("cell_count")), n),
+        ]
+        self._add_gpu("build_grid", calls, 5e-4)
+
+    def _add_small_small(self) -> None:
+        s, r, n, i32 = self.scene, self.real.type, self.scene.n_small, np.int32
+        c_ss = 2.0 * self.zeta * np.sqrt(s.material.stiffness * s.small_mass / 2.0)
+        args: tuple[Any, ...] = (
+            In("pos_s"),
+            self._low("pos_s_lo"),
+            In("vel_s"),
+            i32(n),
+            In("cell_start"),
+        )
+        args += (In("sorted_idx"), r(1.0 / self.cell), i32(self.grid_w), i32(self.grid_h))
+        args += (r(s.small_radius), self._radius_lo(), r(s.material.stiffness), r(c_ss))
+        args += (r(s.material.shear), Out("force_ss"), Out("nearest_s"))
+        self._add_gpu("collide_ss", [KernelCall("collide_small", args, n)], 2e-3)
+        if s.checks.guard:
+            # The guard reads per-chunk minima of the nearest-neighbour distances, a task
+            # of their own: the guard then holds a few values, never an array collide_ss
+            # writes, so the big kernel never waits for it. Each minimum's disc is stored
+            # as its scene index, read before the integration re-sorts the slots.
+            n_chunks = self.handles["nearest_min"].shape[0]
+            args = (In("nearest_s"), In("ids_s"), i32(n), i32(NEAREST_CHUNK))
+            args += (Out("nearest_min"), Out("nearest_disc"))
+            if self.layout.shape == "chunks":
+                local = cl_kernels.chunk_local_size(n_chunks, self.layout.compute_units)
+                call = KernelCall("nearest_chunks", args, n_chunks, local=local)
+            else:
+                call = KernelCall("nearest_blocks", args, groups=n_chunks)
+            self._add_gpu("nearest_chunks", [call], 2e-5)
+
+    def _radius_lo(self) -> Any:
+        """What the small radius in the run's precision misses (0 unless compensated)."""
+        if not self.compensated:
+            return self.real.type(0.0)
+        return cl_kernels.wall_lows(self.scene.small_radius, *self.scene.box_size)[0]
+
+    def _add_integrate_small(self) -> None:
+        s, r, n = self.scene, self.real.type, self.scene.n_small
+        m = s.small_mass
+        c_wall = 2.0 * self.zeta * np.sqrt(s.material.stiffness * m)
+        if self.compensated:
+            lows = cl_kernels.wall_lows(s.small_radius, *s.box_size)
+        else:
+            lows = (r(0.0),) * 3
+        args: tuple[Any, ...] = (In("pos_s"), self._low("pos_s_lo"), In("vel_s"), In("force_ss"))
+        args += (In("force_ls"), In("perm"), np.int32(n), r(m), r(self.dt), r(s.gravity[0]))
+        args += (r(s.gravity[1]), r(s.box_size[0]), r(s.box_size[1]), r(s.small_radius))
+        args += (*lows, r(s.material.stiffness), r(c_wall), Out("pos_s_next"))
+        # the plain kernel has no pos_s_lo_next: it gets pos_s_lo, and ignores it
+        args += (Out("pos_s_lo_next") if self.compensated else Unused("pos_s_lo"),)
+        args += (Out("vel_s_next"), In("ids_s"), Out("ids_s_next"))
+        self._add_gpu("integrate_small", [KernelCall("integrate_small", args, n)], 3e-4)
+        for a, b in SMALL_STATE_SWAPS + ((LOW_PART_SWAP,) if self.compensated else ()):
+            self.graph.swap_after_step(a, b)
+
+    # -- CPU tasks -----------------------------------------------------------------------
+    def _add_zsort(self) -> None:
+        s, g = self.scene, self.graph
+        n, block, phases = s.n_small, s.sort.block, s.sort.phases_per_step
+        inv_cell = 1.0 / self.cell
+        parts = min(self.cpu_workers, n)
+        for w in range(parts):
+            lo, hi = part_range(n, w, parts)
+
+            def keys(ctx, lo=lo, hi=hi):
+                zorder.morton_keys(ctx["pos_s"], lo, hi, inv_cell, ctx["zkeys"])
+                zorder.identity(ctx["perm"], lo, hi)
+
+            writes = [part("zkeys", w, parts), part("perm", w, parts)]
+            g.add_task(f"zsort_keys[{w}]", keys, "cpu", ["pos_s"], writes, cost_hint=1e-4)
+        previous = [f"zsort_keys[{w}]" for w in range(parts)]
+        for p in range(phases):
+            current = []
+            for w in range(parts):
+
+                def phase(ctx, p=p, w=w):
+                    parity = (ctx.step * phases + p) % 2
+                    pairs = zorder.n_pairs(n, block, parity)
+                    lo, hi = part_range(pairs, w, parts)
+                    zorder.block_transition_phase(ctx["zkeys"], ctx["perm"], block, parity, lo, hi)
+
+                name = f"zsort_phase{p}[{w}]"
+                # Pairs of neighbouring blocks cross the parts' boundaries, so each phase
+                # waits for every part of the phase before it.
+                g.add_task(
+                    name,
+                    phase,
+                    "cpu",
+                    reads=[part("zkeys", w, parts)],
+                    writes=[part("zkeys", w, parts), part("perm", w, parts)],
+                    after=previous,
+                    cost_hint=1e-4,
+                )
+                current.append(name)
+            previous = current
+
+    def _add_large_small(self) -> None:
+        s, groups = self.scene, self.groups
+        k, kt, zeta = s.material.stiffness, s.material.shear, self.zeta
+        inv_cell, ms, rs = 1.0 / self.cell, s.small_mass, s.small_radius
+        grid_w, grid_h = self.grid_w, self.grid_h
+        reads = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L", "rad_L", "mass_L", "pos_s"]
+        reads += [*self._low_parts("pos_s_lo"), "vel_s", "cell_start", "sorted_idx"]
+        for grp in range(groups):
+            lo, hi = part_range(s.n_large, grp, groups)
+            local = part("ls_local", grp, groups) if groups > 1 else "force_ls"
+
+            def collide(ctx, grp=grp, lo=lo, hi=hi):
+                out = ctx["ls_local"][grp] if groups > 1 else ctx["force_ls"]
+                ctx["deepest_ls"][grp] = large_k.collide_large_small(
+                    lo,
+                    hi,
+                    ctx["pos_L"],
+                    ctx["pos_L_lo"],
+                    ctx["vel_L"],
+                    ctx["rad_L"],
+                    ctx["mass_L"],
+                    ctx["pos_s"],
+                    ctx["pos_s_lo"],
+                    ctx["vel_s"],
+                    rs,
+                    ms,
+                    ctx["cell_start"],
+                    ctx["sorted_idx"],
+                    inv_cell,
+                    grid_w,
+                    grid_h,
+                    k,
+                    zeta,
+                    kt,
+                    out,
+                    ctx["force_LS_L"],
+                )
+
+            writes = [local, part("force_LS_L", grp, groups), part("deepest_ls", grp, groups)]
+            self.graph.add_task(f"collide_ls[{grp}]", collide, "cpu", reads, writes, cost_hint=1e-3)
+
+    def _add_large_large(self) -> None:
+        s = self.scene
+        k, kt, zeta = s.material.stiffness, s.material.shear, self.zeta
+
+        def collide(ctx):
+            ctx["deepest_ll"][0] = large_k.collide_large_large(
+                ctx["pos_L"],
+                ctx["pos_L_lo"],
+                ctx["vel_L"],
+                ctx["rad_L"],
+                ctx["mass_L"],
+                k,
+                zeta,
+                kt,
+                ctx["force_LL"],
+            )
+
+        reads = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L", "rad_L", "mass_L"]
+        writes = ["force_LL", "deepest_ll"]
+        self.graph.add_task("collide_ll", collide, "cpu", reads, writes, cost_hint=2e-4)
+
+    def _add_merge(self) -> None:
+        n, slices = self.scene.n_small, self.slices
+        for sl in range(slices):
+            lo, hi = part_range(n, sl, slices)
+
+            def merge(ctx, lo=lo, hi=hi):
+                large_k.merge_local_forces(ctx["ls_local"], lo, hi, ctx["force_ls"])
+
+            writes = [part("force_ls", sl, slices)]
+            self.graph.add_task(f"merge[{sl}]", merge, "cpu", ["ls_local"], writes, cost_hint=2e-4)
+
+    def _add_integrate_large(self) -> None:
+        s = self.scene
+        k, zeta, dt = s.material.stiffness, self.zeta, self.dt
+        (gx, gy), (bw, bh) = s.gravity, s.box_size
+        compensate = self.compensated
+
+        def integrate(ctx):
+            large_k.integrate_large(
+                ctx["pos_L"],
+                ctx["pos_L_lo"],
+                ctx["vel_L"],
+                ctx["force_LL"],
+                ctx["force_LS_L"],
+                ctx["mass_L"],
+                ctx["rad_L"],
+                dt,
+                gx,
+                gy,
+                bw,
+                bh,
+                k,
+                zeta,
+                compensate,
+            )
+
+        reads = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L", "mass_L", "rad_L"]
+        reads += ["force_LL"] if s.n_large >= 2 else []
+        reads += ["force_LS_L"] if s.n_small > 0 else []
+        writes = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L"]
+        self.graph.add_task("integrate_large", integrate, "cpu", reads, writes, cost_hint=5e-5)
+
+
+# -- the guard -----------------------------------------------------------------------------
+def guard_check(
+    sim: Any, arrays: Mapping[str, np.ndarray], step: int, energy: bool = False
+) -> None:
+    """Check the state after ``step`` (``sim_tasks.model.guard``); raise :class:`GuardError`.
+
+    ``sim`` is a :class:`StepGraph` or a ``Simulation`` (its ``scene`` and
+    ``energy_budget``). ``arrays`` maps handle names to host arrays: a task context, or
+    ``DataStore.read`` through a dict after a run. The energy is checked every
+    ``ENERGY_CHECK_EVERY`` steps, or with ``energy``.
+    """
+    s = sim.scene
+    r = s.small_radius
+    limit = s.checks.max_overlap
+    (bw, bh) = s.box_size
+
+    def check(body, pos, vel, radii):
+        code, i, depth = guard_k.first_bad_disc(pos, vel, radii, r, bw, bh, limit * r)
+        if code == guard_k.OK:
+            return
+        if code == guard_k.OUTSIDE_BOX:
+            raise GuardError(step, body, int(i), "wall depth", depth / r, limit)
+        kind = "position" if code == guard_k.POSITION_NOT_FINITE else "velocity"
+        raise GuardError(step, body, int(i), kind, (pos if kind == "position" else vel)[i].tolist())
+
+    if s.n_small:
+        check("small", arrays["pos_s"], arrays["vel_s"], _NO_RADII)
+        chunk, nearest = guard_k.closest_pair(arrays["nearest_min"])
+        if 2.0 * r - nearest > limit * r:
+            # nearest_disc holds scene indices: the slots it was measured in are re-sorted
+            # by the integration that followed.
+            disc = int(arrays["nearest_disc"][chunk])
+            depth = (2 * r - nearest) / r
+            raise GuardError(step, "small", -1, "overlap", depth, limit, disc=disc)
+    if s.n_large:
+        check("large", arrays["pos_L"], arrays["vel_L"], arrays["rad_L"])
+        deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
+        if deepest > limit * r:
+            raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
+    if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:
+        assert sim.energy_budget is not None  # set whenever scene.checks.guard is
+        check_energy(s, sim.energy_budget, arrays, step)
+
+
+_NO_RADII = np.zeros(0)
+
+
+def guard_reads(scene: Scene) -> list[str]:
+    """The handles the guard reads for ``scene``."""
+    reads = []
+    if scene.n_small:
+        reads += ["pos_s", "vel_s", "nearest_min", "nearest_disc"]
+    if scene.n_large:
+        reads += ["pos_L", "vel_L", "rad_L", "deepest_ls", "deepest_ll"]
+    return reads
