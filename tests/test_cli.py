@@ -365,7 +365,8 @@ def test_device_option_reaches_every_command_and_a_wrong_one_is_one_line(tmp_pat
     from taskgraph.device import DEVICE_ENV
 
     before = os.environ.get(DEVICE_ENV)
-    code = main(["graph", "--scene", "pile", "--device", "no-such-gpu"])
+    # graph asks a device only for --mode shared (its zero-copy mechanism)
+    code = main(["graph", "--scene", "pile", "--mode", "shared", "--device", "no-such-gpu"])
     err = capsys.readouterr().err
     assert code == 2 and "no OpenCL device matches HETSIM_DEVICE 'no-such-gpu'" in err
     assert len(err.strip().splitlines()) == 1

@@ -1,5 +1,6 @@
 from fractions import Fraction
 
+import numpy as np
 import pytest
 
 from taskgraph import Affinity, GraphError, Task, part, part_range
@@ -45,3 +46,33 @@ def test_affinity_accepts_enum_and_case():
 def test_fn_must_be_callable():
     with pytest.raises(GraphError, match="callable"):
         Task("t", 42, "cpu")
+
+
+def test_kernel_access_reads_what_enters_the_task_and_writes_what_any_kernel_writes():
+    from taskgraph import In, InOut, Out, Unused, kernel_access
+
+    count = (In("pos"), np.int32(4), Out("cell"), Out("count"))
+    scan = (In("count"), Out("start"), InOut("carry"))
+    order = (In("cell"), In("start"), Unused("lo"), InOut("count"), Out("sorted"))
+    reads, writes = kernel_access([count, scan, order])
+    # count, cell and start are produced inside the task: not read from outside it
+    assert reads == ("pos", "carry")
+    assert writes == ("cell", "count", "start", "carry", "sorted")
+    # within one kernel an InOut reads before it writes
+    assert kernel_access([(InOut("x"),)]) == (("x",), ("x",))
+    assert kernel_access([(Unused("x"), np.float32(1))]) == ((), ())
+
+
+@pytest.mark.parametrize("bad", ["", "f[0/2]", 3])
+def test_a_kernel_argument_is_a_whole_handle(bad):
+    from taskgraph import In
+
+    with pytest.raises(GraphError, match="whole handle name"):
+        In(bad)
+
+
+def test_a_kernel_argument_has_an_access_mode():
+    from taskgraph.task import HandleArg
+
+    with pytest.raises(GraphError, match="In, Out, InOut or Unused"):
+        HandleArg("x")
