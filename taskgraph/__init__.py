@@ -26,14 +26,15 @@ from .graph import EXPLICIT, RAW, WAR, WAW, TaskGraph
 from .memory import (
     CopyPolicy,
     DataStore,
+    MappedPolicy,
     MemoryPolicy,
-    SharedPolicy,
     SVMPolicy,
     aligned_copy,
     aligned_empty,
     policy_for,
     resolve_mode,
-    shared_policy,
+    shared_refusal,
+    zero_copy_policy_name,
 )
 from .observer import Observer, RunInfo, SpanKind, now_ns
 from .replay import (
@@ -88,7 +89,7 @@ __all__ = [
     "RAW",
     "RunInfo",
     "SerialExecutor",
-    "SharedPolicy",
+    "MappedPolicy",
     "SVMPolicy",
     "RunFailure",
     "ShutdownTimeout",
@@ -114,5 +115,6 @@ __all__ = [
     "part_range",
     "policy_for",
     "resolve_mode",
-    "shared_policy",
+    "shared_refusal",
+    "zero_copy_policy_name",
 ]

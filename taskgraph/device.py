@@ -323,7 +323,7 @@ class Device:
         It shares this device's context, queue and built programs, but says it has no
         host-unified memory and no SVM, and the memory policies give it what a discrete
         GPU gives them: buffers in memory of their own, maps that copy whole handles
-        (``SharedPolicy``), so that a missing map or copy shows as a wrong result.
+        (``MappedPolicy``), so that a missing map or copy shows as a wrong result.
         """
         return dataclasses.replace(
             self, emulate_discrete=True, name=f"{self.name} [as a discrete GPU]"

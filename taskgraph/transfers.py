@@ -4,7 +4,7 @@ A graph's tasks say which handles they read and write; they do not say where the
 live. A memory policy turns the graph into the graph that runs by inserting
 synchronisation tasks, all run by the GPU control thread:
 
-* mapped (``SharedPolicy``, one allocation seen by both sides, or a copy per map on a
+* mapped (``MappedPolicy``, one allocation seen by both sides, or a copy per map on a
   discrete GPU): before a CPU task touches a handle the device may use,
   ``map:<handle>``; before a GPU task uses a handle that is
   mapped in a way it may not (written by the host, or about to be written by the device),
@@ -292,12 +292,12 @@ def plan_copies(graph: TaskGraph, initial: set[str], make_copy) -> MemoryPlan:
     return MemoryPlan(builder.graph, builder.inserted, sides, end)
 
 
-# -- shared mode -------------------------------------------------------------------------
+# -- mapped mode -------------------------------------------------------------------------
 UNMAPPED, MAPPED_READ, MAPPED_WRITE = "unmapped", "mapped-read", "mapped-write"
 
 
 def plan_maps(graph: TaskGraph, initial: set[str], make_map, make_unmap) -> MemoryPlan:
-    """The shared-mode plan (see the module docstring).
+    """The mapped-mode plan (see the module docstring).
 
     ``make_map(base, writable)`` and ``make_unmap(base)`` return the tasks' functions.
     """

@@ -8,7 +8,7 @@ from taskgraph import (
     CopyPolicy,
     DataStore,
     GraphError,
-    SharedPolicy,
+    MappedPolicy,
     SVMPolicy,
     TaskGraph,
     aligned_copy,
@@ -79,11 +79,11 @@ def test_a_device_that_claims_zero_copy_maps_in_place_at_no_cost_per_byte(any_de
     if not device.zero_copy:
         with pytest.raises(GraphError, match="no host-unified memory"):
             policy_for("shared", device)
-        assert SharedPolicy(device).zero_copy is False
+        assert MappedPolicy(device).zero_copy is False
         return
     small, large = 1024, 64 * 2**20
     s = DataStore({"small": np.zeros(small, np.float32), "large": np.zeros(large, np.float32)})
-    s.attach(SharedPolicy(device))
+    s.attach(MappedPolicy(device))
     assert s.policy.zero_copy
     kernel = _kernel(device)
     kernel.set_args(s.buffer("large"), np.int32(large))
@@ -103,7 +103,7 @@ def test_the_discrete_double_copies_so_an_unmapped_read_is_stale(any_device_or_d
     if device.zero_copy:
         pytest.skip(f"{device.name} has zero-copy memory: nothing can be stale")
     s = DataStore({"x": np.zeros(1000, np.float32)})
-    s.attach(SharedPolicy(device))
+    s.attach(MappedPolicy(device))
     assert not s.policy.zero_copy
     kernel = _kernel(device)
     kernel.set_args(s.buffer("x"), np.int32(1000))
@@ -119,11 +119,11 @@ def test_the_discrete_double_copies_so_an_unmapped_read_is_stale(any_device_or_d
 
 
 def test_a_map_that_returns_other_memory_is_refused(any_device):
-    """SharedPolicy checks that a map returns the store's own array: a driver that maps a
+    """MappedPolicy checks that a map returns the store's own array: a driver that maps a
     buffer elsewhere would leave CPU tasks reading a stale array."""
     import pyopencl as cl
 
-    class Elsewhere(SharedPolicy):
+    class Elsewhere(MappedPolicy):
         def make_buffer(self, array):  # memory the device allocates: maps return it
             return cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, array.nbytes)
 
@@ -137,7 +137,7 @@ def test_a_map_that_returns_other_memory_is_refused(any_device):
 
 # -- device-only and pinned handles ------------------------------------------------------------
 def _policies(device):
-    out = [CopyPolicy, SharedPolicy]
+    out = [CopyPolicy, MappedPolicy]
     if device.fine_grain_svm:
         out.append(SVMPolicy)
     return out
@@ -261,7 +261,7 @@ def test_svm_policy_shares_memory_without_maps(any_device):
     assert added is s["y"] and s.buffer("y") is not None
 
 
-def test_svm_plan_inserts_nothing_and_shared_policy_picks_svm(any_device_or_double):
+def test_svm_plan_inserts_nothing_and_shared_mode_picks_svm(any_device_or_double):
     device = any_device_or_double
     g = TaskGraph("g")
     g.add_task("k", lambda ctx: None, "gpu", writes=["x"])
@@ -278,7 +278,7 @@ def test_svm_plan_inserts_nothing_and_shared_policy_picks_svm(any_device_or_doub
         assert isinstance(policy, SVMPolicy) and plan.inserted == []
         assert plan.graph.names == ["k", "c"]
     else:
-        assert isinstance(policy, SharedPolicy) and [t.kind for t in plan.inserted]
+        assert isinstance(policy, MappedPolicy) and [t.kind for t in plan.inserted]
 
 
 def test_svm_policy_refuses_a_device_without_fine_grained_svm():
@@ -293,7 +293,7 @@ def test_svm_policy_refuses_a_device_without_fine_grained_svm():
 def test_swap_exchanges_arrays_buffers_and_the_maps_held(any_device_or_double):
     device = any_device_or_double
     s = DataStore({"a": np.zeros(8, np.float32), "b": np.ones(8, np.float32)})
-    policy = SharedPolicy(device)
+    policy = MappedPolicy(device)
     s.attach(policy)
     array_a, buffer_a = s["a"], s.buffer("a")
     policy._map(device.queue, s, "a", False, blocking=True)  # as a CPU task's plan leaves it

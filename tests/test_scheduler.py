@@ -13,8 +13,8 @@ from taskgraph import (
     QUEUE_LANE_NAME,
     DataStore,
     GraphError,
+    MappedPolicy,
     SerialExecutor,
-    SharedPolicy,
     TaskFailed,
     TaskGraph,
     ThreadedExecutor,
@@ -89,7 +89,7 @@ def mixed_graph(kernels, threads_seen=None):
 
 def store(device):
     s = DataStore({"x": np.linspace(0, 1, N, dtype=np.float32), "y": np.zeros(N, np.float32)})
-    s.attach(SharedPolicy(device))
+    s.attach(MappedPolicy(device))
     return s
 
 
@@ -413,10 +413,10 @@ def forgetful_graph(kernel, seen, returns):
 
 
 def zero_copy_store(device):
-    from taskgraph import shared_policy
+    from taskgraph import policy_for
 
     s = DataStore({"y": np.zeros(N, np.float32)})
-    s.attach(shared_policy(device))  # on PoCL: SVM, nothing inserted between the tasks
+    s.attach(policy_for("shared", device))  # on PoCL: SVM, nothing inserted between the tasks
     return s
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from profiles import Recorder
-from taskgraph import CopyPolicy, DataStore, SharedPolicy, TaskGraph, ThreadedExecutor
+from taskgraph import CopyPolicy, DataStore, MappedPolicy, TaskGraph, ThreadedExecutor
 from taskgraph.transfers import Segments, interval_parts, plan_copies, plan_maps, row_range
 
 pytest_plugins = ["devices"]  # any_device_or_double: each device, and the discrete double
@@ -163,7 +163,7 @@ def test_both_policies_compute_the_same_bits(any_device_or_double):
     """On the discrete double every map and copy moves real bytes, so a missing one would
     leave a wrong result here."""
     ex, ey = expected()
-    for policy in (SharedPolicy, CopyPolicy):
+    for policy in (MappedPolicy, CopyPolicy):
         x, y = run_mixed(any_device_or_double, policy)
         np.testing.assert_array_equal(x, ex, err_msg=policy.name)
         np.testing.assert_array_equal(y, ey, err_msg=policy.name)
@@ -178,7 +178,7 @@ def test_on_the_double_a_cpu_read_the_graph_does_not_declare_sees_stale_bytes(de
     double = device.as_discrete()
     kernel = cl.Kernel(cl.Program(double.context, SOURCE).build(), "scale")
     store = DataStore({"x": np.ones(N, np.float32), "seen": np.zeros(N, np.float32)})
-    store.attach(SharedPolicy(double))
+    store.attach(MappedPolicy(double))
 
     def scale(ctx):
         kernel.set_args(ctx.buffer("x"), np.float32(3.0), np.int32(N))
@@ -214,12 +214,12 @@ def test_copies_are_recorded_on_the_queue_and_the_control_thread(device):
 
 def test_maps_are_recorded_in_shared_mode(device):
     rec = Recorder()
-    run_mixed(device, SharedPolicy, steps=3, observer=rec)
+    run_mixed(device, MappedPolicy, steps=3, observer=rec)
     kinds = {e.kind for e in rec.timeline().events}
     assert "map" in kinds and "copy" not in kinds
 
 
-@pytest.mark.parametrize("policy", [SharedPolicy, CopyPolicy])
+@pytest.mark.parametrize("policy", [MappedPolicy, CopyPolicy])
 def test_host_writes_outside_tasks_reach_the_device(any_device_or_double, policy):
     """DataStore.write (a checkpoint being loaded) is what the next kernel sees."""
     device = any_device_or_double
@@ -288,14 +288,16 @@ def run_double_buffered(device, policy, steps=5):
 
 
 def test_double_buffered_steps_compute_the_same_bits_under_every_policy(any_device_or_double):
-    from taskgraph import shared_policy
+    from taskgraph import policy_for
 
     device = any_device_or_double
     x = np.linspace(1, 2, N, dtype=np.float32)
     for _ in range(5):
         y = x * np.float32(0.5)
         x = x * np.float32(1.5) + np.float32(0.25)
-    policies = [SharedPolicy, CopyPolicy] + ([shared_policy] if device.zero_copy else [])
+    policies = [MappedPolicy, CopyPolicy] + (
+        [lambda d: policy_for("shared", d)] if device.zero_copy else []
+    )
     for policy in policies:
         got_x, got_y = run_double_buffered(device, policy)
         np.testing.assert_array_equal(got_x, x, err_msg=str(policy))
@@ -305,7 +307,7 @@ def test_double_buffered_steps_compute_the_same_bits_under_every_policy(any_devi
 def test_timelines_keep_the_memory_facts_and_the_clock(any_device_or_double):
     rec = Recorder()
     device = any_device_or_double
-    run_mixed(device, SharedPolicy, steps=2, observer=rec)
+    run_mixed(device, MappedPolicy, steps=2, observer=rec)
     meta = rec.timeline().meta
     assert meta["memory"] == "mapped" and meta["zero_copy"] == device.zero_copy
     assert meta["device_memory"] == device.facts()

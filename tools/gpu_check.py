@@ -135,7 +135,7 @@ def _copy_times(dev, nbytes: int, repeats: int = 15) -> dict:
 def micro(out: str, name: str | None = None, drift_s: float = 5.0) -> int:
     import pyopencl as cl
 
-    from taskgraph import DataStore, SharedPolicy, now_ns, open_device
+    from taskgraph import DataStore, MappedPolicy, now_ns, open_device
 
     dev = open_device(name, pocl_threads=None)
     ctx, queue = dev.context, dev.queue
@@ -208,12 +208,12 @@ def micro(out: str, name: str | None = None, drift_s: float = 5.0) -> int:
         "thread_cpu_fraction": (time.thread_time() - c0) / wall,
     }
 
-    # 4. a map of a USE_HOST_PTR buffer (SharedPolicy's): same memory? cost against size?
+    # 4. a map of a USE_HOST_PTR buffer (MappedPolicy's): same memory? cost against size?
     maps = {}
     for mib in (0.004, 1, 64):
         n = max(1, int(mib * 2**18))
         s = DataStore({"x": np.ones(n, np.float32)})
-        policy = SharedPolicy(dev)
+        policy = MappedPolicy(dev)
         s.attach(policy)
         dev_ns, wall_us = [], []
         for _ in range(5):

@@ -19,7 +19,7 @@ from ..task import task_family
 TASK_KINDS = ("cpu", "kernel", "map", "unmap", "h2d", "d2h")
 SYNC_KINDS = ("map", "unmap", "h2d", "d2h")
 #: ``svm`` is zero-copy memory without maps (``SVMPolicy``); ``shared`` maps it, and so
-#: does ``mapped`` (``SharedPolicy``'s name since issue 14; older timelines say shared).
+#: does ``mapped`` (``MappedPolicy``'s name since issue 14; older timelines say shared).
 MEMORY_MODES = ("shared", "mapped", "svm", "copy", "host")
 ZERO_COPY_MODES = ("shared", "mapped", "svm")
 
