@@ -28,7 +28,7 @@ from taskgraph import (
     TaskGraph,
     plan_replay,
 )
-from taskgraph.replay import graph_from_description, label_bytes
+from taskgraph.replay import graph_from_description, label_bytes, recorded_memory, replay_memory
 from taskgraph.task import task_family
 
 pytestmark = pytest.mark.timeout(300)
@@ -273,11 +273,27 @@ def test_the_predicted_timeline_is_an_ordinary_timeline(tmp_path):
     assert "PREDICTED" in text
 
 
-def test_shared_mode_graph_cannot_run_without_zero_copy():
-    plan = plan_replay(copy_description(), "shared")
+def test_mapped_mode_graph_cannot_run_without_zero_copy():
+    plan = plan_replay(copy_description(), "mapped")
     assert [s.kind for s in plan.inserted] == ["unmap", "map"]
     with pytest.raises(MachineError, match="zero-copy"):
         replay(plan.graph, FixedCosts(), zero_copy=False)
+
+
+def test_older_timelines_shared_is_read_as_mapped_and_shared_mode_resolves():
+    old, mapped = (
+        plan_replay(copy_description(), "shared"),
+        plan_replay(copy_description(), "mapped"),
+    )
+    assert old.inserted == mapped.inserted and old.graph.names == mapped.graph.names
+    assert recorded_memory("shared") == "mapped" and recorded_memory("svm") == "svm"
+    # shared, the best zero-copy memory: the recording's zero-copy mechanism, else mapped
+    assert replay_memory("shared", "svm") == "svm"
+    assert replay_memory("shared", "shared") == "mapped"  # an older mapped recording
+    assert replay_memory("shared", "copy") == "mapped"
+    assert replay_memory("copy", "svm") == "copy"
+    with pytest.raises(GraphError, match="memory mode must be one of mapped, svm"):
+        plan_replay(copy_description(), "zero")
 
 
 def test_svm_plan_inserts_nothing():
@@ -388,9 +404,9 @@ def test_fitted_costs_recover_the_costs_that_made_a_timeline(tmp_path):
     loaded = FittedCosts.load(fitted.save(tmp_path / "costs.json"))
     assert loaded.to_dict() == fitted.to_dict()
     # a timeline without copies has no link, and says so
-    shared = plan_replay(two_copies_description(), "shared")
+    mapped = plan_replay(two_copies_description(), "mapped")
     rec = Recorder()
-    ReplayExecutor(machine, true, rec).run(shared.graph, steps=4, meta={"memory": "shared"})
+    ReplayExecutor(machine, true, rec).run(mapped.graph, steps=4, meta={"memory": "mapped"})
     no_link = fit_costs(rec.timeline())
     assert no_link.link is None and "no copies" in no_link.link_note
 

@@ -255,7 +255,7 @@ def test_a_discrete_gpu_preset_predicts_copy_mode_over_its_link():
 
 
 def test_mapped_zero_copy_with_a_known_map_time():
-    plan = plan_replay(GRAPH, "shared")
+    plan = plan_replay(GRAPH, "mapped")
     assert [(s.name, s.before) for s in plan.inserted] == [
         ("unmap:cells", "grid"),
         ("map:keys", "keys"),
@@ -272,11 +272,24 @@ def test_mapped_zero_copy_with_a_known_map_time():
     # wait on map:keys), collide_b 3230-4730 (grid), collide_a 3530-4530 (map:cells);
     # unmap:keys 3500-3800, unmap:fa 4550-4850, unmap:fb 4850-5150; integrate dispatched
     # 4750-4850, its kernel 5150-5650.
-    ms, tl = predicted_ms(synthetic_recording(), Machine(name="maps", map_us=300.0), mode="shared")
+    ms, tl = predicted_ms(synthetic_recording(), Machine(name="maps", map_us=300.0), mode="mapped")
     assert ms == pytest.approx(5.65, abs=NS)
     maps = [e for e in tl.events if e.kind == "map" and e.step == 2]
     assert len(maps) == 8 and {e.duration_ns for e in maps} == {300_000}
     assert tl.meta["inserted"] == [[s.name, s.kind, s.handle, s.before] for s in plan.inserted]
+
+
+def test_shared_mode_replays_the_recordings_zero_copy_and_reads_older_names():
+    # the synthetic recording used SVM: shared, the best zero-copy memory, inserts nothing
+    _, svm = predicted_ms(synthetic_recording(), Machine(name="zc"), mode="shared")
+    assert svm.meta["memory"] == "svm" and svm.meta["inserted"] == []
+    assert svm.meta["mode"] == "shared"
+    # an older timeline recorded the mapped policy as "shared": replayed, it maps
+    old = synthetic_recording()
+    old.meta["memory"] = "shared"
+    _, mapped = predicted_ms(old, Machine(name="zc", map_us=300.0))
+    assert mapped.meta["memory"] == "mapped" and mapped.meta["inserted"]
+    assert mapped.meta["replay"]["recorded_mode"] == "mapped"
 
 
 def test_a_machine_without_zero_copy_refuses_shared_mode():
@@ -404,7 +417,7 @@ def test_another_worker_count_needs_the_recorded_graph(recordings):
 def test_plans_rebuilt_from_a_timeline_match_the_recorded_plans(device, recordings):
     _, runs = recordings
     shared, copy = runs["shared"], runs["copy"]
-    assert shared.meta["memory"] == ("svm" if device.fine_grain_svm else "shared")
+    assert shared.meta["memory"] == ("svm" if device.fine_grain_svm else "mapped")
     for recorded, target in ((shared, copy), (copy, shared), (shared, shared)):
         plan = plan_replay(recorded.meta["graph"], target.meta["memory"])
         assert [[s.name, s.kind, s.handle, s.before] for s in plan.inserted] == target.meta[
@@ -419,7 +432,7 @@ def test_a_mapped_plan_rebuilt_from_a_timeline_matches_the_policys(recordings):
     scene, runs = recordings
     sim = Simulation(scene, 3, mode="mapped")
     planned = sim.data.policy.plan(sim.graph, sim.data)
-    rebuilt = plan_replay(runs["copy"].meta["graph"], "shared")
+    rebuilt = plan_replay(runs["copy"].meta["graph"], "mapped")
     assert planned.inserted and rebuilt.inserted == planned.inserted
     assert rebuilt.graph.names == planned.graph.names
 

@@ -56,6 +56,8 @@ from taskgraph.replay import (
     ReplayExecutor,
     inserted_rows,
     plan_replay,
+    recorded_memory,
+    replay_memory,
 )
 from taskgraph.scheduler import describe_graph
 
@@ -283,9 +285,11 @@ def replay_timeline(
     Args:
         timeline: a recorded threaded run with ``meta["graph"]``.
         machine: where to replay it.
-        mode: memory mode ``shared`` (zero-copy through maps), ``svm`` (zero-copy with no
-            maps) or ``copy`` (default: the recorded one, or ``copy`` on a machine without
-            zero-copy memory).
+        mode: memory mode ``shared`` (the best zero-copy memory: the recording's zero-copy
+            mechanism, else ``mapped``; ``taskgraph.replay.replay_memory``), ``mapped``
+            (zero-copy through maps), ``svm`` (zero-copy with no maps) or ``copy``
+            (default: the recorded one, or ``copy`` on a machine without zero-copy
+            memory).
         steps: steps to replay (default: as many as were recorded).
         cpu_workers: worker count (default: the machine's, else the recorded one). For a
             simulation run with another count than recorded, the step graph is rebuilt
@@ -310,16 +314,17 @@ def replay_timeline(
             "the timeline has no meta['graph']: it was recorded before timelines carried "
             "their graph; record it again"
         )
-    recorded_mode = meta.get("memory", "host")
+    recorded_mode = recorded_memory(meta.get("memory", "host"))
     # What the recording's device really did: maps on a device without host-unified
     # memory copied whole handles (older timelines lack the field: go by the mode).
     recorded_zero_copy = bool(meta.get("zero_copy", recorded_mode in ZERO_COPY_MODES))
     if mode is None:
         zero_copy_recorded = recorded_mode in ZERO_COPY_MODES
         mode = recorded_mode if (machine.zero_copy or not zero_copy_recorded) else "copy"
+    asked_mode, mode = mode, replay_memory(mode, recorded_mode)
     if (
-        mode in ("shared", "mapped")
-        and recorded_mode in ("shared", "mapped")
+        mode == "mapped"
+        and recorded_mode == "mapped"
         and not recorded_zero_copy
         and machine.map_us is None
     ):
@@ -330,7 +335,9 @@ def replay_timeline(
             stacklevel=2,
         )
     if mode not in MEMORY_MODES:
-        raise OptionError(f"mode must be one of {', '.join(MEMORY_MODES)}, got {mode!r}")
+        raise OptionError(
+            f"mode must be one of {', '.join(('shared', *MEMORY_MODES))}, got {mode!r}"
+        )
     if mode in ZERO_COPY_MODES and not machine.zero_copy:
         raise MachineError(
             f"machine {machine.name!r} has no zero-copy memory (zero_copy = false): "
@@ -369,7 +376,7 @@ def replay_timeline(
     }
     run_meta.update(
         {
-            "mode": mode,
+            "mode": asked_mode,
             "memory": mode,
             "device": f"{machine.name} (predicted)",
             "recorded_device": meta.get("device"),
@@ -458,10 +465,11 @@ def add_replay_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "--mode",
-        choices=["shared", "svm", "copy"],
+        choices=["shared", "mapped", "svm", "copy"],
         default=None,
-        help="memory mode to predict: shared (zero-copy, mapped), svm (zero-copy, no maps) "
-        "or copy (default: the recorded one; copy without zero-copy)",
+        help="memory mode to predict: shared (the best zero-copy: the recording's "
+        "mechanism, else mapped), mapped (zero-copy through maps), svm (zero-copy, no "
+        "maps) or copy (default: the recorded one; copy without zero-copy)",
     )
     rep.add_argument(
         "--cpu-workers", type=_positive, default=None, help="worker count (default: recorded)"
@@ -579,10 +587,7 @@ def predicted_panels(measured: dict[str, Timeline], preset: str | Path | Machine
         source = measured.get(mode) or measured.get("copy") or measured.get("shared")
         if source is None:
             continue
-        memory = mode
-        if mode == "shared" and source.meta.get("memory") in ZERO_COPY_MODES:
-            memory = source.meta["memory"]  # the mechanism the run used: maps or SVM
-        predicted = replay_timeline(source, machine, mode=memory)
+        predicted = replay_timeline(source, machine, mode=mode)
         label = f"({letters[len(panels)]}) {mode} memory, predicted on {machine.name}"
         panels.append((label, predicted))
     return panels

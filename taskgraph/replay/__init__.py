@@ -16,7 +16,17 @@ from ..errors import MachineError
 from .clock import SimClock
 from .costs import CostModel, FixedCosts, Overheads
 from .executor import ReplayExecutor, inserted_rows
-from .machine import MEMORY_MODES, SYNC_KINDS, TASK_KINDS, ZERO_COPY_MODES, Link, Machine
+from .machine import (
+    MEMORY_MODES,
+    OLD_MEMORY_NAMES,
+    SYNC_KINDS,
+    TASK_KINDS,
+    ZERO_COPY_MODES,
+    Link,
+    Machine,
+    recorded_memory,
+    replay_memory,
+)
 from .rebuild import (
     Placeholder,
     graph_from_description,
@@ -28,6 +38,7 @@ from .rebuild import (
 
 __all__ = [
     "MEMORY_MODES",
+    "OLD_MEMORY_NAMES",
     "SYNC_KINDS",
     "TASK_KINDS",
     "ZERO_COPY_MODES",
@@ -45,5 +56,7 @@ __all__ = [
     "inserted_rows",
     "label_bytes",
     "plan_replay",
+    "recorded_memory",
+    "replay_memory",
     "task_kind",
 ]

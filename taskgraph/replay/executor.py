@@ -142,7 +142,7 @@ class ReplayExecutor:
         if maps and not self.machine.zero_copy:
             raise MachineError(
                 f"machine {self.machine.name!r} has no zero-copy memory (zero_copy = false), "
-                f"but the graph maps shared buffers ({', '.join(maps[:3])}, ...): "
+                f"but the graph maps buffers ({', '.join(maps[:3])}, ...): "
                 "replay it in copy mode"
             )
         self._ov = self.costs.overheads.scaled(self.machine.cpu_speed)

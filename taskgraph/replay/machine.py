@@ -18,10 +18,33 @@ from ..task import task_family
 #: synchronisation tasks.
 TASK_KINDS = ("cpu", "kernel", "map", "unmap", "h2d", "d2h")
 SYNC_KINDS = ("map", "unmap", "h2d", "d2h")
-#: ``svm`` is zero-copy memory without maps (``SVMPolicy``); ``shared`` maps it, and so
-#: does ``mapped`` (``MappedPolicy``'s name since issue 14; older timelines say shared).
-MEMORY_MODES = ("shared", "mapped", "svm", "copy", "host")
-ZERO_COPY_MODES = ("shared", "mapped", "svm")
+#: The memory mechanisms a replay plans, named as the policies name themselves in a
+#: timeline's ``meta["memory"]``: ``mapped`` maps buffers around CPU use
+#: (``MappedPolicy``), ``svm`` is zero-copy memory without maps (``SVMPolicy``), ``copy``
+#: copies between host and device (``CopyPolicy``), ``host`` has no device memory.
+MEMORY_MODES = ("mapped", "svm", "copy", "host")
+ZERO_COPY_MODES = ("mapped", "svm")
+#: Names that older timelines recorded in ``meta["memory"]``: the mapped policy was
+#: called ``shared`` before ``shared`` came to mean the best zero-copy memory.
+OLD_MEMORY_NAMES = {"shared": "mapped"}
+
+
+def recorded_memory(name: str) -> str:
+    """The mechanism (:data:`MEMORY_MODES`) that a timeline's ``meta["memory"]`` names,
+    older timelines' names (:data:`OLD_MEMORY_NAMES`) read as they meant."""
+    return OLD_MEMORY_NAMES.get(name, name)
+
+
+def replay_memory(mode: str, recorded: str) -> str:
+    """The mechanism a replay in memory mode ``mode`` plans, for a recording whose
+    ``meta["memory"]`` is ``recorded``: a mechanism (:data:`MEMORY_MODES`) stays itself;
+    ``shared``, the best zero-copy memory, is the zero-copy mechanism the recording used
+    (``svm`` or ``mapped``), else ``mapped``, which every zero-copy device offers.
+    Anything else is returned as given, for the caller to refuse."""
+    if mode == "shared":
+        used = recorded_memory(recorded)
+        return used if used in ZERO_COPY_MODES else "mapped"
+    return mode
 
 
 @dataclass(frozen=True)
@@ -55,7 +78,7 @@ class Machine:
         gpu_speed: speed of the device's kernels.
         task_speed: per task name or family (the name without ``[i]``), a speed factor
             that replaces ``cpu_speed`` (CPU tasks) or ``gpu_speed`` (GPU kernels).
-        zero_copy: the device works on host memory in place, so shared mode is possible
+        zero_copy: the device works on host memory in place, so the zero-copy modes are possible
             (an APU, or PoCL's CPU device); False for a discrete GPU.
         link: the copy link (copy mode); None: as fitted from the recording.
         map_us: device time of one map or unmap command in µs; None: as recorded.

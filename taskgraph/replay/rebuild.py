@@ -13,7 +13,7 @@ from ..errors import GraphError
 from ..graph import TaskGraph
 from ..task import Affinity, HandleRef
 from ..transfers import MemoryPlan, plan_copies, plan_maps, row_range
-from .machine import MEMORY_MODES, SYNC_KINDS
+from .machine import MEMORY_MODES, SYNC_KINDS, recorded_memory
 
 
 @dataclass(frozen=True)
@@ -89,10 +89,11 @@ def plan_replay(
     description: Mapping[str, Any], memory: str, hints: Mapping[str, float] | None = None
 ) -> MemoryPlan:
     """The graph of ``description`` (a timeline's ``meta["graph"]``) as it runs under
-    ``memory`` (``shared``, ``svm``, ``copy`` or ``host``): planned by ``transfers.plan_maps``
-    or ``plan_copies`` exactly as the memory policies plan it (``svm`` and ``host`` insert
-    nothing), each inserted task's
+    ``memory`` (a mechanism of :data:`MEMORY_MODES`, or an older timeline's name for one:
+    :func:`recorded_memory`): planned by ``transfers.plan_maps`` or ``plan_copies`` exactly
+    as the memory policies plan it (``svm`` and ``host`` insert nothing), each inserted task's
     :class:`Placeholder` carrying the bytes it maps or moves."""
+    memory = recorded_memory(memory)
     if memory not in MEMORY_MODES:
         raise GraphError(f"memory mode must be one of {', '.join(MEMORY_MODES)}, got {memory!r}")
     graph = graph_from_description(description, hints)
@@ -104,7 +105,7 @@ def plan_replay(
             return Placeholder(kind, base, handle_bytes(handles, base, lo, hi) if handles else -1)
 
         plan = plan_copies(graph, initial, make_copy)
-    elif memory in ("shared", "mapped"):
+    elif memory == "mapped":
 
         def size(base: str) -> int:
             return int(handles[base][0]) if base in handles else -1
