@@ -9,8 +9,9 @@ n = r_ij / dist, overlap delta = d - dist, v_ij = v_j - v_i, vn = v_ij . n:
 The normal part is deliberately not clipped at zero, so it may turn slightly
 attractive just before separation; that keeps the analytic restitution exact.
 The damping coefficient c = 2 zeta sqrt(k m*) uses the reduced mass m* of the
-pair (m* = m for a wall). Walls apply no shear. Both damping terms use the velocities
-at the start of the step, so an explicit step multiplies a pair's tangential relative
+pair (m* = m for a wall); the damping ratio zeta comes from the restitution
+(``sim_tasks.model.contact.damping_ratio``). Walls apply no shear. Both damping terms use
+the velocities at the start of the step, so an explicit step multiplies a pair's tangential relative
 velocity by 1 - k_t dt / m*: it amplifies past k_t dt / m* = 2 (the time step's shear
 bound keeps dt well under that). Units are whatever the caller uses consistently
 (e.g. SI: m, m/s, kg, N/m, N s/m, N).
@@ -22,17 +23,6 @@ in their inner loops (LLVM inlines them).
 import math
 
 import numba
-
-
-def damping_ratio_from_restitution(restitution):
-    """Damping ratio zeta (dimensionless) giving the coefficient of restitution e.
-
-    zeta = -ln(e) / sqrt(pi^2 + ln(e)^2), for 0 < e <= 1 (physics.md).
-    """
-    if not 0.0 < restitution <= 1.0:
-        raise ValueError(f"restitution must lie in (0, 1], got {restitution!r}")
-    log_e = math.log(restitution)
-    return -log_e / math.sqrt(math.pi**2 + log_e**2)
 
 
 @numba.njit(nogil=True, cache=True)

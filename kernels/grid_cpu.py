@@ -15,10 +15,36 @@ import math
 import numba
 import numpy as np
 
+#: Cell side over the small disc diameter: a hair over one, so that two touching discs
+#: on a cell border stay neighbours despite rounding of the cell coordinate.
+CELL_OVER_DIAMETER = 1.0 + 1e-3
+
+
+def cell_side(radius):
+    """The grid's cell side (length) for small discs of ``radius``: the diameter times
+    :data:`CELL_OVER_DIAMETER`."""
+    return 2.0 * radius * CELL_OVER_DIAMETER
+
 
 def grid_dims(box_w, box_h, cell):
     """Grid size (grid_w, grid_h) = (ceil(box_w / cell), ceil(box_h / cell)), ints."""
     return max(1, math.ceil(box_w / cell)), max(1, math.ceil(box_h / cell))
+
+
+def grid_for(box_w, box_h, radius, cell_over_diameter=CELL_OVER_DIAMETER):
+    """``(inv_cell, grid_w, grid_h)`` of the grid over a ``box_w`` x ``box_h`` box for
+    small discs of ``radius`` (1/length, ints)."""
+    cell = 2.0 * radius * cell_over_diameter
+    return (1.0 / cell, *grid_dims(box_w, box_h, cell))
+
+
+def host_grid(pos, radius, box_w, box_h):
+    """The simulation's grid of positions ``pos`` (n, 2) relative to the box origin
+    (length), built on the CPU: ``(cell_start, sorted_idx, inv_cell, grid_w, grid_h)``
+    (see :func:`build_grid_cpu`)."""
+    inv_cell, grid_w, grid_h = grid_for(box_w, box_h, radius)
+    cell_start, sorted_idx = build_grid_cpu(pos, inv_cell, grid_w, grid_h)
+    return cell_start, sorted_idx, inv_cell, grid_w, grid_h
 
 
 @numba.njit(nogil=True, cache=True)

@@ -21,23 +21,11 @@ threads (all cores unless ``numba.set_num_threads`` says otherwise). The functio
 pure: arrays and numbers in, arrays filled or returned; no state between calls.
 """
 
-import math
-
 import numba
 import numpy as np
 
 from kernels.contact import damping_coefficient, pair_force, wall_force
-from kernels.grid_cpu import cell_coordinate
-
-#: Cell side over the disc diameter: a hair over one, as in hetsim's simulation, so that
-#: two touching discs on a cell border stay neighbours despite rounding.
-CELL_OVER_DIAMETER = 1.0 + 1e-3
-
-
-def grid_for(box_w, box_h, radius, cell_over_diameter=CELL_OVER_DIAMETER):
-    """``(inv_cell, grid_w, grid_h)`` of the cell list over the box (1/length, ints)."""
-    cell = 2.0 * radius * cell_over_diameter
-    return 1.0 / cell, max(1, math.ceil(box_w / cell)), max(1, math.ceil(box_h / cell))
+from kernels.grid_cpu import cell_coordinate, grid_for
 
 
 @numba.njit(parallel=True, cache=True)

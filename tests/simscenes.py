@@ -1,50 +1,10 @@
-"""Small scenes built in code for the simulation tests."""
+"""Small scenes built in code for the simulation tests (the gas is the bench's:
+``sim_tasks.bench.scenes.gas_scene``)."""
 
-import numpy as np
-
+from sim_tasks.bench.scenes import gas_scene
 from sim_tasks.model.scene import scene_from_dict
 
-
-def gas_scene(
-    precision="float32",
-    n_side=20,
-    speed=0.5,
-    seed=5,
-    shear=0.01,
-    large=True,
-    restitution=0.7,
-    sort=True,
-):
-    """A square of small discs in the middle of a big box, no gravity, random velocities,
-    with two large discs aimed at it: nothing reaches a wall within 1,000 steps."""
-    rng = np.random.default_rng(seed)
-    spacing = 0.0022
-    grid = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side)), -1).reshape(-1, 2)
-    grid = grid * spacing
-    pos = 0.1 - grid.mean(0) + grid + rng.uniform(-1e-4, 1e-4, grid.shape)
-    vel = rng.normal(0, speed, grid.shape)
-    data = {
-        "name": "gas",
-        "gravity": [0.0, 0.0],
-        "box": {"width": 0.2, "height": 0.2},
-        "precision": precision,
-        "material": {
-            "stiffness": 1000.0,
-            "restitution": restitution,
-            "density": 1.0,
-            "shear": shear,
-        },
-        "small": {"radius": 0.001, "positions": pos.tolist(), "velocities": vel.tolist()},
-        "sort": {"enabled": sort, "block": 64},
-    }
-    if large:
-        half = spacing * (n_side - 1) / 2 + 0.001
-        data["large"] = {
-            "radii": [0.004, 0.006],
-            "positions": [[0.1, 0.1 + half + 0.0045], [0.1 - half - 0.0065, 0.1]],
-            "velocities": [[0.0, -0.5], [0.6, 0.0]],
-        }
-    return scene_from_dict(data)
+__all__ = ["dense_scene", "gas_scene"]
 
 
 def dense_scene(precision="float32", sort=True):

@@ -1,13 +1,10 @@
 """Pair and wall spring-dashpot helpers of kernels.contact."""
 
-import math
-
 import numpy as np
 import pytest
 
 from kernels.contact import (
     damping_coefficient,
-    damping_ratio_from_restitution,
     pair_force,
     reduced_mass,
     wall_force,
@@ -100,9 +97,3 @@ def test_damping_helpers():
     assert reduced_mass(2.0, 2.0) == 1.0
     assert reduced_mass(1.0, 3.0) == pytest.approx(0.75)
     assert damping_coefficient(4.0, 0.5, 9.0) == pytest.approx(6.0)
-    for e in (0.1, 0.5, 0.9):
-        zeta = damping_ratio_from_restitution(e)
-        assert math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta**2)) == pytest.approx(e, rel=1e-12)
-    assert damping_ratio_from_restitution(1.0) == 0.0
-    with pytest.raises(ValueError):
-        damping_ratio_from_restitution(0.0)

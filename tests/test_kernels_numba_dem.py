@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from kernels.contact import damping_ratio_from_restitution
-from kernels.numba_dem import NumbaDEM, build_cell_list, dem_step, grid_for
+from kernels.grid_cpu import grid_for
+from kernels.numba_dem import NumbaDEM, build_cell_list, dem_step
 from kernels.reference import reference_step
+from sim_tasks.model.contact import damping_ratio
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -63,7 +64,7 @@ def scenes():
 @pytest.mark.parametrize("scene", scenes(), ids=lambda s: s[0])
 def test_agrees_with_float64_reference_step(scene):
     _, pos, vel, e, k_t, gravity, box = scene
-    zeta = damping_ratio_from_restitution(e)
+    zeta = damping_ratio(e)
     dt = 2.5e-6
     steps = 40
     want_pos, want_vel = reference(pos, vel, zeta, k_t, dt, gravity, box, steps)
@@ -78,7 +79,7 @@ def test_agrees_with_float64_reference_step(scene):
 
 def test_dem_step_is_pure_and_matches_one_reference_step():
     _, pos, vel, e, k_t, gravity, box = scenes()[1]
-    zeta = damping_ratio_from_restitution(e)
+    zeta = damping_ratio(e)
     before = pos.copy(), vel.copy()
     new_pos, new_vel = dem_step(pos, vel, RADIUS, MASS, K, zeta, k_t, 2.5e-6, gravity, box)
     assert np.array_equal(pos, before[0]) and np.array_equal(vel, before[1])
@@ -109,7 +110,7 @@ def test_cell_list_is_a_stable_counting_sort(chunks):
 
 def test_float32_storage_stays_close_to_float64():
     _, pos, vel, e, k_t, gravity, box = scenes()[1]
-    zeta = damping_ratio_from_restitution(e)
+    zeta = damping_ratio(e)
     want_pos, _ = reference(pos, vel, zeta, k_t, 2.5e-6, gravity, box, 20)
     dem = NumbaDEM(
         pos.astype(np.float32),

@@ -10,7 +10,6 @@ import pyopencl as cl
 import pytest
 from devicekinds import need_fp64, ulp_factor
 
-from kernels.contact import damping_ratio_from_restitution
 from kernels.grid_cpu import build_grid_cpu, grid_dims
 from kernels.large import collide_large_large, collide_large_small, integrate_large
 from kernels.opencl import (
@@ -26,6 +25,7 @@ from kernels.opencl import (
     wall_lows,
 )
 from kernels.reference import reference_step
+from sim_tasks.model.contact import damping_ratio
 
 pytest_plugins = ["devices"]  # the any_device fixture
 pytestmark = pytest.mark.timeout(60)
@@ -34,7 +34,7 @@ RADIUS = 0.01
 MASS = 1.0e-3
 K = 1.0e3
 K_T = 0.02
-ZETA = damping_ratio_from_restitution(0.5)
+ZETA = damping_ratio(0.5)
 C_SS = 2 * ZETA * math.sqrt(K * MASS / 2)
 C_WALL = 2 * ZETA * math.sqrt(K * MASS)
 BOX_W, BOX_H = 0.9, 0.7

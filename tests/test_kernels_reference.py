@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from kernels.contact import damping_ratio_from_restitution
 from kernels.reference import reference_step
+from sim_tasks.model.contact import damping_ratio
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -44,7 +44,7 @@ def step(pos_s, vel_s, large, zeta, dt, box=(10.0, 10.0), g=(0.0, 0.0), k_t=0.0)
 
 @pytest.mark.parametrize("restitution", [0.3, 0.6, 0.9, 1.0])
 def test_head_on_small_small_restitution(restitution):
-    zeta = damping_ratio_from_restitution(restitution)
+    zeta = damping_ratio(restitution)
     dt = contact_time(K, MASS_S / 2, zeta) / 50
     v0 = 0.1
     pos_s = np.array([[5.0 - RADIUS_S - 1e-4, 5.0], [5.0 + RADIUS_S + 1e-4, 5.0]])
@@ -60,7 +60,7 @@ def test_head_on_small_small_restitution(restitution):
 
 @pytest.mark.parametrize("restitution", [0.4, 0.8])
 def test_head_on_small_large_restitution(restitution):
-    zeta = damping_ratio_from_restitution(restitution)
+    zeta = damping_ratio(restitution)
     mass_L = np.array([30 * MASS_S])
     m_star = MASS_S * mass_L[0] / (MASS_S + mass_L[0])
     dt = contact_time(K, m_star, zeta) / 50
@@ -78,7 +78,7 @@ def test_head_on_small_large_restitution(restitution):
 
 @pytest.mark.parametrize("restitution", [0.5, 0.9])
 def test_wall_impact_restitution(restitution):
-    zeta = damping_ratio_from_restitution(restitution)
+    zeta = damping_ratio(restitution)
     dt = contact_time(K, MASS_S, zeta) / 50  # m* = m at a wall
     pos_s = np.array([[RADIUS_S + 1e-4, 5.0]])
     vel_s = np.array([[-0.1, 0.0]])
@@ -109,7 +109,7 @@ def momentum(vel_s, large):
 def test_momentum_conserved_without_walls_and_gravity(k_t):
     rng = np.random.default_rng(0)
     pos_s, vel_s, large = packed_scene(rng)
-    zeta = damping_ratio_from_restitution(0.5)
+    zeta = damping_ratio(0.5)
     dt = contact_time(K, MASS_S / 2, zeta) / 50
     p0 = momentum(vel_s, large)
     scale = MASS_S * np.abs(vel_s).sum() + (large[3][:, None] * np.abs(large[1])).sum()
@@ -123,7 +123,7 @@ def test_momentum_conserved_without_walls_and_gravity(k_t):
 
 
 def test_gravity_free_fall_and_rest_on_floor():
-    zeta = damping_ratio_from_restitution(0.2)
+    zeta = damping_ratio(0.2)
     dt = contact_time(K, MASS_S, zeta) / 30
     pos_s = np.array([[0.5, 0.5]])
     vel_s = np.zeros((1, 2))

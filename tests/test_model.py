@@ -8,12 +8,22 @@ from sim_tasks.model.contact import (
     SHEAR_PACKING_FACTOR,
     contact_time,
     contact_times,
+    damping_ratio,
     default_dt,
     pair_reduced_masses,
     shear_critical_dt,
     step_bounds,
 )
 from sim_tasks.model.scene import load_scene
+
+
+def test_damping_ratio_gives_the_restitution():
+    for e in (0.1, 0.5, 0.9):
+        zeta = damping_ratio(e)
+        assert math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta**2)) == pytest.approx(e, rel=1e-12)
+    assert damping_ratio(1.0) == 0.0
+    with pytest.raises(ValueError, match="restitution must lie in"):
+        damping_ratio(0.0)
 
 
 def test_contact_time_formula():

@@ -15,7 +15,7 @@ class Reference:
         import numpy as np
 
         from kernels import zorder
-        from kernels.contact import damping_ratio_from_restitution
+        from kernels.grid_cpu import cell_side
         from kernels.numba_dem import NumbaDEM
         from sim_tasks.model.contact import time_step
 
@@ -24,7 +24,7 @@ class Reference:
         vel = scene.small_vel.astype(real)
         if scene.sort.enabled and scene.n_small:
             keys = np.zeros(scene.n_small, np.uint32)
-            inv_cell = 1.0 / (2.0 * scene.small_radius * (1.0 + 1e-3))
+            inv_cell = 1.0 / cell_side(scene.small_radius)
             zorder.morton_keys(pos, 0, scene.n_small, inv_cell, keys)
             order = np.argsort(keys, kind="stable")
             pos, vel = pos[order], vel[order]
@@ -36,7 +36,7 @@ class Reference:
             scene.small_radius,
             scene.small_mass,
             m.stiffness,
-            damping_ratio_from_restitution(m.restitution),
+            m.damping_ratio,
             m.shear,
             time_step(scene),
             scene.gravity,

@@ -1,6 +1,6 @@
 """The scenes the suite builds besides the presets: the small-disc scenes of the scaling
-section, the elastic gas of the accuracy section and the scaled paper scene of the replay
-section. Lengths in m, speeds in m/s."""
+section, the gas (elastic in the accuracy section; the simulation tests use it too) and
+the scaled paper scene of the replay section. Lengths in m, speeds in m/s."""
 
 from __future__ import annotations
 
@@ -33,35 +33,66 @@ def scaling_scene(count: int, radius: float = 0.001):
     )
 
 
-def elastic_gas_scene(side: int = 20, precision: str = "float32", speed: float = 0.5):
-    """``side^2`` small discs (1 mm) in a jittered square in the middle of a 0.2 m box with
-    random velocities (m/s, normal with ``speed`` deviation) and two large discs aimed at
-    it; e = 1, no shear, no gravity: nothing reaches a wall within 5,000 steps."""
+def gas_scene(
+    precision: str = "float32",
+    n_side: int = 20,
+    speed: float = 0.5,
+    seed: int = 5,
+    shear: float = 0.01,
+    large: bool = True,
+    restitution: float = 0.7,
+    sort: bool = True,
+    name: str = "gas",
+):
+    """A gas: ``n_side^2`` small discs (1 mm) in a jittered square in the middle of a
+    0.2 m box, random velocities (m/s, normal with ``speed`` deviation, drawn from
+    ``seed``), no gravity, and (``large``) two large discs aimed at it; nothing reaches a
+    wall within 1,000 steps. Material: k = 1000 N/m, ``restitution``, ``shear`` (N s/m),
+    density 1 kg/m^2."""
     import numpy as np
 
     from sim_tasks.model.scene import scene_from_dict
 
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seed)
     spacing = 0.0022
-    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2) * spacing
+    grid = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side)), -1).reshape(-1, 2)
+    grid = grid * spacing
     pos = 0.1 - grid.mean(0) + grid + rng.uniform(-1e-4, 1e-4, grid.shape)
     vel = rng.normal(0.0, speed, grid.shape)
-    half = spacing * (side - 1) / 2 + 0.001
-    return scene_from_dict(
-        {
-            "name": f"elastic-gas-{side * side}",
-            "gravity": [0.0, 0.0],
-            "box": {"width": 0.2, "height": 0.2},
-            "precision": precision,
-            "material": {"stiffness": 1000.0, "restitution": 1.0, "density": 1.0, "shear": 0.0},
-            "small": {"radius": 0.001, "positions": pos.tolist(), "velocities": vel.tolist()},
-            "large": {
-                "radii": [0.004, 0.006],
-                "positions": [[0.1, 0.1 + half + 0.0045], [0.1 - half - 0.0065, 0.1]],
-                "velocities": [[0.0, -0.5], [0.6, 0.0]],
-            },
-            "sort": {"enabled": True, "block": 64},
+    data: dict = {
+        "name": name,
+        "gravity": [0.0, 0.0],
+        "box": {"width": 0.2, "height": 0.2},
+        "precision": precision,
+        "material": {
+            "stiffness": 1000.0,
+            "restitution": restitution,
+            "density": 1.0,
+            "shear": shear,
+        },
+        "small": {"radius": 0.001, "positions": pos.tolist(), "velocities": vel.tolist()},
+        "sort": {"enabled": sort, "block": 64},
+    }
+    if large:
+        half = spacing * (n_side - 1) / 2 + 0.001
+        data["large"] = {
+            "radii": [0.004, 0.006],
+            "positions": [[0.1, 0.1 + half + 0.0045], [0.1 - half - 0.0065, 0.1]],
+            "velocities": [[0.0, -0.5], [0.6, 0.0]],
         }
+    return scene_from_dict(data)
+
+
+def elastic_gas_scene(side: int = 20, precision: str = "float32", speed: float = 0.5):
+    """The :func:`gas_scene` of ``side^2`` small discs and the two large ones, elastic:
+    e = 1, no shear, no gravity; nothing reaches a wall within 5,000 steps."""
+    return gas_scene(
+        precision,
+        side,
+        speed,
+        shear=0.0,
+        restitution=1.0,
+        name=f"elastic-gas-{side * side}",
     )
 
 

@@ -51,6 +51,19 @@ SHEAR_PACKING_FACTOR = 3.0
 SHEAR_PAIRS = ("small-small", "large-small", "large-large")
 
 
+def damping_ratio(restitution: float) -> float:
+    """Damping ratio zeta (dimensionless) that gives the coefficient of restitution
+    ``restitution`` (e, 0 < e <= 1): ``zeta = -ln(e) / sqrt(pi^2 + ln(e)^2)``.
+
+    Raises:
+        ValueError: ``restitution`` outside (0, 1] (a scene refuses it when read).
+    """
+    if not 0.0 < restitution <= 1.0:
+        raise ValueError(f"restitution must lie in (0, 1], got {restitution!r}")
+    log_e = math.log(restitution)
+    return -log_e / math.sqrt(math.pi**2 + log_e**2)
+
+
 def contact_time(stiffness: float, reduced_mass: float, zeta: float) -> float:
     """Duration in s of one linear spring-dashpot contact."""
     omega0 = math.sqrt(stiffness / reduced_mass)

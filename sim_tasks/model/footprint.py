@@ -88,7 +88,9 @@ class SceneSize:
     @property
     def cell(self) -> float:
         """The simulation's grid cell side in m: a hair over the small diameter."""
-        return 2.0 * self.small_radius * (1.0 + 1e-3)
+        from kernels.grid_cpu import cell_side
+
+        return cell_side(self.small_radius)
 
     @property
     def n_cells(self) -> int:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from kernels.grid_cpu import build_grid_cpu, grid_dims
+from kernels.grid_cpu import host_grid
 from kernels.metrics import contact_overlaps
 
 from .scene import Scene
@@ -31,21 +33,14 @@ def kinetic_energy(scene: Scene, state: dict[str, np.ndarray]) -> float:
 def _overlaps(scene: Scene, state: dict[str, np.ndarray]) -> tuple[float, float]:
     rel_s = state["small_pos"] - np.asarray(scene.box_origin)
     rel_l = state["large_pos"] - np.asarray(scene.box_origin)
-    cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
-    gw, gh = grid_dims(*scene.box_size, cell)
-    cell_start, sorted_idx = build_grid_cpu(rel_s, 1.0 / cell, gw, gh)
+    grid = host_grid(rel_s, scene.small_radius, *scene.box_size)
     return contact_overlaps(
         rel_s,
         scene.small_radius,
         rel_l,
         scene.large_radii.astype(np.float64),
-        cell_start,
-        sorted_idx,
-        1.0 / cell,
-        gw,
-        gh,
-        scene.box_size[0],
-        scene.box_size[1],
+        *grid,
+        *scene.box_size,
     )
 
 
@@ -62,6 +57,17 @@ def spring_energy(scene: Scene, state: dict[str, np.ndarray]) -> float:
 def total_energy(scene: Scene, state: dict[str, np.ndarray]) -> float:
     """Kinetic plus spring energy in J (gravity's potential is not included)."""
     return kinetic_energy(scene, state) + spring_energy(scene, state)
+
+
+def energy_series(scene: Scene, sim: Any, sample_at: Iterable[int]) -> list[float]:
+    """The total energy in J (:func:`total_energy`) of ``sim``'s state (a
+    ``Simulation`` of ``scene``) now and after each count of steps done in ``sample_at``
+    (ascending, from ``sim.steps_done`` on): ``sim`` is run up to each in turn."""
+    energies = [total_energy(scene, sim.state())]
+    for done in sample_at:
+        sim.run(done - sim.steps_done)
+        energies.append(total_energy(scene, sim.state()))
+    return energies
 
 
 def momentum_scale(scene: Scene, state: dict[str, np.ndarray]) -> float:

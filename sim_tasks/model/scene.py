@@ -85,9 +85,10 @@ class Material:
 
     @property
     def damping_ratio(self) -> float:
-        """zeta = -ln(e) / sqrt(pi^2 + ln(e)^2)."""
-        ln_e = math.log(self.restitution)
-        return -ln_e / math.sqrt(math.pi**2 + ln_e**2)
+        """zeta of the restitution (``sim_tasks.model.contact.damping_ratio``)."""
+        from .contact import damping_ratio  # contact imports this module
+
+        return damping_ratio(self.restitution)
 
 
 @dataclass(frozen=True)
@@ -629,24 +630,18 @@ def validate_state(scene: Scene) -> None:
 def _refuse_initial_overlap(scene: Scene, where: str) -> None:
     """Overlapping discs store k delta^2 / 2 and fly apart at delta sqrt(k / m*): refuse
     them, naming the deepest pair, unless the scene allows it."""
-    from kernels.grid_cpu import build_grid_cpu, grid_dims
+    from kernels.grid_cpu import host_grid
     from kernels.metrics import LARGE, WALL, deepest_contact
 
     origin = np.asarray(scene.box_origin)
     rel_s, rel_l = scene.small_pos - origin, scene.large_pos - origin
-    cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
-    gw, gh = grid_dims(*scene.box_size, cell)
-    cell_start, sorted_idx = build_grid_cpu(rel_s, 1.0 / cell, gw, gh)
+    grid = host_grid(rel_s, scene.small_radius, *scene.box_size)
     overlap, kind_a, a, kind_b, b = deepest_contact(
         rel_s,
         scene.small_radius,
         rel_l,
         scene.large_radii.astype(np.float64),
-        cell_start,
-        sorted_idx,
-        1.0 / cell,
-        gw,
-        gh,
+        *grid,
         *scene.box_size,
     )
     ratio = overlap / scene.small_radius

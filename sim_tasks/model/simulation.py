@@ -42,8 +42,7 @@ from kernels import guard as guard_k
 from kernels import large as large_k
 from kernels import opencl as cl_kernels
 from kernels import zorder
-from kernels.contact import damping_ratio_from_restitution
-from kernels.grid_cpu import grid_dims
+from kernels.grid_cpu import cell_side, grid_dims
 from taskgraph import (
     DataStore,
     GraphError,
@@ -128,7 +127,7 @@ class Simulation:
         self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
         self.compensated = bool(compensate) and self.real == np.float32
         self.dt = time_step(scene)
-        self.zeta = damping_ratio_from_restitution(scene.material.restitution)
+        self.zeta = scene.material.damping_ratio
         if device is None and scene.n_small:
             device = open_device()
         self.device = device
@@ -145,9 +144,7 @@ class Simulation:
         self.compute_units = device.cl_device.max_compute_units if device is not None else 1
         self.steps_done = 0
         self._scratch_dirty = False  # a failed run may leave the grid's counts non-zero
-        # A hair over the diameter: touching discs on a cell border stay neighbours
-        # despite rounding of the cell coordinate.
-        self.cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
+        self.cell = cell_side(scene.small_radius)
         self.grid_w, self.grid_h = grid_dims(*scene.box_size, self.cell)
         self.n_cells = self.grid_w * self.grid_h
         if self.shape == "chunks":

@@ -119,18 +119,13 @@ def energy_drift(
     times, sampled about ten times a contact."""
     gas = elastic_gas(scene, precision).with_(dt=dt)
     sim = Simulation(gas, cpu_workers=1, device=device)
-    e0 = metrics.total_energy(gas, sim.state())
-    worst = [0.0]
     steps_per_contact = contact_times(gas)["small-small"] / dt
     every = max(1, int(steps_per_contact // 10))
-
-    def sample(step: int) -> None:
-        if step % every == 0:
-            e = metrics.total_energy(gas, sim.state())
-            worst[0] = max(worst[0], abs(e / e0 - 1.0))
-
-    sim.run(int(round(contact_times_run * steps_per_contact)), on_step_end=sample)
-    return worst[0]
+    steps = int(round(contact_times_run * steps_per_contact))
+    # sampled after steps 1, 1 + every, ...: after the first step, then every `every`
+    energies = metrics.energy_series(gas, sim, range(1, steps + 1, every))
+    sim.run(steps - sim.steps_done)
+    return max(abs(e / energies[0] - 1.0) for e in energies)
 
 
 def _scene_run(scene: Scene, steps: int, device, sample_every: int) -> tuple[Simulation, float]:

@@ -16,7 +16,7 @@ from .common import log
 
 def bench_accuracy(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """Restitution of the binary impact and energy drift of the elastic gas."""
-    from sim_tasks.model.metrics import total_energy
+    from sim_tasks.model.metrics import energy_series
     from sim_tasks.model.simulation import Simulation
     from sim_tasks.studies.impact import impact_scene, measure_impact
 
@@ -47,13 +47,10 @@ def bench_accuracy(config: SuiteConfig, device: Any, progress=None) -> tuple[dic
     for precision in config.gas_precisions:
         scene = elastic_gas_scene(config.gas_side, precision)
         sim = Simulation(scene, cpu_workers=1, device=device)
-        e0 = total_energy(scene, sim.state())
-        samples = max(1, config.gas_samples)
-        per = max(1, config.gas_steps // samples)
-        energies = [e0]
-        while sim.steps_done < config.gas_steps:
-            sim.run(min(per, config.gas_steps - sim.steps_done))
-            energies.append(total_energy(scene, sim.state()))
+        per = max(1, config.gas_steps // max(1, config.gas_samples))
+        sample_at = [*range(per, config.gas_steps, per), config.gas_steps]
+        energies = energy_series(scene, sim, sample_at if config.gas_steps else [])
+        e0 = energies[0]
         drift = energies[-1] / e0 - 1.0
         worst = max(abs(x / e0 - 1.0) for x in energies)
         section["gas"].append(
