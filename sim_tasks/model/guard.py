@@ -193,3 +193,56 @@ def check_energy(scene: Scene, budget: EnergyBudget, arrays, step: int) -> None:
         raise GuardError(
             step, body, slot, "energy", energy, budget.bound, detail=budget.describe(), speed=speed
         )
+
+
+def check_state(
+    scene: Scene, budget: EnergyBudget | None, arrays, step: int, energy: bool = False
+) -> None:
+    """Check the state after ``step`` of a simulation of ``scene`` (the module docstring);
+    raise :class:`GuardError`.
+
+    ``arrays`` maps handle names to host arrays: a task context, or ``DataStore.read``
+    through a dict after a run. The energy is checked every ``ENERGY_CHECK_EVERY`` steps,
+    or with ``energy``, against ``budget`` (:func:`energy_budget`).
+    """
+    s = scene
+    r = s.small_radius
+    limit = s.checks.max_overlap
+    (bw, bh) = s.box_size
+
+    def check(body, pos, vel, radii):
+        code, i, depth = guard_k.first_bad_disc(pos, vel, radii, r, bw, bh, limit * r)
+        if code == guard_k.OK:
+            return
+        if code == guard_k.OUTSIDE_BOX:
+            raise GuardError(step, body, int(i), "wall depth", depth / r, limit)
+        kind = "position" if code == guard_k.POSITION_NOT_FINITE else "velocity"
+        raise GuardError(step, body, int(i), kind, (pos if kind == "position" else vel)[i].tolist())
+
+    if s.n_small:
+        check("small", arrays["pos_s"], arrays["vel_s"], _NONE)
+        chunk, nearest = guard_k.closest_pair(arrays["nearest_min"])
+        if 2.0 * r - nearest > limit * r:
+            # nearest_disc holds scene indices: the slots it was measured in are re-sorted
+            # by the integration that followed.
+            disc = int(arrays["nearest_disc"][chunk])
+            depth = (2 * r - nearest) / r
+            raise GuardError(step, "small", -1, "overlap", depth, limit, disc=disc)
+    if s.n_large:
+        check("large", arrays["pos_L"], arrays["vel_L"], arrays["rad_L"])
+        deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
+        if deepest > limit * r:
+            raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
+    if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:
+        assert budget is not None  # set whenever scene.checks.guard is
+        check_energy(s, budget, arrays, step)
+
+
+def guard_reads(scene: Scene) -> list[str]:
+    """The handles :func:`check_state` reads for ``scene``."""
+    reads = []
+    if scene.n_small:
+        reads += ["pos_s", "vel_s", "nearest_min", "nearest_disc"]
+    if scene.n_large:
+        reads += ["pos_L", "vel_L", "rad_L", "deepest_ls", "deepest_ll"]
+    return reads

@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from kernels import guard as guard_k
 from kernels import large as large_k
 from kernels import opencl as cl_kernels
 from kernels import zorder
@@ -63,7 +62,7 @@ from taskgraph.memory import MODES
 
 from ..errors import CheckpointError
 from .contact import time_step
-from .guard import ENERGY_CHECK_EVERY, GuardError, check_energy, energy_budget
+from .guard import GuardError, check_state, energy_budget, guard_reads
 from .scene import Scene, SceneError
 
 #: The handles that carry a simulation from one step to the next: a checkpoint.
@@ -400,8 +399,8 @@ class Simulation:
         if not self.scene.checks.guard:
             return
         try:
-            arrays = {n: self.data.read(n) for n in _guard_reads(self.scene)}
-            guard_check(self, arrays, self.steps_done - 1, energy=True)
+            arrays = {n: self.data.read(n) for n in guard_reads(self.scene)}
+            check_state(self.scene, self.energy_budget, arrays, self.steps_done - 1, energy=True)
         except GuardError as exc:
             self._name_disc(exc)
             raise
@@ -910,58 +909,6 @@ def _add_integrate_large(sim: Simulation, g: TaskGraph) -> None:
     g.add_task("integrate_large", integrate, "cpu", reads=reads, writes=writes, cost_hint=5e-5)
 
 
-def guard_check(sim: Simulation, arrays, step: int, energy: bool = False) -> None:
-    """Check the state after ``step`` (``sim_tasks.model.guard``); raise :class:`GuardError`.
-
-    ``arrays`` maps handle names to host arrays: a task context, or ``DataStore.read``
-    through a dict after a run. The energy is checked every ``ENERGY_CHECK_EVERY`` steps,
-    or with ``energy``.
-    """
-    s = sim.scene
-    r = s.small_radius
-    limit = s.checks.max_overlap
-    (bw, bh) = s.box_size
-
-    def check(body, pos, vel, radii):
-        code, i, depth = guard_k.first_bad_disc(pos, vel, radii, r, bw, bh, limit * r)
-        if code == guard_k.OK:
-            return
-        if code == guard_k.OUTSIDE_BOX:
-            raise GuardError(step, body, int(i), "wall depth", depth / r, limit)
-        kind = "position" if code == guard_k.POSITION_NOT_FINITE else "velocity"
-        raise GuardError(step, body, int(i), kind, (pos if kind == "position" else vel)[i].tolist())
-
-    if s.n_small:
-        check("small", arrays["pos_s"], arrays["vel_s"], _NO_RADII)
-        chunk, nearest = guard_k.closest_pair(arrays["nearest_min"])
-        if 2.0 * r - nearest > limit * r:
-            # nearest_disc holds scene indices: the slots it was measured in are re-sorted
-            # by the integration that followed.
-            disc = int(arrays["nearest_disc"][chunk])
-            depth = (2 * r - nearest) / r
-            raise GuardError(step, "small", -1, "overlap", depth, limit, disc=disc)
-    if s.n_large:
-        check("large", arrays["pos_L"], arrays["vel_L"], arrays["rad_L"])
-        deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
-        if deepest > limit * r:
-            raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
-    if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:
-        assert sim.energy_budget is not None  # set whenever scene.checks.guard is
-        check_energy(s, sim.energy_budget, arrays, step)
-
-
-_NO_RADII = np.zeros(0)
-
-
-def _guard_reads(scene: Scene) -> list[str]:
-    reads = []
-    if scene.n_small:
-        reads += ["pos_s", "vel_s", "nearest_min", "nearest_disc"]
-    if scene.n_large:
-        reads += ["pos_L", "vel_L", "rad_L", "deepest_ls", "deepest_ll"]
-    return reads
-
-
 def _add_guard(sim: Simulation, g: TaskGraph) -> None:
     """The guard, first in the step: it checks the state the previous step left (its
     positions, velocities and the contact depths its collisions measured) on a worker
@@ -969,8 +916,8 @@ def _add_guard(sim: Simulation, g: TaskGraph) -> None:
     step's state is checked by ``Simulation.run`` after the run."""
     g.add_task(
         "guard",
-        lambda ctx: guard_check(sim, ctx, ctx.step - 1),
+        lambda ctx: check_state(sim.scene, sim.energy_budget, ctx, ctx.step - 1),
         "cpu",
-        reads=_guard_reads(sim.scene),
+        reads=guard_reads(sim.scene),
         cost_hint=5e-5,
     )
