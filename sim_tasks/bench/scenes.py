@@ -55,8 +55,8 @@ def gas_scene(
 
     rng = np.random.default_rng(seed)
     spacing = 0.0022
-    grid = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side)), -1).reshape(-1, 2)
-    grid = grid * spacing
+    sites = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side)), -1).reshape(-1, 2)
+    grid = sites * spacing
     pos = 0.1 - grid.mean(0) + grid + rng.uniform(-1e-4, 1e-4, grid.shape)
     vel = rng.normal(0.0, speed, grid.shape)
     data: dict = {

@@ -33,13 +33,17 @@ def kinetic_energy(scene: Scene, state: dict[str, np.ndarray]) -> float:
 def _overlaps(scene: Scene, state: dict[str, np.ndarray]) -> tuple[float, float]:
     rel_s = state["small_pos"] - np.asarray(scene.box_origin)
     rel_l = state["large_pos"] - np.asarray(scene.box_origin)
-    grid = host_grid(rel_s, scene.small_radius, *scene.box_size)
+    cell_start, sorted_idx, inv_cell, gw, gh = host_grid(rel_s, scene.small_radius, *scene.box_size)
     return contact_overlaps(
         rel_s,
         scene.small_radius,
         rel_l,
         scene.large_radii.astype(np.float64),
-        *grid,
+        cell_start,
+        sorted_idx,
+        inv_cell,
+        gw,
+        gh,
         *scene.box_size,
     )
 

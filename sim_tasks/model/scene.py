@@ -635,13 +635,17 @@ def _refuse_initial_overlap(scene: Scene, where: str) -> None:
 
     origin = np.asarray(scene.box_origin)
     rel_s, rel_l = scene.small_pos - origin, scene.large_pos - origin
-    grid = host_grid(rel_s, scene.small_radius, *scene.box_size)
+    cell_start, sorted_idx, inv_cell, gw, gh = host_grid(rel_s, scene.small_radius, *scene.box_size)
     overlap, kind_a, a, kind_b, b = deepest_contact(
         rel_s,
         scene.small_radius,
         rel_l,
         scene.large_radii.astype(np.float64),
-        *grid,
+        cell_start,
+        sorted_idx,
+        inv_cell,
+        gw,
+        gh,
         *scene.box_size,
     )
     ratio = overlap / scene.small_radius
