@@ -98,10 +98,9 @@ def elastic_gas_scene(side: int = 20, precision: str = "float32", speed: float =
 
 def replay_scene(n_small: int = 20_000, n_large: int = 200):
     """The paper scene scaled to ``n_small`` small and ``n_large`` large discs: the same
-    disc sizes, packing, material and sort in a box of ``n_small / 50,000`` of the area
-    (20,000 + 200: about 2 ms a step on the 2-core machine). On much smaller scenes the
-    step is mostly the scheduler's own overhead and the prediction errs by 15-30 %
-    (docs/replay.md)."""
+    disc sizes, packing, material and sort in a box of ``n_small / 50,000`` of the area.
+    On much smaller scenes the step is mostly the scheduler's own overhead, which the
+    replay predicts less well (docs/replay.md gives the figures)."""
     from sim_tasks.model.scene import scene_from_dict
 
     f = math.sqrt(n_small / 50_000)

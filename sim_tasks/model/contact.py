@@ -16,8 +16,8 @@ Time step (``docs/accuracy.md``):
 * shear stability: the viscous shear force ``k_t v_t`` is taken at the start of the
   step too, so one pair's tangential relative velocity is multiplied each step by
   ``1 - k_t dt / m*`` (both discs' velocities change by ``dt k_t v_t / m``): it decays
-  while ``k_t dt / m* < 2`` and grows without bound past it (an oblique impact at 3.25
-  gained kinetic energy x1.05e5 in 156 steps). In a packing the fastest tangential mode is
+  while ``k_t dt / m* < 2`` and grows without bound past it (``docs/accuracy.md`` shows
+  an oblique impact doing so). In a packing the fastest tangential mode is
   faster: a hexagonal patch's largest rate is ``3 k_t / m*`` (``SHEAR_PACKING_FACTOR``),
   so the bound is ``time.safety * 2 m* / (SHEAR_PACKING_FACTOR k_t)``, for every pair
   type with shear (small-small, large-small, large-large; walls apply no tangential

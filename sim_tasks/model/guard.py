@@ -16,8 +16,8 @@ never reach the overlap limit). With static walls, gravity and dissipative conta
 the initial total, kinetic plus gravitational plus the spring energy of initial
 overlaps (:class:`EnergyBudget`). The bound allows ``checks.energy_tolerance`` of the
 initial total plus the energy of lifting every disc by one small radius, for the
-integrator's own error (an elastic gas at the largest allowed dt drifts by +0.5% in
-20,000 steps). The check only reads the state (one O(n) pass, no neighbour search).
+integrator's own error (what it must leave alone: docs/accuracy.md). The check only
+reads the state (one O(n) pass, no neighbour search).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ from taskgraph.errors import RunFailure
 from . import metrics
 from .scene import Scene
 
-#: Steps between two energy checks inside a run (its cost on the paper scene is 0.12 ms
-#: a call, so every 64 steps it costs the step under 0.1%).
+#: Steps between two energy checks inside a run: one O(n) pass a check, a small share of
+#: the step time at this spacing (its cost: docs/accuracy.md, "The energy check").
 ENERGY_CHECK_EVERY = 64
 
 

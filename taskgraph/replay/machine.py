@@ -86,8 +86,8 @@ class Machine:
             explicitly: the control thread holds it except while it blocks, a worker
             except while it blocks or runs a nogil kernel, so a worker whose kernel ends
             while the control thread dispatches waits for it. Off by default: fitted
-            overheads already contain the lock's typical waits, and on the 2-core
-            development machine turning it on predicted small scenes 10-25% slow.
+            overheads already contain the lock's typical waits, so turning it on counts
+            them twice (docs/replay.md gives how far that predicts off).
         description: what the machine is, in words.
         source: where the figures come from.
     """
