@@ -30,22 +30,23 @@ def kinetic_energy(scene: Scene, state: dict[str, np.ndarray]) -> float:
     return e
 
 
+def contact_arguments(
+    scene: Scene, small_pos: np.ndarray, large_pos: np.ndarray
+) -> tuple[Any, ...]:
+    """The arguments of ``kernels.metrics``' contact searches (``contact_overlaps``,
+    ``deepest_contact``) for discs of ``scene`` at ``small_pos`` (n, 2) and ``large_pos``
+    (m, 2) in m: positions relative to the box origin, radii, the simulation's grid of
+    the small discs built on the CPU (``kernels.grid_cpu.host_grid``), the box size."""
+    rel_s = small_pos - np.asarray(scene.box_origin)
+    rel_l = large_pos - np.asarray(scene.box_origin)
+    grid = host_grid(rel_s, scene.small_radius, *scene.box_size)
+    radii = scene.large_radii.astype(np.float64)
+    return (rel_s, scene.small_radius, rel_l, radii, *grid, *scene.box_size)
+
+
 def _overlaps(scene: Scene, state: dict[str, np.ndarray]) -> tuple[float, float]:
-    rel_s = state["small_pos"] - np.asarray(scene.box_origin)
-    rel_l = state["large_pos"] - np.asarray(scene.box_origin)
-    cell_start, sorted_idx, inv_cell, gw, gh = host_grid(rel_s, scene.small_radius, *scene.box_size)
-    return contact_overlaps(
-        rel_s,
-        scene.small_radius,
-        rel_l,
-        scene.large_radii.astype(np.float64),
-        cell_start,
-        sorted_idx,
-        inv_cell,
-        gw,
-        gh,
-        *scene.box_size,
-    )
+    search: Any = contact_overlaps  # a numba dispatcher: its stub takes no *args
+    return search(*contact_arguments(scene, state["small_pos"], state["large_pos"]))
 
 
 def largest_overlap(scene: Scene, state: dict[str, np.ndarray]) -> float:

@@ -630,23 +630,13 @@ def validate_state(scene: Scene) -> None:
 def _refuse_initial_overlap(scene: Scene, where: str) -> None:
     """Overlapping discs store k delta^2 / 2 and fly apart at delta sqrt(k / m*): refuse
     them, naming the deepest pair, unless the scene allows it."""
-    from kernels.grid_cpu import host_grid
     from kernels.metrics import LARGE, WALL, deepest_contact
 
-    origin = np.asarray(scene.box_origin)
-    rel_s, rel_l = scene.small_pos - origin, scene.large_pos - origin
-    cell_start, sorted_idx, inv_cell, gw, gh = host_grid(rel_s, scene.small_radius, *scene.box_size)
-    overlap, kind_a, a, kind_b, b = deepest_contact(
-        rel_s,
-        scene.small_radius,
-        rel_l,
-        scene.large_radii.astype(np.float64),
-        cell_start,
-        sorted_idx,
-        inv_cell,
-        gw,
-        gh,
-        *scene.box_size,
+    from .metrics import contact_arguments  # metrics imports this module
+
+    search: Any = deepest_contact  # a numba dispatcher: its stub takes no *args
+    overlap, kind_a, a, kind_b, b = search(
+        *contact_arguments(scene, scene.small_pos, scene.large_pos)
     )
     ratio = overlap / scene.small_radius
     if ratio <= scene.checks.initial_overlap:
