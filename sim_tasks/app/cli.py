@@ -105,10 +105,11 @@ def add_replay_parser(subparsers) -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "--mode",
-        choices=["shared", "svm", "copy"],
+        choices=["shared", "mapped", "svm", "copy"],
         default=None,
-        help="memory mode to predict: shared (zero-copy, mapped), svm (zero-copy, no maps) "
-        "or copy (default: the recorded one; copy without zero-copy)",
+        help="memory mode to predict: shared (the best zero-copy: the recording's "
+        "mechanism, else mapped), mapped (zero-copy through maps), svm (zero-copy, no "
+        "maps) or copy (default: the recorded one; copy without zero-copy)",
     )
     rep.add_argument(
         "--cpu-workers", type=_positive, default=None, help="worker count (default: recorded)"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from taskgraph import DeviceError, TaskGraph, open_device, plan_replay, shared_policy
+from taskgraph import DeviceError, TaskGraph, open_device, plan_replay, policy_for
 
 from ..model.scene import Scene
 from ..model.stepgraph import StepGraph
@@ -70,4 +70,4 @@ def _shared_mechanism() -> str:
             f"buffers), and there is no device to ask ({exc}); --mode mapped draws the "
             "maps without one"
         ) from None
-    return shared_policy(device).name
+    return policy_for("shared", device).name

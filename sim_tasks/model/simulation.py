@@ -41,7 +41,7 @@ from taskgraph.memory import MODES
 from taskgraph.task import HandleArg
 
 from . import state
-from .guard import GuardError
+from .guard import GuardError, check_state, guard_reads
 from .scene import Scene, SceneError
 from .state import STATE_HANDLES
 from .stepgraph import (
@@ -52,8 +52,6 @@ from .stepgraph import (
     KernelCall,
     StepGraph,
     checked_workers,
-    guard_check,
-    guard_reads,
 )
 
 __all__ = [
@@ -242,7 +240,7 @@ class Simulation:
             return
         try:
             arrays = {n: self.data.read(n) for n in guard_reads(self.scene)}
-            guard_check(self, arrays, self.steps_done - 1, energy=True)
+            check_state(self.scene, self.energy_budget, arrays, self.steps_done - 1, energy=True)
         except GuardError as exc:
             self._name_disc(exc)
             raise

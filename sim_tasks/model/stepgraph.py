@@ -29,18 +29,15 @@ the graph is the scan's shape (:class:`DeviceLayout`), which sets the length of
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from kernels import guard as guard_k
 from kernels import large as large_k
 from kernels import opencl as cl_kernels
 from kernels import zorder
-from kernels.contact import damping_ratio_from_restitution
-from kernels.grid_cpu import grid_dims
+from kernels.grid_cpu import cell_side, grid_dims
 from taskgraph import (
     DataStore,
     GraphError,
@@ -57,7 +54,7 @@ from taskgraph import (
 from taskgraph.scheduler import describe_graph
 
 from .contact import time_step
-from .guard import ENERGY_CHECK_EVERY, GuardError, check_energy, energy_budget
+from .guard import check_state, energy_budget, guard_reads
 from .scene import Scene
 
 NEAREST_CHUNK = 1024  # discs per work-group of the guard's nearest-distance reduction
@@ -168,10 +165,8 @@ class StepGraph:
         self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
         self.compensated = bool(compensate) and self.real == np.float32
         self.dt = time_step(scene)
-        self.zeta = damping_ratio_from_restitution(scene.material.restitution)
-        # A hair over the diameter: touching discs on a cell border stay neighbours
-        # despite rounding of the cell coordinate.
-        self.cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
+        self.zeta = scene.material.damping_ratio
+        self.cell = cell_side(scene.small_radius)
         self.grid_w, self.grid_h = grid_dims(*scene.box_size, self.cell)
         self.n_cells = self.grid_w * self.grid_h
         self.scan_chunk = 0
@@ -258,7 +253,7 @@ class StepGraph:
                 # on a worker while the device builds the grid, so it costs the step
                 # next to nothing. The last step's state is checked after the run.
                 "guard",
-                lambda ctx: guard_check(self, ctx, ctx.step - 1),
+                lambda ctx: check_state(s, self.energy_budget, ctx, ctx.step - 1),
                 "cpu",
                 reads=guard_reads(s),
                 cost_hint=5e-5,
@@ -527,60 +522,3 @@ class StepGraph:
         reads += ["force_LS_L"] if s.n_small > 0 else []
         writes = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L"]
         self.graph.add_task("integrate_large", integrate, "cpu", reads, writes, cost_hint=5e-5)
-
-
-# -- the guard -----------------------------------------------------------------------------
-def guard_check(
-    sim: Any, arrays: Mapping[str, np.ndarray], step: int, energy: bool = False
-) -> None:
-    """Check the state after ``step`` (``sim_tasks.model.guard``); raise :class:`GuardError`.
-
-    ``sim`` is a :class:`StepGraph` or a ``Simulation`` (its ``scene`` and
-    ``energy_budget``). ``arrays`` maps handle names to host arrays: a task context, or
-    ``DataStore.read`` through a dict after a run. The energy is checked every
-    ``ENERGY_CHECK_EVERY`` steps, or with ``energy``.
-    """
-    s = sim.scene
-    r = s.small_radius
-    limit = s.checks.max_overlap
-    (bw, bh) = s.box_size
-
-    def check(body, pos, vel, radii):
-        code, i, depth = guard_k.first_bad_disc(pos, vel, radii, r, bw, bh, limit * r)
-        if code == guard_k.OK:
-            return
-        if code == guard_k.OUTSIDE_BOX:
-            raise GuardError(step, body, int(i), "wall depth", depth / r, limit)
-        kind = "position" if code == guard_k.POSITION_NOT_FINITE else "velocity"
-        raise GuardError(step, body, int(i), kind, (pos if kind == "position" else vel)[i].tolist())
-
-    if s.n_small:
-        check("small", arrays["pos_s"], arrays["vel_s"], _NO_RADII)
-        chunk, nearest = guard_k.closest_pair(arrays["nearest_min"])
-        if 2.0 * r - nearest > limit * r:
-            # nearest_disc holds scene indices: the slots it was measured in are re-sorted
-            # by the integration that followed.
-            disc = int(arrays["nearest_disc"][chunk])
-            depth = (2 * r - nearest) / r
-            raise GuardError(step, "small", -1, "overlap", depth, limit, disc=disc)
-    if s.n_large:
-        check("large", arrays["pos_L"], arrays["vel_L"], arrays["rad_L"])
-        deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
-        if deepest > limit * r:
-            raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
-    if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:
-        assert sim.energy_budget is not None  # set whenever scene.checks.guard is
-        check_energy(s, sim.energy_budget, arrays, step)
-
-
-_NO_RADII = np.zeros(0)
-
-
-def guard_reads(scene: Scene) -> list[str]:
-    """The handles the guard reads for ``scene``."""
-    reads = []
-    if scene.n_small:
-        reads += ["pos_s", "vel_s", "nearest_min", "nearest_disc"]
-    if scene.n_large:
-        reads += ["pos_L", "vel_L", "rad_L", "deepest_ls", "deepest_ll"]
-    return reads

@@ -67,6 +67,8 @@ from taskgraph.replay import (
     ReplayExecutor,
     inserted_rows,
     plan_replay,
+    recorded_memory,
+    replay_memory,
 )
 
 from ..errors import InputFileError, OptionError
@@ -239,9 +241,11 @@ def replay_timeline(
     Args:
         timeline: a recorded threaded run whose description has the graph's ``structure``.
         machine: where to replay it.
-        mode: memory mode ``shared`` (zero-copy through maps), ``svm`` (zero-copy with no
-            maps) or ``copy`` (default: the recorded one, or ``copy`` on a machine without
-            zero-copy memory).
+        mode: memory mode ``shared`` (the best zero-copy memory: the recording's zero-copy
+            mechanism, else ``mapped``; ``taskgraph.replay.replay_memory``), ``mapped``
+            (zero-copy through maps), ``svm`` (zero-copy with no maps) or ``copy``
+            (default: the recorded one, or ``copy`` on a machine without zero-copy
+            memory).
         steps: steps to replay (default: as many as were recorded).
         cpu_workers: worker count (default: the machine's, else the recorded one). For a
             simulation run with another count than recorded, the step graph is rebuilt
@@ -266,7 +270,7 @@ def replay_timeline(
             "the timeline's run description has no graph structure: it was recorded before "
             "timelines carried their graph; record it again"
         )
-    recorded_mode = recorded.memory
+    recorded_mode = recorded_memory(recorded.memory or "host")
     # What the recording's device really did: maps on a device without host-unified
     # memory copied whole handles (older timelines lack the field: go by the mode).
     recorded_zero_copy = (
@@ -275,9 +279,10 @@ def replay_timeline(
     if mode is None:
         zero_copy_recorded = recorded_mode in ZERO_COPY_MODES
         mode = recorded_mode if (machine.zero_copy or not zero_copy_recorded) else "copy"
+    asked_mode, mode = mode, replay_memory(mode, recorded_mode)
     if (
-        mode in ("shared", "mapped")
-        and recorded_mode in ("shared", "mapped")
+        mode == "mapped"
+        and recorded_mode == "mapped"
         and not recorded_zero_copy
         and machine.map_us is None
     ):
@@ -288,7 +293,9 @@ def replay_timeline(
             stacklevel=2,
         )
     if mode not in MEMORY_MODES:
-        raise OptionError(f"mode must be one of {', '.join(MEMORY_MODES)}, got {mode!r}")
+        raise OptionError(
+            f"mode must be one of {', '.join(('shared', *MEMORY_MODES))}, got {mode!r}"
+        )
     if mode in ZERO_COPY_MODES and not machine.zero_copy:
         raise MachineError(
             f"machine {machine.name!r} has no zero-copy memory (zero_copy = false): "
@@ -329,7 +336,7 @@ def replay_timeline(
         run_meta["particles"] = asdict(recorded.particles)
     run_meta.update(
         {
-            "mode": mode,
+            "mode": asked_mode,
             "memory": mode,
             "device": f"{machine.name} (predicted)",
             "recorded_device": recorded.device,
@@ -480,7 +487,7 @@ def predicted_panels(measured: dict[str, Timeline], preset: str | Path | Machine
     """Panels ``(label, predicted timeline)`` for ``hetsim figure4 --predict PRESET``: each
     measured mode replayed on the machine in the same mode, and in copy mode only when the
     machine has no zero-copy memory (from the copy recording, else the shared one). Each
-    predicted timeline's ``meta["replay"]["recorded_from"]`` names the measured mode it
+    predicted timeline's ``run.replay["recorded_from"]`` names the measured mode it
     was replayed from (the report draws it at that recording's step)."""
     machine = load_machine(preset)
     panels: list[tuple[str, Timeline]] = []
@@ -492,10 +499,7 @@ def predicted_panels(measured: dict[str, Timeline], preset: str | Path | Machine
         if source_mode is None:
             continue
         source = measured[source_mode]
-        memory = mode
-        if mode == "shared" and source.run.memory in ZERO_COPY_MODES:
-            memory = source.run.memory  # the mechanism the run used: maps or SVM
-        predicted = replay_timeline(source, machine, mode=memory)
+        predicted = replay_timeline(source, machine, mode=mode)
         (predicted.run.replay or {})["recorded_from"] = source_mode
         label = f"({letters[len(panels)]}) {mode} memory, predicted on {machine.name}"
         panels.append((label, predicted))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ...errors import SceneError
@@ -53,25 +55,13 @@ def validate_state(scene: Scene) -> None:
 def _refuse_initial_overlap(scene: Scene, where: str) -> None:
     """Overlapping discs store k delta^2 / 2 and fly apart at delta sqrt(k / m*): refuse
     them, naming the deepest pair, unless the scene allows it."""
-    from kernels.grid_cpu import build_grid_cpu, grid_dims
     from kernels.metrics import LARGE, WALL, deepest_contact
 
-    origin = np.asarray(scene.box_origin)
-    rel_s, rel_l = scene.small_pos - origin, scene.large_pos - origin
-    cell = 2.0 * scene.small_radius * (1.0 + 1e-3)
-    gw, gh = grid_dims(*scene.box_size, cell)
-    cell_start, sorted_idx = build_grid_cpu(rel_s, 1.0 / cell, gw, gh)
-    overlap, kind_a, a, kind_b, b = deepest_contact(
-        rel_s,
-        scene.small_radius,
-        rel_l,
-        scene.large_radii.astype(np.float64),
-        cell_start,
-        sorted_idx,
-        1.0 / cell,
-        gw,
-        gh,
-        *scene.box_size,
+    from ..metrics import contact_arguments  # metrics imports the scene
+
+    search: Any = deepest_contact  # a numba dispatcher: its stub takes no *args
+    overlap, kind_a, a, kind_b, b = search(
+        *contact_arguments(scene, scene.small_pos, scene.large_pos)
     )
     ratio = overlap / scene.small_radius
     if ratio <= scene.checks.initial_overlap:

@@ -24,9 +24,10 @@ class Material:
 
     @property
     def damping_ratio(self) -> float:
-        """zeta = -ln(e) / sqrt(pi^2 + ln(e)^2)."""
-        ln_e = math.log(self.restitution)
-        return -ln_e / math.sqrt(math.pi**2 + ln_e**2)
+        """zeta of the restitution (``sim_tasks.model.contact.damping_ratio``)."""
+        from ..contact import damping_ratio  # contact imports the scene
+
+        return damping_ratio(self.restitution)
 
 
 @dataclass(frozen=True)
