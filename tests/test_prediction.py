@@ -8,6 +8,7 @@ machine and its load, and is the ``replay`` section of ``hetsim bench``
 (docs/benchmarks.md)."""
 
 import argparse
+import dataclasses
 import json
 import os
 
@@ -292,14 +293,14 @@ def test_mapped_zero_copy_with_a_known_map_time():
 def test_shared_mode_replays_the_recordings_zero_copy_and_reads_older_names():
     # the synthetic recording used SVM: shared, the best zero-copy memory, inserts nothing
     _, svm = predicted_ms(synthetic_recording(), Machine(name="zc"), mode="shared")
-    assert svm.meta["memory"] == "svm" and svm.meta["inserted"] == []
-    assert svm.meta["mode"] == "shared"
+    assert svm.run.memory == "svm" and svm.run.inserted == ()
+    assert svm.run.mode == "shared"
     # an older timeline recorded the mapped policy as "shared": replayed, it maps
     old = synthetic_recording()
-    old.meta["memory"] = "shared"
+    old.run = dataclasses.replace(old.run, memory="shared")
     _, mapped = predicted_ms(old, Machine(name="zc", map_us=300.0))
-    assert mapped.meta["memory"] == "mapped" and mapped.meta["inserted"]
-    assert mapped.meta["replay"]["recorded_mode"] == "mapped"
+    assert mapped.run.memory == "mapped" and mapped.run.inserted
+    assert (mapped.run.replay or {})["recorded_mode"] == "mapped"
 
 
 def test_a_machine_without_zero_copy_refuses_shared_mode():
