@@ -45,7 +45,7 @@ def measure(scene_name: str, steps: int, at: int, every: int, mode: str) -> dict
     from sim_tasks.app.runner import default_pocl_threads
     from sim_tasks.model.scene import load_scene
     from sim_tasks.model.simulation import Simulation
-    from taskgraph import confine_pocl, open_device
+    from taskgraph import AfterStep, confine_pocl, open_device
 
     confine_pocl(default_pocl_threads())
     scene = load_scene(scene_name)
@@ -66,7 +66,7 @@ def measure(scene_name: str, steps: int, at: int, every: int, mode: str) -> dict
                 samples.append([done, rss_mb(), time.perf_counter() - t0])
                 print(f"step {done:>9,}: RSS {samples[-1][1]:8.1f} MB, {samples[-1][2]:7.1f} s")
 
-        sim.run(steps, observer=recorder, on_step_end=on_step_end)
+        sim.run(steps, observer=[recorder, AfterStep(on_step_end)])
         bar.close()
         timeline = recorder.timeline()
         timeline.save(out / "timeline.json")

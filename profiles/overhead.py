@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from taskgraph import (
+    AfterStep,
     DataStore,
     TaskGraph,
     ThreadedExecutor,
@@ -87,13 +88,13 @@ def per_task_us(graph, data, device, workers, steps, recording, repeats) -> floa
     samples = []
     for _ in range(repeats):
         ends: list[float] = []
-        observer = Recorder() if recording else None
-        ex = ThreadedExecutor(workers, device, observer)
 
         def mark_end(_step: int, ends: list[float] = ends) -> None:
             ends.append(time.perf_counter())
 
-        ex.run(graph, data, steps=steps + 1, on_step_end=mark_end)
+        observers = [Recorder(), AfterStep(mark_end)] if recording else [AfterStep(mark_end)]
+        ex = ThreadedExecutor(workers, device, observers)
+        ex.run(graph, data, steps=steps + 1)
         samples.append((ends[-1] - ends[0]) / (steps * len(graph)) * 1e6)
     return statistics.median(samples)
 

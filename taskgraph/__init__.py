@@ -22,6 +22,7 @@ from .errors import (
     ShutdownTimeout,
     TaskFailed,
 )
+from .executor import Executor, TaskContext
 from .graph import EXPLICIT, RAW, WAR, WAW, TaskGraph
 from .memory import (
     CopyPolicy,
@@ -35,7 +36,7 @@ from .memory import (
     resolve_mode,
     shared_policy,
 )
-from .observer import Observer, RunInfo, SpanKind, now_ns
+from .observer import AfterStep, Observer, Observers, RunInfo, SpanKind, now_ns
 from .replay import (
     CostModel,
     FixedCosts,
@@ -46,19 +47,14 @@ from .replay import (
     ReplayExecutor,
     plan_replay,
 )
-from .scheduler import (
-    GPU_LANE_NAME,
-    QUEUE_LANE_NAME,
-    SerialExecutor,
-    TaskContext,
-    ThreadedExecutor,
-    available_cores,
-    default_cpu_workers,
-)
+from .scheduler import GPU_LANE_NAME, QUEUE_LANE_NAME
+from .serial import SerialExecutor
 from .task import Affinity, Task, part, part_range
+from .threaded import ThreadedExecutor, available_cores, default_cpu_workers
 from .transfers import MemoryPlan, SyncTask, gpu_only_handles
 
 __all__ = [
+    "AfterStep",
     "Affinity",
     "ClockCalibration",
     "CopyPolicy",
@@ -78,11 +74,13 @@ __all__ = [
     "Device",
     "DeviceError",
     "EXPLICIT",
+    "Executor",
     "ExecutorError",
     "GPU_LANE_NAME",
     "GraphError",
     "HetsimError",
     "Observer",
+    "Observers",
     "OversubscriptionWarning",
     "QUEUE_LANE_NAME",
     "RAW",

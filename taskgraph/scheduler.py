@@ -1,14 +1,22 @@
-"""Executors: run a :class:`TaskGraph` for N steps on one GPU control thread and K CPU
-workers (:class:`ThreadedExecutor`), or on one thread (:class:`SerialExecutor`).
+"""The scheduling core every executor drives: the graph reduced to a :class:`Plan`, one
+step's :class:`StepState`, and the decisions taken on it.
+
+The threaded, serial and replay executors differ in how time passes and how a task runs
+(threads and OpenCL events, one thread, a simulated clock); what they choose is decided
+here, once: :meth:`StepState.next_control` (what the control thread does next) and
+:meth:`StepState.next_worker` (what an idle worker takes). The lanes, the
+:class:`~taskgraph.observer.RunInfo` every executor starts with, the graph's description
+and the idle time of a worker between its tasks are written here too.
 
 Scheduling policy
 -----------------
-Both executors drive the same core, :class:`StepState`, which is plain data:
+:class:`StepState` is plain data:
 
 ``pending``
     per task, how many of its dependencies are not yet released;
 ``ready_gpu``, ``ready_cpu``
-    heaps of ``(-priority, order, name)`` for tasks whose dependencies are released;
+    heaps of ``(urgency, -priority, order, name)`` for tasks whose dependencies are
+    released;
 ``inflight``
     GPU tasks enqueued on the in-order device queue whose events were not yet waited on,
     oldest first, as ``(name, events, needed)``; ``needed`` is true when a CPU task
@@ -21,92 +29,57 @@ Both executors drive the same core, :class:`StepState`, which is plain data:
 
 A dependency from a GPU task to a GPU task is released as soon as the first is enqueued
 (the in-order queue runs them in order); every other dependency is released when its task
-completes. The control thread enqueues every ready GPU task first, waits on OpenCL events
-only when a CPU task needs a GPU result (or the step has nothing else left), and sleeps
-otherwise. CPU workers take the ready CPU task of highest priority: the longest remaining
-path to the end of the step, using the previous step's measured durations once there are
-some (``Task.cost_hint`` before). Steps are separated by a barrier.
-
-A GPU task returns the events that complete it (an event, a list of events or of
-``(label, event)`` pairs, or None). When it returns none, a marker enqueued after it
-stands for its completion, so the in-order queue tells when everything it enqueued is
-done; any other return value fails the task with a ``TypeError`` naming what it got.
-
-``run(..., stop=event)`` reads the event once per step, before starting one: once set,
-no further step starts and ``run`` returns the number of steps completed.
-
-If a task raises, on either side, the run stops: the failure is recorded once, every
-thread is woken, the device queue is drained, the workers are joined within
-``join_timeout`` seconds, and :class:`TaskFailed` names the task and the step with the
-original exception chained.
+completes. The control thread enqueues every ready GPU task first (synchronisation tasks
+before the others), waits on the device only when a CPU task needs a GPU result (or the
+step has nothing else left), and sleeps otherwise. CPU workers take the ready CPU task of
+highest priority: the longest remaining path to the end of the step, using the previous
+step's measured durations once there are some (``Task.cost_hint`` before). Steps are
+separated by a barrier.
 """
 
 from __future__ import annotations
 
 import heapq
-import os
-import reprlib
-import threading
-import warnings
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import networkx as nx
 
-from .errors import (
-    ExecutorError,
-    GraphError,
-    OversubscriptionWarning,
-    ShutdownTimeout,
-    TaskFailed,
-)
+from .errors import GraphError
 from .graph import TaskGraph
 from .memory import DataStore
-from .observer import Observer, RunInfo, SpanKind, now_ns
+from .observer import RunInfo
 from .task import Affinity
 
 GPU_LANE_NAME = "gpu-control"
 QUEUE_LANE_NAME = "opencl-queue"
+SERIAL_LANE_NAME = "serial"
 
 
-def default_cpu_workers() -> int:
-    """One worker per core beyond the one the GPU control thread and the device share,
-    and at least one."""
-    return max(1, (os.cpu_count() or 2) - 1)
+class ControlChoice(NamedTuple):
+    """What the control thread does next (:meth:`StepState.next_control`).
 
-
-def available_cores() -> int:
-    """The cores this process may run on (its CPU affinity where the OS tells it, else
-    ``os.cpu_count()``)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # not Linux
-        return os.cpu_count() or 1
-
-
-class TaskContext:
-    """What a task function sees: the step, its lane, the data and the device queue.
-
-    ``ctx["name"]`` is the host array of a handle; ``ctx.buffer("name")`` its device
-    buffer; ``ctx.queue`` the in-order OpenCL queue (GPU tasks only).
+    Attributes:
+        action: ``"dispatch"`` (enqueue ``task``), ``"await"`` (block on the events of
+            ``taken``, oldest first, then complete them all) or ``"done"`` (the step is
+            complete).
+        task: the task dispatched, or the last one awaited (whose events cover the
+            others: the queue is in order).
+        taken: for ``"await"``, the in-flight ``(name, events)`` pairs taken.
+        cause: what a control thread that idled before this choice was waiting for (the
+            task that released ``task``; for a wait, ``task`` itself).
     """
 
-    __slots__ = ("step", "lane", "task", "data", "device", "queue")
+    action: str
+    task: str = ""
+    taken: tuple[tuple[str, Any], ...] = ()
+    cause: str = ""
 
-    def __init__(self, lane: str, data: DataStore, device: Any):
-        self.lane = lane
-        self.data = data
-        self.device = device
-        self.queue = device.queue if device is not None else None
-        self.step = -1
-        self.task = ""
 
-    def __getitem__(self, name: str) -> Any:
-        return self.data[name]
-
-    def buffer(self, name: str) -> Any:
-        return self.data.buffer(name)
+DISPATCH, AWAIT, DONE = "dispatch", "await", "done"
+STEP_DONE = ControlChoice(DONE)
 
 
 class Plan:
@@ -172,7 +145,8 @@ class Plan:
 
 
 class StepState:
-    """The scheduler's state for one step (see the module docstring for each field)."""
+    """The scheduler's state for one step (see the module docstring for each field) and
+    the decisions taken on it."""
 
     def __init__(self, plan: Plan, step: int, priority: Mapping[str, float]):
         self.plan = plan
@@ -252,107 +226,70 @@ class StepState:
         # Nothing on the host needs it, but nothing else is left in the step either.
         return self.done + len(self.inflight) == len(self.plan.names)
 
+    # -- the decisions every executor takes --------------------------------------------
+    def control_ready(self) -> bool:
+        """Whether :meth:`next_control` has a choice now (else the control thread sleeps
+        until a worker's completion changes that)."""
+        return bool(self.ready_gpu) or self.must_wait() or self.finished
 
-_EVENT_TYPE: list[type] = []
-_RESULT_CONTRACT = "an OpenCL event, a list of events or of (label, event) pairs, or None"
-_short_repr = reprlib.Repr()
-_short_repr.maxstring = _short_repr.maxother = 60
+    def next_control(self) -> ControlChoice | None:
+        """What the control thread does next: dispatch the ready GPU task of highest
+        urgency and priority; else wait on the in-flight tasks up to the oldest one a
+        CPU task needs (all of them when the step has nothing else left); else
+        :data:`STEP_DONE` once every task completed; None when it has nothing to do
+        until a CPU task completes."""
+        if self.ready_gpu:
+            name = self.pop_gpu()
+            return ControlChoice(DISPATCH, name, (), self.released_by.get(name, ""))
+        if self.must_wait():
+            taken = tuple(self.pop_inflight())
+            return ControlChoice(AWAIT, taken[-1][0], taken, taken[-1][0])
+        if self.finished:
+            return STEP_DONE
+        return None
 
-
-def _event_type() -> type:
-    if not _EVENT_TYPE:
-        import pyopencl as cl
-
-        _EVENT_TYPE.append(cl.Event)
-    return _EVENT_TYPE[0]
-
-
-def _is_pair(item: Any, event: type) -> bool:
-    return (
-        isinstance(item, tuple)
-        and len(item) == 2
-        and isinstance(item[0], str)
-        and (item[1] is None or isinstance(item[1], event))
-    )
-
-
-def _as_events(result: Any, task: str) -> list[Any]:
-    """A GPU task's result as a list of events or ``(label, event)`` pairs.
-
-    ``None``, and ``None`` items (or pairs with no event) for commands that enqueued
-    nothing, are dropped. Anything else raises ``TypeError`` naming the task and what it
-    returned, so that the failure reads as the task's own, not as an OpenCL cast error
-    at the next wait.
-    """
-    if result is None:
-        return []
-    event = _event_type()
-    if isinstance(result, event):
-        return [result]
-    if _is_pair(result, event):
-        return [] if result[1] is None else [result]
-    if isinstance(result, (list, tuple)):
-        events = []
-        for i, item in enumerate(result):
-            if item is None or (_is_pair(item, event) and item[1] is None):
-                continue
-            if not (isinstance(item, event) or _is_pair(item, event)):
-                raise TypeError(
-                    f"GPU task {task!r} returned a {type(result).__name__} whose item {i} is "
-                    f"{type(item).__name__} {_short_repr.repr(item)}; expected {_RESULT_CONTRACT}"
-                )
-            events.append(item)
-        return events
-    raise TypeError(
-        f"GPU task {task!r} returned {type(result).__name__} {_short_repr.repr(result)}; "
-        f"expected {_RESULT_CONTRACT}"
-    )
+    def next_worker(self) -> str | None:
+        """The CPU task an idle worker takes: the ready one of highest priority (None when
+        none is ready)."""
+        return self.pop_cpu() if self.ready_cpu else None
 
 
-def _completion_events(result: Any, task: str, queue: Any) -> list[Any]:
-    """What tells the host that GPU task ``task`` is complete: its events, or a marker
-    enqueued after it when it returned none. The queue is in order, so the marker
-    completes once everything the task enqueued has, whether the task enqueued nothing
-    or forgot to return its events."""
-    events = _as_events(result, task)
-    if events:
-        return events
-    import pyopencl as cl
+@dataclass(frozen=True)
+class Lanes:
+    """An executor's lanes: names by index (what spans name by their ``lane``) and each
+    one's role (``control``, ``worker``, ``serial`` or ``queue``). The device queue's
+    lane is the last."""
 
-    return [cl.enqueue_marker(queue)]
+    names: tuple[str, ...]
+    roles: tuple[str, ...]
 
+    @classmethod
+    def threaded(cls, cpu_workers: int) -> Lanes:
+        """The control thread, ``cpu_workers`` workers and the device queue."""
+        workers = tuple(f"cpu-worker-{i}" for i in range(cpu_workers))
+        roles = ("control", *["worker"] * cpu_workers, "queue")
+        return cls((GPU_LANE_NAME, *workers, QUEUE_LANE_NAME), roles)
 
-def _plain(events: list[Any]) -> list[Any]:
-    return [e[1] if isinstance(e, tuple) else e for e in events]
+    @classmethod
+    def serial(cls) -> Lanes:
+        """One thread and the device queue."""
+        return cls((SERIAL_LANE_NAME, QUEUE_LANE_NAME), ("serial", "queue"))
 
+    @property
+    def queue(self) -> int:
+        return len(self.names) - 1
 
-_KIND_BY_COMMAND: dict[int, SpanKind | None] = {}
-
-
-def _span_kind(event: Any) -> SpanKind | None:
-    """The span kind of an OpenCL command: kernel, copy or map; None for a marker or
-    barrier, which does no work of its own."""
-    if not _KIND_BY_COMMAND:
-        import pyopencl as cl
-
-        ct = cl.command_type
-        for name in ("NDRANGE_KERNEL", "TASK", "NATIVE_KERNEL"):
-            if hasattr(ct, name):
-                _KIND_BY_COMMAND[getattr(ct, name)] = SpanKind.GPU_KERNEL
-        for name in ("MAP_BUFFER", "MAP_IMAGE", "UNMAP_MEM_OBJECT"):
-            if hasattr(ct, name):
-                _KIND_BY_COMMAND[getattr(ct, name)] = SpanKind.MAP
-        for name in ("MARKER", "BARRIER"):
-            if hasattr(ct, name):
-                _KIND_BY_COMMAND[getattr(ct, name)] = None
-    return _KIND_BY_COMMAND.get(event.command_type, SpanKind.COPY)
+    @property
+    def cpu_workers(self) -> int:
+        return sum(r == "worker" for r in self.roles)
 
 
-def describe_graph(graph: TaskGraph, data: DataStore) -> dict[str, Any]:
+def describe_graph(graph: TaskGraph, data: DataStore | None = None) -> dict[str, Any]:
     """The graph as plain data for a timeline's metadata: each task's affinity, reads,
     writes and explicit predecessors in the order added, the handles swapped after each
-    step, and each handle's size (``[nbytes, rows]``), so that a recorded run can be
-    replayed under another memory mode or machine (``taskgraph.replay``)."""
+    step, and each handle's size (``[nbytes, rows]``; empty without ``data``), so that a
+    recorded run can be replayed under another memory mode or machine
+    (``taskgraph.replay``)."""
     return {
         "name": graph.name,
         "swaps": [list(pair) for pair in graph.swaps],
@@ -366,564 +303,67 @@ def describe_graph(graph: TaskGraph, data: DataStore) -> dict[str, Any]:
             }
             for t in graph
         ],
-        "handles": {
-            name: [int(a.nbytes), int(a.shape[0]) if a.ndim else 1] for name, a in data.items()
-        },
+        "handles": {}
+        if data is None
+        else {name: [int(a.nbytes), int(a.shape[0]) if a.ndim else 1] for name, a in data.items()},
     }
 
 
-def _check_run_args(steps: Any, stop: Any) -> None:
+def run_info(
+    executor: str,
+    plan: Plan,
+    lanes: Lanes,
+    meta: Mapping[str, Any] | None,
+    described: dict[str, Any],
+    defaults: Mapping[str, Any] | None = None,
+    **facts: Any,
+) -> RunInfo:
+    """What every executor tells ``Observer.on_run_start``: the caller's ``meta``, the
+    scheduling graph (tasks and edges, so reports can find critical paths), the lanes'
+    roles, the worker count, the graph's description (``meta["graph"]`` when the caller
+    gave one), the executor's ``defaults`` for keys the caller did not give (``memory``
+    is ``host`` unless either names it) and its own ``facts``, which replace the
+    caller's keys of the same name."""
+    info = dict(meta or {})
+    for key, value in (defaults or {}).items():
+        info.setdefault(key, value)
+    info["tasks"] = {n: plan.affinity[n].value for n in plan.names}
+    info["edges"] = [[u, v] for u, v in plan.dag.edges()]
+    info["lane_roles"] = dict(zip(lanes.names, lanes.roles, strict=True))
+    info["cpu_workers"] = lanes.cpu_workers
+    info.setdefault("graph", described)
+    info.setdefault("memory", "host")
+    info.update(facts)
+    return RunInfo(plan.graph.name, lanes.names, executor, info)
+
+
+def idle_spans(
+    bounds: Mapping[int, tuple[Any, Any]],
+    last_step: int | None,
+    last_end: Any,
+    next_step: int | None,
+) -> Iterator[tuple[int, Any, Any, str]]:
+    """A worker's idle time as ``(step, start, end, cause)``: from its last task's end
+    ``last_end`` in ``last_step`` to that step's end (cause ``step end``), then every whole
+    step in ``bounds`` (step -> ``(start, end)``, in the executor's time unit) it had no
+    task in, up to ``next_step`` (None: the run's end; cause ``no task``)."""
+    if last_step is not None and last_step in bounds:
+        end = bounds[last_step][1]
+        if end > last_end:
+            yield last_step, last_end, end, "step end"
+    for step in sorted(bounds):
+        if last_step is not None and step <= last_step:
+            continue
+        if next_step is not None and step >= next_step:
+            continue
+        start, end = bounds[step]
+        yield step, start, end, "no task"
+
+
+def check_run_args(steps: Any, stop: Any) -> None:
+    """Refuse a ``steps`` that is not a non-negative int and a ``stop`` that is not an
+    event, naming the value."""
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
         raise GraphError(f"steps must be a non-negative integer, got {steps!r}")
     if stop is not None and not callable(getattr(stop, "is_set", None)):
         raise GraphError(f"stop must be a threading.Event or None, got {stop!r}")
-
-
-class _Executor:
-    """What the threaded and serial executors share: setup, durations, device spans."""
-
-    name = "executor"
-
-    def __init__(self, device: Any = None, observer: Observer | None = None):
-        self.device = device
-        self.observer = observer
-        self.durations: dict[str, float] = {}
-        self.steps_done = 0
-
-    def _lanes(self) -> tuple[str, ...]:
-        raise NotImplementedError
-
-    def _lane_roles(self) -> tuple[str, ...]:
-        raise NotImplementedError
-
-    def _prepare(self, graph: TaskGraph, data: DataStore, meta: Mapping[str, Any] | None):
-        graph.validate(initial=data.keys(), held=data.keys())
-        described = describe_graph(graph, data)
-        policy = data.policy
-        memory_plan = None
-        if policy is not None:
-            memory_plan = policy.plan(graph, data)
-            memory_plan.graph.validate(initial=memory_plan.initial)
-            graph = memory_plan.graph
-        plan = Plan(graph)
-        self._plan = plan
-        for a, b in plan.swaps:
-            data.check_swappable(a, b)
-        if plan.gpu_tasks and self.device is None:
-            raise GraphError(
-                f"graph {graph.name!r} has GPU tasks ({', '.join(plan.gpu_tasks)}) "
-                "but the executor was given no OpenCL device"
-            )
-        lanes = self._lanes()
-        if self.observer is not None:
-            info = dict(meta or {})
-            if self.device is not None:
-                info.setdefault("device", self.device.name)
-            # The graph travels with the timeline so reports can find critical paths.
-            info["tasks"] = {n: plan.affinity[n].value for n in plan.names}
-            info["edges"] = [[u, v] for u, v in plan.dag.edges()]
-            info["lane_roles"] = dict(zip(lanes, self._lane_roles(), strict=True))
-            info["cpu_workers"] = sum(r == "worker" for r in self._lane_roles())
-            info["graph"] = described
-            info.setdefault("memory", policy.name if policy is not None else "host")
-            if policy is not None:
-                info.setdefault("zero_copy", policy.zero_copy)
-            if self.device is not None and hasattr(self.device, "facts"):
-                info.setdefault("device_memory", self.device.facts())
-            if self.device is not None and plan.gpu_tasks:
-                # Calibrated again at the run's end (on_clock) to correct the drift.
-                info["clock"] = self.device.calibrate_clock().as_dict()
-            if memory_plan is not None:
-                info["inserted"] = [
-                    [s.name, s.kind, s.handle, s.before] for s in memory_plan.inserted
-                ]
-            self.observer.on_run_start(RunInfo(graph.name, lanes, self.name, info))
-        self.durations = {}
-        if memory_plan is not None:
-            assert policy is not None  # a memory plan comes only from a policy
-            policy.enter(memory_plan, data)
-        return plan, lanes
-
-    def _record_device(self, step: int, name: str, events: list[Any], lane: int) -> float:
-        """Record each command's device span; return the device time of the task in s."""
-        total = 0
-        to_host = self.device.to_host_ns
-        observe = self.observer is not None and self.observer.wants_device_times
-        for item in events:
-            label, ev = item if isinstance(item, tuple) else ("", item)
-            try:
-                start, end = ev.profile.start, ev.profile.end
-            except Exception:  # a user event without profiling information
-                continue
-            total += end - start
-            if observe:
-                kind = _span_kind(ev)
-                if kind is not None:  # a marker does no work of its own: no span
-                    assert self.observer is not None  # observe implies an observer
-                    self.observer.on_span(
-                        lane, step, name, kind, to_host(start), to_host(end), label
-                    )
-        return total * 1e-9
-
-    def _finish(self, error: BaseException | None) -> None:
-        if self.observer is not None and self.device is not None and self._plan.gpu_tasks:
-            try:
-                self.observer.on_clock(self.device.calibrate_clock().as_dict())
-            except Exception:  # a failed device: the run's own outcome is what matters
-                pass
-        if self.observer is not None:
-            try:
-                self.observer.on_run_end(error)
-            except Exception:  # an observer must not hide the run's own outcome
-                pass
-
-
-class ThreadedExecutor(_Executor):
-    """One GPU control thread (the calling thread) and ``cpu_workers`` worker threads.
-
-    Args:
-        cpu_workers: number of CPU worker threads (default: :func:`default_cpu_workers`).
-        device: a :class:`~taskgraph.device.Device`; needed when the graph has GPU tasks.
-        observer: receives every span (see :mod:`taskgraph.observer`).
-        join_timeout: seconds to wait for each worker after a failure.
-
-    More workers than :func:`available_cores` is allowed, with an
-    :class:`~taskgraph.errors.OversubscriptionWarning`.
-    """
-
-    name = "threaded"
-
-    def __init__(
-        self,
-        cpu_workers: int | None = None,
-        device: Any = None,
-        observer: Observer | None = None,
-        join_timeout: float = 10.0,
-    ):
-        super().__init__(device, observer)
-        workers = default_cpu_workers() if cpu_workers is None else cpu_workers
-        if not isinstance(workers, int) or workers < 1:
-            raise GraphError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
-        cores = available_cores()
-        if workers > cores:
-            warnings.warn(
-                f"{workers} CPU workers on {cores} cores: they will share cores",
-                OversubscriptionWarning,
-                stacklevel=2,
-            )
-        self.cpu_workers = workers
-        self.join_timeout = join_timeout
-
-    def _lanes(self) -> tuple[str, ...]:
-        workers = tuple(f"cpu-worker-{i}" for i in range(self.cpu_workers))
-        return (GPU_LANE_NAME, *workers, QUEUE_LANE_NAME)
-
-    def _lane_roles(self) -> tuple[str, ...]:
-        return ("control", *["worker"] * self.cpu_workers, "queue")
-
-    def run(
-        self,
-        graph: TaskGraph,
-        data: DataStore,
-        steps: int = 1,
-        on_step_end: Callable[[int], None] | None = None,
-        meta: Mapping[str, Any] | None = None,
-        first_step: int = 0,
-        stop: threading.Event | None = None,
-    ) -> int:
-        """Run ``graph`` on ``data`` for ``steps`` steps; return how many steps ran.
-
-        ``on_step_end(step)`` runs on the calling thread between steps; an exception from
-        it stops the run like a failing task. ``stop`` ends the run early and cleanly:
-        once it is set (from any thread, or a signal handler: ``Event.set`` is safe
-        there), the step in flight finishes, ``on_step_end`` runs for it as usual, no
-        further step starts, the workers are joined and the call returns the number of
-        steps completed (fewer than ``steps``). It is read once per step.
-
-        Raises :class:`TaskFailed` when a task fails, :class:`ExecutorError` when the
-        system refuses to start the worker threads (none is left running).
-        """
-        _check_run_args(steps, stop)
-        plan, lanes = self._prepare(graph, data, meta)
-        self._plan = plan
-        lock = threading.Lock()
-        self._cond = threading.Condition(lock)  # the control thread waits on this one
-        self._work = threading.Condition(lock)  # CPU workers wait on this one
-        self._state: StepState | None = None
-        self._step_start = 0
-        self._failure: tuple[str, int, str, BaseException] | None = None
-        self._closing = False
-        self._step_bounds: dict[int, tuple[int, int]] = {}
-        # Per lane, the last step a worker has reported all its idle time for: bounds of
-        # steps every worker has reported are dropped, so the dict stays a few steps long.
-        self._accounted = [first_step - 1] * len(lanes)
-        self._pruned = first_step
-        workers = [
-            threading.Thread(
-                target=self._worker,
-                args=(i + 1, lanes[i + 1], data),
-                name=lanes[i + 1],
-                daemon=True,
-            )
-            for i in range(self.cpu_workers)
-        ]
-        error: BaseException | None = None
-        started = 0
-        try:
-            for w in workers:
-                w.start()
-                started += 1
-        except RuntimeError as exc:  # "can't start new thread": a thread or memory limit
-            error = ExecutorError(
-                f"started {started} of {self.cpu_workers} CPU worker threads, then the "
-                f"system refused another ({exc}); the started ones were stopped. Ask for "
-                "fewer CPU workers or raise the limits on threads and memory (ulimit -u, ulimit -v)"
-            )
-            error.__cause__ = exc
-        except BaseException as exc:  # KeyboardInterrupt while starting
-            error = exc
-        completed = 0
-        if error is None:
-            try:
-                completed = self._control(
-                    plan, data, steps, first_step, on_step_end, len(lanes) - 1, stop
-                )
-            except BaseException as exc:  # KeyboardInterrupt included: stop the workers first
-                error = exc
-        with self._cond:
-            self._closing = True
-            self._work.notify_all()
-        self._drain_queue()
-        stuck = []
-        for w in workers[:started]:
-            w.join(self.join_timeout)
-            if w.is_alive():
-                stuck.append(w.name)
-        if self._failure is not None and error is None:
-            task, step, lane, cause = self._failure
-            error = TaskFailed(task, step, lane, cause)
-            error.__cause__ = cause
-        self._finish(error)
-        if stuck:
-            raise ShutdownTimeout(
-                f"workers {', '.join(stuck)} did not stop within {self.join_timeout} s"
-            ) from error
-        if error is not None:
-            if isinstance(error, (TaskFailed, ExecutorError)):
-                raise error from error.__cause__
-            raise error
-        return completed
-
-    def _drain_queue(self) -> None:
-        if self.device is not None and self._plan.gpu_tasks:
-            try:
-                self.device.queue.finish()
-            except Exception:  # the failure itself is already recorded
-                pass
-
-    def _fail(self, task: str, lane: str, exc: BaseException) -> None:
-        with self._cond:
-            if self._failure is None:
-                step = self._state.step if self._state is not None else -1
-                self._failure = (task, step, lane, exc)
-            self._cond.notify_all()
-            self._work.notify_all()
-
-    # -- the GPU control thread -------------------------------------------------------
-    def _control(self, plan, data, steps, first_step, on_step_end, queue_lane, stop) -> int:
-        """Run the steps on the calling thread; return how many completed (a failure
-        returns early, recorded in ``self._failure``)."""
-        obs = self.observer
-        ctx = TaskContext(GPU_LANE_NAME, data, self.device)
-        cond = self._cond
-        completed = 0
-        for step in range(first_step, first_step + steps):
-            if stop is not None and stop.is_set():
-                break
-            priority = plan.priorities(self.durations)
-            step_start = now_ns()
-            with cond:
-                self._state = state = StepState(plan, step, priority)
-                self._step_start = step_start
-                self._work.notify_all()
-            ctx.step = step
-            measured: dict[str, float] = {}
-            while True:
-                with cond:
-                    idle_from = None
-                    while not (
-                        state.ready_gpu
-                        or state.must_wait()
-                        or state.finished
-                        or self._failure is not None
-                    ):
-                        if idle_from is None:
-                            idle_from = now_ns()
-                        cond.wait()
-                    if self._failure is not None:
-                        return completed
-                    if state.ready_gpu:
-                        name, taken = state.pop_gpu(), None
-                    elif state.inflight:
-                        taken = state.pop_inflight()
-                        name = taken[-1][0]
-                    else:
-                        break  # finished
-                if idle_from is not None and obs is not None:
-                    cause = state.released_by.get(name, "") if taken is None else name
-                    obs.on_span(0, step, name, SpanKind.IDLE, idle_from, now_ns(), cause)
-                if taken is None:
-                    self._dispatch(state, ctx, name, measured)
-                else:
-                    self._await(state, step, taken, measured, queue_lane)
-            plan.end_step(data)
-            step_end = now_ns()
-            with cond:
-                self._step_bounds[step] = (step_start, step_end)
-                low = min(self._accounted[1:queue_lane], default=step) if obs else step
-                for old in range(self._pruned, low + 1):
-                    self._step_bounds.pop(old, None)
-                self._pruned = max(self._pruned, low + 1)
-            self.durations.update(measured)
-            if obs is not None:
-                obs.on_step_end(step, step_start, step_end)
-            self.steps_done += 1
-            completed += 1
-            if on_step_end is not None:
-                on_step_end(step)
-        return completed
-
-    def _dispatch(self, state: StepState, ctx: TaskContext, name: str, measured) -> None:
-        ctx.task = name
-        assert ctx.queue is not None  # GPU tasks run only with a device (see _prepare)
-        t0 = now_ns()
-        try:
-            events = _completion_events(self._plan.fn[name](ctx), name, ctx.queue)
-            # Submit now: a driver that batches commands may otherwise hold them until
-            # the control thread's next wait.
-            ctx.queue.flush()
-        except BaseException as exc:
-            self._fail(name, GPU_LANE_NAME, exc)
-            return
-        t1 = now_ns()
-        if self.observer is not None:
-            self.observer.on_span(0, state.step, name, SpanKind.DISPATCH, t0, t1)
-        measured[name] = (t1 - t0) * 1e-9
-        with self._cond:
-            woken = state.enqueued(name, events)
-            if woken:
-                self._work.notify(woken)
-            if not events and state.finished:
-                self._cond.notify_all()
-
-    def _await(self, state, step, taken, measured, queue_lane) -> None:
-        """Block on the events of ``taken`` (oldest first), then complete them all."""
-        import pyopencl as cl
-
-        name = taken[-1][0]
-        t0 = now_ns()
-        try:
-            cl.wait_for_events([ev for _, events in taken for ev in _plain(events)])
-        except BaseException as exc:
-            self._fail(name, GPU_LANE_NAME, exc)
-            return
-        t1 = now_ns()
-        if self.observer is not None:
-            covered = ",".join(task for task, _ in taken)
-            self.observer.on_span(0, step, name, SpanKind.WAIT, t0, t1, covered)
-        for task, events in taken:
-            device_s = self._record_device(step, task, events, queue_lane)
-            if device_s:
-                measured[task] = device_s
-        with self._cond:
-            woken = sum(state.completed(task) for task, _ in taken)
-            if woken:
-                self._work.notify(woken)
-
-    # -- CPU workers -----------------------------------------------------------------
-    def _idle_until(self, lane: int, last_step, last_end: int, next_step) -> None:
-        """Record a worker's idle time from its last task of ``last_step`` to that step's
-        end, and every whole step it had no task in, up to ``next_step`` (None: the run's
-        end). Step bounds are written by the control thread before the next step starts."""
-        assert self.observer is not None  # called only when recording
-        with self._cond:
-            bounds = dict(self._step_bounds)
-        if last_step is not None and last_step in bounds:
-            end = bounds[last_step][1]
-            if end > last_end:
-                self.observer.on_span(lane, last_step, "", SpanKind.IDLE, last_end, end, "step end")
-        first = min(bounds, default=0)  # the loop below runs only when bounds has steps
-        for step in sorted(bounds):
-            done = last_step is not None and step <= last_step
-            if done or (next_step is not None and step >= next_step) or step < first:
-                continue
-            start, end = bounds[step]
-            self.observer.on_span(lane, step, "", SpanKind.IDLE, start, end, "no task")
-
-    def _worker(self, lane: int, lane_name: str, data: DataStore) -> None:
-        obs = self.observer
-        ctx = TaskContext(lane_name, data, None)
-        cond = self._cond
-        last_end = now_ns()
-        last_step = None
-        while True:
-            closing = False
-            caught_up = None
-            with cond:
-                idle_from = None
-                while True:
-                    if self._closing or self._failure is not None:
-                        closing = True
-                        break
-                    state = self._state
-                    if state is not None and state.ready_cpu:
-                        break
-                    if obs is not None and state is not None:
-                        done = state.step - 1  # the last completed step
-                        reported = last_step if last_step is not None else self._accounted[lane]
-                        if done > reported:
-                            caught_up = (done, self._step_bounds[done][1])
-                            break
-                    if idle_from is None:
-                        idle_from = now_ns()
-                    self._work.wait()
-                if not closing and caught_up is None:
-                    assert state is not None  # the wait ended on a ready task
-                    name = state.pop_cpu()
-                    step_start = self._step_start
-            if closing:
-                if obs is not None and self._failure is None:
-                    self._idle_until(lane, last_step, last_end, None)
-                return
-            if caught_up is not None:
-                # A whole step passed without a task here: report its idle time now, so
-                # that the control thread can forget its bounds.
-                self._idle_until(lane, last_step, last_end, caught_up[0] + 1)
-                last_step, last_end = caught_up
-                self._accounted[lane] = last_step
-                continue
-            assert state is not None  # neither closing nor catching up (see above)
-            t0 = now_ns()
-            if obs is not None:
-                if state.step != last_step:
-                    self._idle_until(lane, last_step, last_end, state.step)
-                    self._accounted[lane] = state.step - 1
-                    idle_from, last_end = step_start, step_start
-                if idle_from is not None:
-                    cause = state.released_by.get(name, "")
-                    obs.on_span(
-                        lane,
-                        state.step,
-                        name,
-                        SpanKind.IDLE,
-                        max(last_end, step_start),
-                        t0,
-                        cause,
-                    )
-            last_step = state.step
-            ctx.step, ctx.task = state.step, name
-            try:
-                self._plan.fn[name](ctx)
-            except BaseException as exc:
-                self._fail(name, lane_name, exc)
-                return
-            last_end = t1 = now_ns()
-            if obs is not None:
-                obs.on_span(lane, state.step, name, SpanKind.CPU, t0, t1)
-            # A dict store is atomic under the GIL; the control thread reads between steps.
-            self.durations[name] = (t1 - t0) * 1e-9
-            with cond:
-                woken = state.completed(name)
-                if woken:
-                    self._work.notify(woken)
-                if state.ready_gpu or state.finished or state.must_wait():
-                    cond.notify()
-
-
-class SerialExecutor(_Executor):
-    """Runs the graph on the calling thread, one task at a time, in a valid order.
-
-    GPU tasks are enqueued and waited on at once. The order is the same scheduling core's
-    (priorities included), so results equal the threaded executor's whenever each task's
-    result depends only on its inputs.
-    """
-
-    name = "serial"
-
-    def _lanes(self) -> tuple[str, ...]:
-        return ("serial", QUEUE_LANE_NAME)
-
-    def _lane_roles(self) -> tuple[str, ...]:
-        return ("serial", "queue")
-
-    def run(
-        self,
-        graph: TaskGraph,
-        data: DataStore,
-        steps: int = 1,
-        on_step_end: Callable[[int], None] | None = None,
-        meta: Mapping[str, Any] | None = None,
-        first_step: int = 0,
-        stop: threading.Event | None = None,
-    ) -> int:
-        """Same contract as :meth:`ThreadedExecutor.run` (``stop`` included); returns
-        how many steps ran."""
-        _check_run_args(steps, stop)
-        plan, _ = self._prepare(graph, data, meta)
-        obs = self.observer
-        ctx = TaskContext("serial", data, self.device)
-        error: BaseException | None = None
-        completed = 0
-        try:
-            for step in range(first_step, first_step + steps):
-                if stop is not None and stop.is_set():
-                    break
-                state = StepState(plan, step, plan.priorities(self.durations))
-                ctx.step = step
-                step_start = now_ns()
-                while not state.finished:
-                    gpu = bool(state.ready_gpu)
-                    name = state.pop_gpu() if gpu else state.pop_cpu()
-                    ctx.task = name
-                    t0 = now_ns()
-                    events = None
-                    try:
-                        result = plan.fn[name](ctx)
-                        if gpu:
-                            import pyopencl as cl
-
-                            events = _completion_events(result, name, ctx.queue)
-                            cl.wait_for_events(_plain(events))
-                    except Exception as exc:
-                        raise TaskFailed(name, step, "serial", exc) from exc
-                    t1 = now_ns()
-                    kind = SpanKind.DISPATCH if gpu else SpanKind.CPU
-                    if obs is not None:
-                        obs.on_span(0, step, name, kind, t0, t1)
-                    self.durations[name] = (t1 - t0) * 1e-9
-                    if events:
-                        self._record_device(step, name, events, 1)
-                    if gpu:
-                        state.enqueued(name, [])
-                    else:
-                        state.completed(name)
-                plan.end_step(data)
-                if obs is not None:
-                    obs.on_step_end(step, step_start, now_ns())
-                self.steps_done += 1
-                completed += 1
-                if on_step_end is not None:
-                    on_step_end(step)
-        except BaseException as exc:
-            error = exc
-            if plan.gpu_tasks:
-                # A failed task may have enqueued work that would write the store after
-                # the caller dropped it.
-                try:
-                    self.device.queue.finish()
-                except Exception:  # the failure itself is what the caller hears of
-                    pass
-            raise
-        finally:
-            self._finish(error)
-        return completed

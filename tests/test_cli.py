@@ -261,7 +261,7 @@ def test_a_second_signal_while_writing_corrupts_nothing(tmp_path):
 
 
 def test_more_workers_than_cores_is_one_warning_line(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr("taskgraph.scheduler.available_cores", lambda: 2)
+    monkeypatch.setattr("taskgraph.threaded.available_cores", lambda: 2)
     assert run_pile(tmp_path, "--cpu-workers", "5") == 0
     err = capsys.readouterr().err
     assert "hetsim: warning: 5 CPU workers on 2 cores: they will share cores" in err

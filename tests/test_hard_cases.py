@@ -13,7 +13,7 @@ from sim_tasks.model.contact import critical_dt, shear_critical_dt, step_bounds,
 from sim_tasks.model.guard import ENERGY_CHECK_EVERY, GuardError
 from sim_tasks.model.scene import SceneError, scene_from_dict
 from sim_tasks.model.simulation import Simulation
-from taskgraph import TaskFailed
+from taskgraph import AfterStep, TaskFailed
 
 pytestmark = pytest.mark.timeout(300)
 R = 0.001  # small radius, m
@@ -196,7 +196,10 @@ def test_dt_just_under_the_single_contact_limit_rests_and_just_over_it_does_not(
     for factor in (0.9, 1.1):
         sim = Simulation(resting_disc(factor, guard=factor < 1), cpu_workers=1, device=device)
         ys = []
-        sim.run(400, on_step_end=lambda _, sim=sim, ys=ys: ys.append(sim.data.read("pos_s")[0, 1]))
+        sim.run(
+            400,
+            observer=AfterStep(lambda _, sim=sim, ys=ys: ys.append(sim.data.read("pos_s")[0, 1])),
+        )
         heights[factor] = (min(ys), max(ys))
     rest = R - math.pi * R**2 * 9.81 / 1000.0
     assert max(abs(y - rest) for y in heights[0.9]) < 1e-3 * R
@@ -259,7 +262,7 @@ def test_radius_ratio_12_large_disc_finds_every_small_contact(device):
     )
     sim = Simulation(s, cpu_workers=2, device=device)
     touched = []
-    sim.run(100, on_step_end=lambda _: touched.append(sim.data["deepest_ls"].max()))
+    sim.run(100, observer=AfterStep(lambda _: touched.append(sim.data["deepest_ls"].max())))
     assert max(touched) > 0.005 * R
     o = np.asarray(s.box_origin)
     ps, vs, pl, vl = s.small_pos - o, s.small_vel.copy(), s.large_pos - o, s.large_vel.copy()

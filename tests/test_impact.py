@@ -19,6 +19,7 @@ from sim_tasks.studies.impact import (
     resting_scene,
     scene_probe_errors,
 )
+from taskgraph import AfterStep
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -126,7 +127,9 @@ def _direct_restitution(probe, device):
         met.append(np.hypot(*(xb - xa)) < r_left + probe.small_radius)
         rel_v.append(vb[0] - va[0])
 
-    sim.run(int(6 * contact_times(probe)["small-small"] / probe.dt) + 400, on_step_end=sample)
+    sim.run(
+        int(6 * contact_times(probe)["small-small"] / probe.dt) + 400, observer=AfterStep(sample)
+    )
     return any(met), -rel_v[-1] / rel_v[0]
 
 

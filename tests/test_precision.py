@@ -17,6 +17,7 @@ import pytest
 
 from sim_tasks.model.scene import scene_from_dict
 from sim_tasks.model.simulation import STATE_HANDLES, Simulation
+from taskgraph import AfterStep
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -197,7 +198,10 @@ def test_column_slow_mode_follows_float64(device):
         sim = Simulation(s, cpu_workers=1, device=device)
         top = []
         sim.run(
-            3000, on_step_end=lambda _, sim=sim, top=top: top.append(positions(sim, "small")[-1, 1])
+            3000,
+            observer=AfterStep(
+                lambda _, sim=sim, top=top: top.append(positions(sim, "small")[-1, 1])
+            ),
         )
         tops[precision] = np.array(top)
     amplitude = np.abs(tops["float64"] - rest[-1]).max()

@@ -16,7 +16,15 @@ from profiles import (
     whole_run,
 )
 from profiles.aggregate import LOG_RATIO
-from taskgraph import DataStore, RunInfo, SpanKind, TaskFailed, TaskGraph, ThreadedExecutor
+from taskgraph import (
+    AfterStep,
+    DataStore,
+    RunInfo,
+    SpanKind,
+    TaskFailed,
+    TaskGraph,
+    ThreadedExecutor,
+)
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -87,14 +95,14 @@ def record(steps: int, workers: int = 2, tasks: int = 3, **window) -> tuple[Reco
     """Run ``steps`` steps; return the recorder and, after each step, how many step
     bounds the executor held and how many spans waited in the recorder's buffers."""
     rec = Recorder(**window)
-    ex = ThreadedExecutor(workers, observer=rec)
     held: list[int] = []
 
     def after(step):
         held.append(len(ex._step_bounds) + sum(len(b) for b in rec._buffers))
 
+    ex = ThreadedExecutor(workers, observer=[rec, AfterStep(after)])
     graph = cpu_graph(tasks)
-    ex.run(graph, store_for(graph), steps=steps, on_step_end=after)
+    ex.run(graph, store_for(graph), steps=steps)
     return rec, held
 
 
@@ -126,9 +134,9 @@ def test_step_bounds_are_forgotten_once_every_worker_reported_them():
     for i in range(3):
         g.add_task(f"t{i}", lambda ctx: meet.wait(), "cpu", writes=[f"o{i}"])
     rec = Recorder(keep_first=2, keep_last=5)
-    ex = ThreadedExecutor(3, observer=rec)
     held: list[int] = []
-    ex.run(g, store_for(g), steps=600, on_step_end=lambda s: held.append(len(ex._step_bounds)))
+    ex = ThreadedExecutor(3, observer=[rec, AfterStep(lambda s: held.append(len(ex._step_bounds)))])
+    ex.run(g, store_for(g), steps=600)
     assert len(held) == 600 and max(held) <= 2, max(held)
 
 

@@ -11,6 +11,7 @@ from profiles import Recorder
 from taskgraph import (
     GPU_LANE_NAME,
     QUEUE_LANE_NAME,
+    AfterStep,
     DataStore,
     GraphError,
     SerialExecutor,
@@ -188,14 +189,11 @@ def test_measured_durations_replace_hints():
         cost_hint=1e-6,
     )
     g.add_task("fast", lambda ctx: order.append("fast"), "cpu", writes=["b"], cost_hint=1e-3)
-    ex = ThreadedExecutor(1)
     measured = {}
-    ex.run(
-        g,
-        handles("a", "b"),
-        steps=2,
-        on_step_end=lambda s: measured.setdefault(s, dict(ex.durations)),
+    ex = ThreadedExecutor(
+        1, observer=AfterStep(lambda s: measured.setdefault(s, dict(ex.durations)))
     )
+    ex.run(g, handles("a", "b"), steps=2)
     assert order[:2] == ["fast", "slow"]  # by hints: fast looks longer
     # by step 0's measurements, whatever the machine made of them (slow, usually)
     assert order[2:] == sorted(order[:2], key=lambda t: -measured[0][t])
@@ -285,7 +283,7 @@ def test_step_hook_failure_stops_the_run():
             raise KeyError("hook")
 
     with pytest.raises(KeyError, match="hook"):
-        ThreadedExecutor(2).run(g, handles("a"), steps=4, on_step_end=hook)
+        ThreadedExecutor(2, observer=AfterStep(hook)).run(g, handles("a"), steps=4)
     assert not worker_threads()
 
 
@@ -332,7 +330,8 @@ def counting_graph():
 def test_swapped_handles_carry_each_steps_result_to_the_next(executor):
     data = DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})
     seen = []
-    executor.run(counting_graph(), data, steps=5, on_step_end=lambda s: seen.append(data["x"][0]))
+    executor.observer = AfterStep(lambda s: seen.append(data["x"][0]))
+    executor.run(counting_graph(), data, steps=5)
     assert seen == [1, 2, 3, 4, 5]  # step hooks see the step's result under the name x
     assert (data["x"] == 5).all() and (data["x_next"] == 4).all()
 
@@ -572,9 +571,9 @@ def test_workers_that_cannot_start_leave_no_thread_running(monkeypatch, refuse_a
 def test_more_workers_than_cores_warn_once_in_one_line(monkeypatch):
     import warnings
 
-    from taskgraph import OversubscriptionWarning, scheduler
+    from taskgraph import OversubscriptionWarning, threaded
 
-    monkeypatch.setattr(scheduler, "available_cores", lambda: 2)
+    monkeypatch.setattr(threaded, "available_cores", lambda: 2)
     with pytest.warns(OversubscriptionWarning) as caught:
         ex = ThreadedExecutor(5)
     assert [str(w.message) for w in caught] == ["5 CPU workers on 2 cores: they will share cores"]
@@ -613,10 +612,13 @@ def test_stop_set_by_the_step_hook_ends_the_run_after_that_step(device, kernels,
             stop.set()
 
     s = store(device)
-    ex = ThreadedExecutor(2, device) if executor_kind == "threaded" else SerialExecutor(device)
     rec = Recorder()
-    ex.observer = rec
-    assert ex.run(mixed_graph(kernels), s, steps=10, on_step_end=hook, stop=stop) == 3
+    observers = [rec, AfterStep(hook)]
+    if executor_kind == "threaded":
+        ex = ThreadedExecutor(2, device, observers)
+    else:
+        ex = SerialExecutor(device, observers)
+    assert ex.run(mixed_graph(kernels), s, steps=10, stop=stop) == 3
     assert hooked == [0, 1, 2]
     assert [step for step, _, _ in rec.timeline().steps] == [0, 1, 2]
     assert "error" not in rec.timeline().meta

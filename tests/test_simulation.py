@@ -9,6 +9,7 @@ from sim_tasks.model import metrics
 from sim_tasks.model.scene import load_scene
 from sim_tasks.model.simulation import Simulation
 from sim_tasks.studies.impact import impact_errors_over_phases, impact_scene, measure_impact
+from taskgraph import AfterStep
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -54,7 +55,7 @@ def test_large_small_forces_are_equal_and_opposite(device):
             np.testing.assert_allclose(on_small, -on_large, rtol=0, atol=1e-13 * scale)
             checked.append(step)
 
-    sim.run(800, on_step_end=check)
+    sim.run(800, observer=AfterStep(check))
     assert len(checked) > 50, "the large discs must touch small ones for many steps"
 
 
@@ -68,7 +69,9 @@ def test_momentum_is_conserved_without_walls_and_gravity(device, precision, boun
     p0 = metrics.momentum(scene, sim.state())
     scale = metrics.momentum_scale(scene, sim.state())
     touched = []
-    sim.run(1000, on_step_end=lambda s: touched.append(np.abs(sim.data["force_LS_L"]).max()))
+    sim.run(
+        1000, observer=AfterStep(lambda s: touched.append(np.abs(sim.data["force_LS_L"]).max()))
+    )
     assert max(touched) > 0, "the large discs must reach the small ones"
     p1 = metrics.momentum(scene, sim.state())
     assert np.abs(p1 - p0).max() / scale < bound
@@ -157,7 +160,10 @@ def test_float32_opencl_step_tracks_the_float64_reference(device):
     scene = dense_scene("float32")
     sim = Simulation(scene, cpu_workers=2, device=device)
     overlaps = []
-    sim.run(100, on_step_end=lambda s: overlaps.append(metrics.largest_overlap(scene, sim.state())))
+    sim.run(
+        100,
+        observer=AfterStep(lambda s: overlaps.append(metrics.largest_overlap(scene, sim.state()))),
+    )
     assert max(overlaps) > 0.005, "the test scene must have real contacts"
     ps, vs, pl, vl = reference_run(scene, sim.dt, sim.zeta, 100)
     st = sim.state()
@@ -231,7 +237,7 @@ def test_pile_settles_inside_the_box(device):
         if step % 250 == 249:
             energies.append(metrics.kinetic_energy(scene, sim.state()))
 
-    sim.run(10000, on_step_end=sample)
+    sim.run(10000, observer=AfterStep(sample))
     st = sim.state()
     w, h = scene.box_size
     for pos in (st["small_pos"], st["large_pos"]):

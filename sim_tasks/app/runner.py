@@ -10,7 +10,7 @@ from typing import Any
 
 from profiles import Recorder, Timeline, step_summary
 from profiles.recorder import DEFAULT_KEEP_FIRST
-from taskgraph import RunFailure, TaskFailed, confine_pocl, open_device
+from taskgraph import AfterStep, RunFailure, TaskFailed, confine_pocl, open_device
 
 from ..model.guard import GuardError
 from ..model.scene import Scene
@@ -170,19 +170,20 @@ def run_scene(
     first = sim.steps_done
     last_checkpoint: list[tuple[Path, int]] = []
 
-    def on_step_end(step: int) -> None:
-        bar.update(step + 1 - first)
+    def checkpoint(step: int) -> None:
         if out is not None and checkpoint_every and (step + 1 - first) % checkpoint_every == 0:
             # The guard checks a step's result during the next step; a checkpoint must
-            # hold a checked state, so check this one now.
+            # hold a checked state, so check this one now (a GuardError stops the run).
             sim.check()
             path = sim.save_checkpoint(out / "checkpoint.npz")
             last_checkpoint[:] = [(path, sim.steps_done)]
 
+    progress_bar = AfterStep(lambda step: bar.update(step + 1 - first))
+
     failure: BaseException | None = None
     stop = interrupt.stop if interrupt is not None else None
     try:
-        sim.run(steps, observer=recorder, on_step_end=on_step_end, stop=stop)
+        sim.run(steps, observer=[recorder, progress_bar, AfterStep(checkpoint)], stop=stop)
     except (TaskFailed, GuardError) as exc:
         failure = exc
     except BaseException:

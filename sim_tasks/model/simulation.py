@@ -32,7 +32,7 @@ import json
 import os
 import threading
 import zipfile
-from collections.abc import Callable
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from kernels import zorder
 from kernels.contact import damping_ratio_from_restitution
 from kernels.grid_cpu import grid_dims
 from taskgraph import (
+    AfterStep,
     DataStore,
     GraphError,
     Observer,
@@ -346,15 +347,18 @@ class Simulation:
     def run(
         self,
         steps: int,
-        observer: Observer | None = None,
-        on_step_end: Callable[[int], None] | None = None,
+        observer: Observer | Sequence[Observer] | None = None,
         serial: bool = False,
         stop: threading.Event | None = None,
     ) -> None:
         """Advance ``steps`` steps on the threaded executor (or the serial one).
 
-        Setting ``stop`` (from a signal handler, say) ends the run after the step in
-        flight; :attr:`steps_done` then says how far it got."""
+        ``observer`` is one observer or a sequence of them (recording, progress,
+        checkpointing: ``taskgraph.AfterStep(fn)`` makes one of a ``fn(step)``); their
+        ``on_step_end`` runs after each step, in order, once :attr:`steps_done` counts
+        that step, and an exception from it stops the run there. Setting ``stop`` (from a
+        signal handler, say) ends the run after the step in flight; :attr:`steps_done`
+        then says how far it got."""
         meta = {
             "scene": self.scene.name,
             "mode": self.mode,
@@ -364,24 +368,25 @@ class Simulation:
         }
         if self._scratch_dirty and self.scene.n_small:
             self.data.write("cell_count", 0)
-        executor: SerialExecutor | ThreadedExecutor
-        if serial:
-            executor = SerialExecutor(self.device, observer)
-        else:
-            executor = ThreadedExecutor(self.cpu_workers, self.device, observer)
 
         def count(step: int) -> None:
             self.steps_done = step + 1
-            if on_step_end is not None:
-                on_step_end(step)
 
+        given = (
+            [] if observer is None else [observer] if isinstance(observer, Observer) else observer
+        )
+        observers = [AfterStep(count), *given]
+        executor: SerialExecutor | ThreadedExecutor
+        if serial:
+            executor = SerialExecutor(self.device, observers)
+        else:
+            executor = ThreadedExecutor(self.cpu_workers, self.device, observers)
         try:
             self._scratch_dirty = True  # until the run has ended well
             executor.run(
                 self.graph,
                 self.data,
                 steps,
-                on_step_end=count,
                 meta=meta,
                 first_step=self.steps_done,
                 stop=stop,

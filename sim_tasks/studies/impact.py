@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from taskgraph import AfterStep
+
 from ..model.contact import contact_time, contact_times
 from ..model.metrics import PhaseSpread
 from ..model.scene import Scene, SceneError, SortOptions, scene_from_dict, validate_state
@@ -138,7 +140,7 @@ def _run_contact(
         if stop_after_contact and touched[0] and delta <= 0:
             done.set()
 
-    sim.run(steps, on_step_end=sample, stop=done)
+    sim.run(steps, observer=AfterStep(sample), stop=done)
     return np.asarray(overlaps), speeds
 
 
@@ -462,7 +464,9 @@ def measure_resting(probe: Scene, device=None) -> Resting:
     overlaps = []
     sim.run(
         window,
-        on_step_end=lambda _s: overlaps.append(r - abs(sim.state()["small_pos"][0, axis] - wall)),
+        observer=AfterStep(
+            lambda _s: overlaps.append(r - abs(sim.state()["small_pos"][0, axis] - wall))
+        ),
     )
     return Resting(float(np.mean(overlaps)), m * abs(toward) / k, settle_steps + window)
 

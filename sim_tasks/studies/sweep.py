@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from profiles import Recorder, step_summary
-from taskgraph import DeviceError, open_device
+from taskgraph import AfterStep, DeviceError, open_device
 
 from ..errors import InputFileError
 from ..model import metrics
@@ -129,7 +129,7 @@ def energy_drift(
             e = metrics.total_energy(gas, sim.state())
             worst[0] = max(worst[0], abs(e / e0 - 1.0))
 
-    sim.run(int(round(contact_times_run * steps_per_contact)), on_step_end=sample)
+    sim.run(int(round(contact_times_run * steps_per_contact)), observer=AfterStep(sample))
     return worst[0]
 
 
@@ -141,7 +141,7 @@ def _scene_run(scene: Scene, steps: int, device, sample_every: int) -> tuple[Sim
         if step % sample_every == sample_every - 1:
             worst[0] = max(worst[0], metrics.largest_overlap(scene, sim.state()))
 
-    sim.run(steps, on_step_end=sample)
+    sim.run(steps, observer=AfterStep(sample))
     return sim, worst[0]
 
 

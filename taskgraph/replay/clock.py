@@ -7,24 +7,27 @@ import math
 from collections import deque
 from typing import Any
 
-_BLOCK = ("block",)
-_GIL = ("gil",)
+#: Requests a process yields (see :class:`SimClock`).
+BLOCK = ("block",)
+GIL = ("gil",)
 
 
-def _delay(seconds: float) -> tuple:
+def delay(seconds: float) -> tuple:
+    """Pass ``seconds`` of time, using no host core."""
     return ("delay", max(0.0, seconds), 0)
 
 
-def _work(seconds: float, demand: int) -> tuple:
+def work(seconds: float, demand: int) -> tuple:
+    """``seconds`` of work at full speed on ``demand`` host threads."""
     return ("work", max(0.0, seconds), demand)
 
 
 class SimClock:
     """A discrete-event clock with processor sharing.
 
-    Processes are generators that yield ``_delay(s)`` (pass time), ``_work(s, demand)``
-    (``s`` seconds of work at full speed on ``demand`` host threads), ``_BLOCK`` (wait
-    until some process calls :meth:`wake`) or ``_GIL`` (take the interpreter lock,
+    Processes are generators that yield ``delay(s)`` (pass time), ``work(s, demand)``
+    (``s`` seconds of work at full speed on ``demand`` host threads), ``BLOCK`` (wait
+    until some process calls :meth:`wake`) or ``GIL`` (take the interpreter lock,
     waiting in line while another process holds it; :meth:`release_gil` gives it to the
     longest waiter). While ``D`` host threads of work are active, each progresses at
     ``min(1, host_cores / D)``; work with demand 0 at full speed. With ``gil`` False the
@@ -67,9 +70,9 @@ class SimClock:
             request = next(proc)
         except StopIteration:
             return
-        if request is _BLOCK:
+        if request is BLOCK:
             return
-        if request is _GIL:
+        if request is GIL:
             if not self.gil or self.gil_holder is None or self.gil_holder is proc:
                 self.gil_holder = proc if self.gil else None
                 self._push(self.now, proc)

@@ -2,12 +2,13 @@
 
 A recorded run says how long every task took on the machine it ran on. The replay
 executor schedules a graph again with exactly the threaded executor's policy (the same
-:class:`~taskgraph.scheduler.Plan` and :class:`~taskgraph.scheduler.StepState`), but
-instead of running the tasks it advances a simulated clock by what a cost model says
-each costs on a :class:`Machine`: a number of CPU workers, speed factors per device or
-per task, host cores shared between the threads (and the device, where the device is
-the host's own cores), and a link for copies or zero-copy memory. It reports every span
-through the :class:`~taskgraph.observer.Observer` hooks on the threaded executor's lanes
+:class:`~taskgraph.scheduler.Plan`, :class:`~taskgraph.scheduler.StepState` and its
+decisions, ``next_control`` and ``next_worker``), but instead of running the tasks it
+advances a simulated clock by what a cost model says each costs on a :class:`Machine`:
+a number of CPU workers, speed factors per device or per task, host cores shared between
+the threads (and the device, where the device is the host's own cores), and a link for
+copies or zero-copy memory. It reports every span through the
+:class:`~taskgraph.observer.Observer` hooks on the threaded executor's lanes
 (``gpu-control``, ``cpu-worker-<i>``, ``opencl-queue``), so its output is an ordinary
 timeline, marked ``meta["predicted"] = True``.
 
@@ -59,16 +60,28 @@ start.
 
 from __future__ import annotations
 
+import threading
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from ..errors import GraphError, MachineError
 from ..graph import TaskGraph
-from ..observer import Observer, RunInfo, SpanKind
-from ..scheduler import GPU_LANE_NAME, QUEUE_LANE_NAME, Plan, StepState
+from ..memory import DataStore
+from ..observer import Observer, SpanKind, as_observer
+from ..scheduler import (
+    DISPATCH,
+    DONE,
+    Lanes,
+    Plan,
+    StepState,
+    check_run_args,
+    describe_graph,
+    idle_spans,
+    run_info,
+)
 from ..transfers import SyncTask
-from .clock import _BLOCK, _GIL, SimClock, _delay, _work
+from .clock import BLOCK, GIL, SimClock, delay, work
 from .costs import CostModel, Overheads
 from .machine import Machine
 from .rebuild import Placeholder, task_kind
@@ -82,7 +95,8 @@ class ReplayExecutor:
         machine: the :class:`Machine`.
         costs: a :class:`CostModel` (``profiles.costmodel.fit_costs`` fits one from a
             timeline; :class:`FixedCosts` takes plain tables).
-        observer: receives every span, with times in ns from the run's start.
+        observer: an observer, or a sequence of them, that receives every span, with
+            times in ns from the run's start.
         cpu_workers: the worker count when ``machine.cpu_workers`` is None.
 
     Attributes after :meth:`run`: ``step_times_s`` (each step's duration in s),
@@ -96,7 +110,7 @@ class ReplayExecutor:
         self,
         machine: Machine,
         costs: CostModel,
-        observer: Observer | None = None,
+        observer: Observer | Sequence[Observer] | None = None,
         cpu_workers: int | None = None,
     ):
         workers = machine.cpu_workers if machine.cpu_workers is not None else cpu_workers
@@ -106,7 +120,8 @@ class ReplayExecutor:
             )
         self.machine = machine
         self.costs = costs
-        self.observer = observer
+        self.observer = as_observer(observer)
+        self.spans = self.observer if self.observer and self.observer.wants_spans else None
         self.cpu_workers = workers
         self.durations: dict[str, float] = {}
         self.step_times_s: list[float] = []
@@ -114,25 +129,29 @@ class ReplayExecutor:
         self.steps_done = 0
 
     def lanes(self) -> tuple[str, ...]:
-        workers = tuple(f"cpu-worker-{i}" for i in range(self.cpu_workers))
-        return (GPU_LANE_NAME, *workers, QUEUE_LANE_NAME)
-
-    def _lane_roles(self) -> tuple[str, ...]:
-        return ("control", *["worker"] * self.cpu_workers, "queue")
+        """The threaded executor's lane names for this worker count."""
+        return Lanes.threaded(self.cpu_workers).names
 
     # -- set-up ------------------------------------------------------------------------
     def run(
         self,
         graph: TaskGraph,
+        data: DataStore | None = None,
         steps: int = 1,
+        *,
         meta: Mapping[str, Any] | None = None,
         first_step: int = 0,
-    ) -> None:
+        stop: threading.Event | None = None,
+    ) -> int:
         """Replay ``steps`` steps of ``graph`` (the graph that runs: a memory plan's
-        graph, e.g. from :func:`plan_replay`). ``meta`` goes into the timeline's metadata
-        (``graph``, ``inserted``, ``memory`` and the like, as the caller knows them)."""
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-            raise GraphError(f"steps must be a non-negative integer, got {steps!r}")
+        graph, e.g. from :func:`plan_replay`); return how many steps ran.
+
+        ``data`` is read only for its handles' sizes in the graph's description (no task
+        runs). ``meta`` goes into the timeline's metadata (``graph``, ``inserted``,
+        ``memory`` and the like, as the caller knows them). ``stop`` is read before each
+        step, as the threaded executor does; an exception from an observer's
+        ``on_step_end`` ends the replay at that step and propagates."""
+        check_run_args(steps, stop)
         graph.validate_structure()
         plan = Plan(graph)
         self._plan = plan
@@ -147,24 +166,33 @@ class ReplayExecutor:
             )
         self._ov = self.costs.overheads.scaled(self.machine.cpu_speed)
         self._link = self.machine.link or self.costs.link
-        lanes = self.lanes()
-        self._queue_lane = len(lanes) - 1
+        lanes = Lanes.threaded(self.cpu_workers)
+        self._queue_lane = lanes.queue
         if self.observer is not None:
-            info = dict(meta or {})
-            info["tasks"] = {n: plan.affinity[n].value for n in plan.names}
-            info["edges"] = [[u, v] for u, v in plan.dag.edges()]
-            info["lane_roles"] = dict(zip(lanes, self._lane_roles(), strict=True))
-            info["cpu_workers"] = self.cpu_workers
-            info.setdefault("memory", "host")
-            info.setdefault("graph", _describe_planned(graph))
-            info["predicted"] = True
-            info["machine"] = self.machine.to_dict()
-            self.observer.on_run_start(RunInfo(graph.name, lanes, self.name, info))
-        self._simulate(steps, first_step)
+            info = run_info(
+                self.name,
+                plan,
+                lanes,
+                meta,
+                describe_graph(graph, data),
+                predicted=True,
+                machine=self.machine.to_dict(),
+            )
+            self.observer.on_run_start(info)
+        try:
+            completed = self._simulate(steps, first_step, stop)
+        except BaseException as exc:
+            if self.observer is not None:
+                try:
+                    self.observer.on_run_end(exc)
+                except Exception:  # an observer must not hide the run's own outcome
+                    pass
+            raise
         if self.observer is not None:
             self.observer.on_run_end(None)
+        return completed
 
-    def _simulate(self, steps: int, first_step: int) -> None:
+    def _simulate(self, steps: int, first_step: int, stop: threading.Event | None) -> int:
         self._clock = clock = SimClock(self.machine.host_cores, gil=self.machine.python_gil)
         self._state: StepState | None = None
         self._step_start = 0.0
@@ -179,7 +207,8 @@ class ReplayExecutor:
         self._awaiting: str | None = None
         self._worker_last: list[tuple[int | None, float]] = [(None, 0.0)] * self.cpu_workers
         self._wake_s = [0.0] * self.cpu_workers
-        self._control_proc = self._control(steps, first_step)
+        self._completed = 0
+        self._control_proc = self._control(steps, first_step, stop)
         self._worker_procs = [self._worker(i) for i in range(self.cpu_workers)]
         self._device_proc = self._device()
         for p in self._worker_procs:  # the workers wait for the first step, as threads do
@@ -187,10 +216,11 @@ class ReplayExecutor:
         clock.start(self._device_proc)
         clock.start(self._control_proc)
         clock.run()
-        if self.observer is not None:
+        if self.spans is not None:
             for i in range(self.cpu_workers):
                 last_step, last_end = self._worker_last[i]
                 self._idle_until(i + 1, last_step, last_end, None)
+        return self._completed
 
     # -- costs -------------------------------------------------------------------------
     def _note(self, task: str, why: str) -> None:
@@ -256,8 +286,8 @@ class ReplayExecutor:
 
     # -- lanes ---------------------------------------------------------------------------
     def _emit(self, lane, step, task, kind, start, end, detail="") -> None:
-        if self.observer is not None:
-            self.observer.on_span(
+        if self.spans is not None:
+            self.spans.on_span(
                 lane, step, task, kind, _ns(start), max(_ns(end), _ns(start)), detail
             )
 
@@ -279,62 +309,61 @@ class ReplayExecutor:
         own = getter(step) if getter is not None else self.costs.overheads
         return own.scaled(self.machine.cpu_speed)
 
-    def _control(self, steps: int, first_step: int):
+    def _control(self, steps: int, first_step: int, stop: threading.Event | None):
         plan, clock = self._plan, self._clock
-        yield _GIL  # the calling thread runs Python: it holds the lock but to block
+        yield GIL  # the calling thread runs Python: it holds the lock but to block
         for step in range(first_step, first_step + steps):
+            if stop is not None and stop.is_set():
+                break
             priority = plan.priorities(self.durations)
             if step > first_step:
-                yield _work(self._ov.step_gap_s, 1)
+                yield work(self._ov.step_gap_s, 1)
             self._ov = ov = self._step_overheads(step)
             step_start = clock.now
             self._state = state = StepState(plan, step, priority)
             self._step_start = step_start
             self._notify_workers(len(self._idle_workers), ov.worker_start_s)
             measured: dict[str, float] = {}
-            yield _work(ov.control_start_s, 1)
+            yield work(ov.control_start_s, 1)
             idle_from = None
             while True:
-                taken = None
-                if state.ready_gpu:
-                    name = state.pop_gpu()
-                elif state.must_wait():
-                    taken = state.pop_inflight()
-                    name = taken[-1][0]
-                elif state.finished:
-                    break
-                else:
+                choice = state.next_control()
+                if choice is None:
                     if idle_from is None:
                         idle_from = clock.now
                     self._control_blocked = True
                     clock.release_gil(self._control_proc)
-                    yield _BLOCK
-                    yield _GIL
-                    yield _work(ov.control_wake_s, 1)
+                    yield BLOCK
+                    yield GIL
+                    yield work(ov.control_wake_s, 1)
                     continue
+                if choice.action is DONE:
+                    break
                 if idle_from is not None:
-                    cause = state.released_by.get(name, "") if taken is None else name
-                    self._emit(0, step, name, SpanKind.IDLE, idle_from, clock.now, cause)
+                    self._emit(
+                        0, step, choice.task, SpanKind.IDLE, idle_from, clock.now, choice.cause
+                    )
                     idle_from = None
-                if taken is None:
-                    yield from self._dispatch(state, name, measured)
+                if choice.action is DISPATCH:
+                    yield from self._dispatch(state, choice.task, measured)
                 else:
-                    yield from self._await(state, taken, measured)
-                yield _work(ov.control_gap_s, 1)
+                    yield from self._await(state, choice.taken, measured)
+                yield work(ov.control_gap_s, 1)
             step_end = clock.now
             self._step_bounds[step] = (step_start, step_end)
             self.step_times_s.append(step_end - step_start)
             self.durations.update(measured)
+            self.steps_done += 1
+            self._completed += 1
             if self.observer is not None:
                 self.observer.on_step_end(step, _ns(step_start), _ns(step_end))
-            self.steps_done += 1
         self._state = None
         clock.release_gil(self._control_proc)
 
     def _dispatch(self, state: StepState, name: str, measured: dict[str, float]):
         clock, step = self._clock, state.step
         t0 = clock.now
-        yield _work(self._dispatch_seconds(name, step), 1)
+        yield work(self._dispatch_seconds(name, step), 1)
         t1 = clock.now
         self._emit(0, step, name, SpanKind.DISPATCH, t0, t1)
         measured[name] = t1 - t0
@@ -363,13 +392,13 @@ class ReplayExecutor:
         t0 = clock.now
         clock.release_gil(self._control_proc)  # a blocking call lets the lock go
         if last in self._device_done:
-            yield _GIL
-            yield _work(self._ov.wait_done_s, 1)
+            yield GIL
+            yield work(self._ov.wait_done_s, 1)
         else:
             self._awaiting = last
-            yield _BLOCK  # until the device finishes `last`
-            yield _GIL
-            yield _work(self._ov.wait_blocked_s, 1)
+            yield BLOCK  # until the device finishes `last`
+            yield GIL
+            yield work(self._ov.wait_blocked_s, 1)
         t1 = clock.now
         covered = ",".join(task for task, _ in taken)
         self._emit(0, step, last, SpanKind.WAIT, t0, t1, covered)
@@ -383,7 +412,7 @@ class ReplayExecutor:
                 measured[task] = device_s
             count += len(spans)
         if count and self._ov.record_per_command_s:
-            yield _work(self._ov.record_per_command_s * count, 1)
+            yield work(self._ov.record_per_command_s * count, 1)
         woken = sum(state.completed(task) for task, _ in taken)
         if woken:
             self._notify_workers(woken, self._ov.worker_wake_s)
@@ -393,16 +422,16 @@ class ReplayExecutor:
         while True:
             if not self._fifo:
                 self._device_blocked = True
-                yield _BLOCK
+                yield BLOCK
                 continue
             task, label, kind, seconds, demand, ready, last = self._fifo.popleft()
             start = max(clock.now, ready)
             if self._device_free is not None:
                 start = max(start, self._device_free + self._ov.command_gap_s)
             if start > clock.now:
-                yield _delay(start - clock.now)
+                yield delay(start - clock.now)
             t0 = clock.now
-            yield _work(seconds, demand)
+            yield work(seconds, demand)
             t1 = clock.now
             self._device_spans.setdefault(task, []).append((label, kind, t0, t1))
             self._device_free = t1
@@ -420,20 +449,21 @@ class ReplayExecutor:
         idle_from = None
         while True:
             state = self._state
-            if state is None or not state.ready_cpu:
+            name = state.next_worker() if state is not None else None
+            if name is None:
                 if idle_from is None:
                     idle_from = clock.now
                 self._idle_workers.append(index)
                 clock.release_gil(self._worker_procs[index])
-                yield _BLOCK
-                yield _GIL
-                yield _work(self._wake_s[index], 1)
+                yield BLOCK
+                yield GIL
+                yield work(self._wake_s[index], 1)
                 continue
-            name = state.pop_cpu()
+            assert state is not None  # a task was taken
             t0 = clock.now
             step_start = self._step_start
             if state.step != last_step:
-                if self.observer is not None:
+                if self.spans is not None:
                     self._idle_until(lane, last_step, last_end, state.step)
                 idle_from, last_end = step_start, step_start
             if idle_from is not None:
@@ -443,8 +473,8 @@ class ReplayExecutor:
                 )
             last_step = state.step
             clock.release_gil(self._worker_procs[index])  # the kernel is nogil
-            yield _work(self._cpu_seconds(name, state.step), 1)
-            yield _GIL  # back in Python to return from the kernel
+            yield work(self._cpu_seconds(name, state.step), 1)
+            yield GIL  # back in Python to return from the kernel
             t1 = last_end = clock.now
             self._worker_last[index] = (last_step, last_end)
             self._emit(lane, state.step, name, SpanKind.CPU, t0, t1)
@@ -452,47 +482,22 @@ class ReplayExecutor:
             woken = state.completed(name)
             if woken:
                 self._notify_workers(woken, self._ov.worker_wake_s)
-            if state.ready_gpu or state.finished or state.must_wait():
+            if state.control_ready():
                 self._notify_control()
             idle_from = None
-            yield _work(self._ov.worker_gap_s, 1)
+            yield work(self._ov.worker_gap_s, 1)
 
     def _idle_until(self, lane: int, last_step, last_end: float, next_step) -> None:
-        """A worker's idle time to its last step's end and over every whole step it had
-        no task in, as ``ThreadedExecutor`` records it."""
-        bounds = self._step_bounds
-        if last_step is not None and last_step in bounds:
-            end = bounds[last_step][1]
-            if end > last_end:
-                self._emit(lane, last_step, "", SpanKind.IDLE, last_end, end, "step end")
-        first = min(bounds, default=0)  # the loop below runs only when bounds has steps
-        for step in sorted(bounds):
-            done = last_step is not None and step <= last_step
-            if done or (next_step is not None and step >= next_step) or step < first:
-                continue
-            start, end = bounds[step]
-            self._emit(lane, step, "", SpanKind.IDLE, start, end, "no task")
+        """A worker's idle time (:func:`~taskgraph.scheduler.idle_spans`), as
+        ``ThreadedExecutor`` records it."""
+        for step, start, end, cause in idle_spans(
+            self._step_bounds, last_step, last_end, next_step
+        ):
+            self._emit(lane, step, "", SpanKind.IDLE, start, end, cause)
 
 
 def _ns(seconds: float) -> int:
     return int(round(seconds * 1e9))
-
-
-def _describe_planned(graph: TaskGraph) -> dict[str, Any]:
-    return {
-        "name": graph.name,
-        "tasks": [
-            {
-                "name": t.name,
-                "affinity": t.affinity.value,
-                "reads": list(t.reads),
-                "writes": list(t.writes),
-                "after": list(t.after),
-            }
-            for t in graph
-        ],
-        "handles": {},
-    }
 
 
 def inserted_rows(inserted: Iterable[SyncTask]) -> list[list[str]]:
