@@ -1,0 +1,202 @@
+"""The threaded executor's threads: workers the system refuses, more workers than cores,
+and stopping at a step boundary (with the serial executor alongside)."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from executorgraphs import (
+    build_kernels,
+    counting_graph,
+    handles,
+    mixed_graph,
+    store,
+    worker_threads,
+)
+
+from profiles import Recorder
+from taskgraph import (
+    AfterStep,
+    DataStore,
+    GraphError,
+    SerialExecutor,
+    TaskGraph,
+    ThreadedExecutor,
+)
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture(scope="module")
+def kernels(device):
+    return build_kernels(device)
+
+
+# -- worker threads the system refuses ----------------------------------------------------
+@pytest.mark.timeout(30)
+@pytest.mark.filterwarnings("ignore::taskgraph.OversubscriptionWarning")
+@pytest.mark.parametrize("refuse_after", [0, 3])
+def test_workers_that_cannot_start_leave_no_thread_running(monkeypatch, refuse_after):
+    from taskgraph import ExecutorError
+
+    real_start = threading.Thread.start
+    started = []
+
+    def start(thread):
+        if thread.name.startswith("cpu-worker"):
+            if len(started) >= refuse_after:
+                raise RuntimeError("can't start new thread")
+            started.append(thread.name)
+        real_start(thread)
+
+    ran = []
+    g = TaskGraph("many")
+    g.add_task("a", lambda ctx: ran.append(ctx.step), "cpu", writes=["a"])
+    rec = Recorder()
+    monkeypatch.setattr(threading.Thread, "start", start)
+    with pytest.raises(ExecutorError) as info:
+        ThreadedExecutor(8, observer=rec).run(g, handles("a"), steps=2)
+    monkeypatch.undo()
+    assert str(info.value).startswith(
+        f"started {refuse_after} of 8 CPU worker threads, then the system refused another "
+        "(can't start new thread); the started ones were stopped"
+    )
+    assert isinstance(info.value, GraphError)  # the CLI's one-line errors
+    assert isinstance(info.value.__cause__, RuntimeError)
+    assert not worker_threads()
+    assert ran == []
+    assert "error" in rec.timeline().meta
+
+
+def test_more_workers_than_cores_warn_once_in_one_line(monkeypatch):
+    import warnings
+
+    from taskgraph import OversubscriptionWarning, threaded
+
+    monkeypatch.setattr(threaded, "available_cores", lambda: 2)
+    with pytest.warns(OversubscriptionWarning) as caught:
+        ex = ThreadedExecutor(5)
+    assert [str(w.message) for w in caught] == ["5 CPU workers on 2 cores: they will share cores"]
+    assert issubclass(OversubscriptionWarning, UserWarning)  # shown by default
+    assert ex.run(counting_graph(), DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ThreadedExecutor(2)
+
+
+def test_available_cores_are_this_process_cores():
+    import os
+
+    from taskgraph import available_cores
+
+    assert available_cores() == len(os.sched_getaffinity(0))
+
+
+# -- stopping at a step boundary ----------------------------------------------------------
+def fresh_run(executor_kind, device, kernels, steps):
+    s = store(device)
+    ex = ThreadedExecutor(2, device) if executor_kind == "threaded" else SerialExecutor(device)
+    assert ex.run(mixed_graph(kernels), s, steps=steps) == steps
+    return s
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("executor_kind", ["threaded", "serial"])
+def test_stop_set_by_the_step_hook_ends_the_run_after_that_step(device, kernels, executor_kind):
+    stop = threading.Event()
+    hooked = []
+
+    def hook(step):
+        hooked.append(step)
+        if step == 2:
+            stop.set()
+
+    s = store(device)
+    rec = Recorder()
+    observers = [rec, AfterStep(hook)]
+    if executor_kind == "threaded":
+        ex = ThreadedExecutor(2, device, observers)
+    else:
+        ex = SerialExecutor(device, observers)
+    assert ex.run(mixed_graph(kernels), s, steps=10, stop=stop) == 3
+    assert hooked == [0, 1, 2]
+    assert [step for step, _, _ in rec.timeline().steps] == [0, 1, 2]
+    assert "error" not in rec.timeline().meta
+    assert not worker_threads()
+    reference = fresh_run(executor_kind, device, kernels, 3)
+    for name in ("x", "y"):
+        assert s.read(name).tobytes() == reference.read(name).tobytes()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("executor_kind", ["threaded", "serial"])
+def test_stop_set_from_another_thread_mid_step_finishes_that_step(device, kernels, executor_kind):
+    stop, reached = threading.Event(), threading.Event()
+    g = mixed_graph(kernels)
+
+    def mark(ctx):
+        if ctx.step == 4:
+            reached.set()
+            time.sleep(0.05)  # the stop arrives while this step is in flight
+
+    g.add_task("mark", mark, "cpu", reads=["x"])
+    setter = threading.Thread(target=lambda: reached.wait(30) and stop.set(), name="setter")
+    setter.start()
+    s = store(device)
+    ex = ThreadedExecutor(2, device) if executor_kind == "threaded" else SerialExecutor(device)
+    done = ex.run(g, s, steps=50, stop=stop)
+    setter.join(5)
+    assert stop.is_set() and 5 <= done < 50
+    assert not worker_threads()
+    reference = fresh_run(executor_kind, device, kernels, done)
+    for name in ("x", "y"):
+        assert s.read(name).tobytes() == reference.read(name).tobytes()
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", [ThreadedExecutor(1), SerialExecutor()])
+def test_stop_set_before_the_run_runs_no_step(executor):
+    stop = threading.Event()
+    stop.set()
+    data = DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})
+    assert executor.run(counting_graph(), data, steps=5, stop=stop) == 0
+    assert (data["x"] == 0).all()
+    assert not worker_threads()
+
+
+@pytest.mark.parametrize("executor", [ThreadedExecutor(1), SerialExecutor()])
+def test_stop_must_be_an_event(executor):
+    with pytest.raises(GraphError, match="stop must be a threading.Event or None, got True"):
+        executor.run(counting_graph(), DataStore(), steps=1, stop=True)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("executor", [ThreadedExecutor(2), SerialExecutor()])
+def test_stop_set_by_a_signal_handler_ends_the_run_cleanly(executor):
+    import os
+    import signal
+
+    stop, reached = threading.Event(), threading.Event()
+    g = counting_graph()
+
+    def slow(ctx):
+        if ctx.step == 3:
+            reached.set()
+        time.sleep(0.002)
+
+    g.add_task("slow", slow, "cpu", reads=["x"])
+    kill = threading.Thread(
+        target=lambda: reached.wait(20) and os.kill(os.getpid(), signal.SIGINT), name="kill"
+    )
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    try:
+        kill.start()
+        data = DataStore({"x": np.zeros(3), "x_next": np.zeros(3)})
+        done = executor.run(g, data, steps=100_000, stop=stop)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        kill.join(5)
+    assert stop.is_set() and 4 <= done < 100_000
+    assert (data["x"] == done).all()  # every completed step, and only those
+    assert not worker_threads()
