@@ -19,6 +19,7 @@ from taskgraph import (
     DataStore,
     Executor,
     FixedCosts,
+    GraphError,
     Machine,
     Observer,
     ReplayExecutor,
@@ -195,3 +196,9 @@ def test_stop_ends_every_executor_after_the_step_in_flight(kind):
     data = DataStore({"x": np.zeros(1), "y": np.zeros(1)})
     assert ex.run(cpu_graph(), data, steps=5, stop=stop) == 2
     assert ends == [0, 1]
+
+
+def test_the_replay_names_a_step_count_given_where_data_goes():
+    ex = ReplayExecutor(Machine(cpu_workers=1), FixedCosts())
+    with pytest.raises(GraphError, match=r"data must be a DataStore or None, got int 3"):
+        ex.run(cpu_graph(), 3)

@@ -152,6 +152,11 @@ class ReplayExecutor:
         step, as the threaded executor does; an exception from an observer's
         ``on_step_end`` ends the replay at that step and propagates."""
         check_run_args(steps, stop)
+        if data is not None and not isinstance(data, DataStore):
+            raise GraphError(
+                f"data must be a DataStore or None, got {type(data).__name__} {data!r} "
+                "(steps comes after it: pass steps=...)"
+            )
         graph.validate_structure()
         plan = Plan(graph)
         self._plan = plan
