@@ -61,15 +61,12 @@ SERIAL_LANE_NAME = "serial"
 class ControlChoice(NamedTuple):
     """What the control thread does next (:meth:`StepState.next_control`).
 
-    Attributes:
-        action: ``"dispatch"`` (enqueue ``task``), ``"await"`` (block on the events of
-            ``taken``, oldest first, then complete them all) or ``"done"`` (the step is
-            complete).
-        task: the task dispatched, or the last one awaited (whose events cover the
-            others: the queue is in order).
-        taken: for ``"await"``, the in-flight ``(name, events)`` pairs taken.
-        cause: what a control thread that idled before this choice was waiting for (the
-            task that released ``task``; for a wait, ``task`` itself).
+    ``action`` is ``"dispatch"`` (enqueue ``task``), ``"await"`` (block on the events of
+    ``taken``, the in-flight ``(name, events)`` pairs taken, oldest first, then complete
+    them all; ``task`` is the last, whose events cover the others since the queue is in
+    order) or ``"done"`` (the step is complete). ``cause`` is what a control thread that
+    idled before this choice was waiting for: the task that released ``task``, or for a
+    wait ``task`` itself.
     """
 
     action: str
