@@ -49,7 +49,15 @@ from .histogram import (
     HistogramSet,
     StepSeries,
 )
-from .kinds import BUSY_KINDS, DEVICE_KINDS, STEP_START_CAUSE, WORK_KINDS, span_idle_cause
+from .kinds import (
+    BUSY_KINDS,
+    DEVICE_KINDS,
+    STEP_START_CAUSE,
+    WAKE_UP_CAUSE,
+    WORK_KINDS,
+    span_idle_cause,
+    wake_up_ns,
+)
 
 __all__ = [
     "LINEAR_BINS",
@@ -220,7 +228,14 @@ class RunAggregates:
             overlap = self._overlap(code, lane_a, lo, hi, clipped, idx, starts, durations)
             waiting = np.flatnonzero((code == _WAIT) | (code == _IDLE))
             if waiting.size:
-                self._fold_idle([events[i] for i in waiting.tolist()], dur[waiting], sign)
+                at = waiting.tolist()
+                wake = np.array(wake_up_ns(events, at), np.int64)
+                self._fold_idle([events[i] for i in at], dur[waiting] - wake, sign)
+                if wake.any():  # the wake-up latency is a cause of its own
+                    late = np.bincount(lane_a[waiting], weights=wake, minlength=n_lanes)
+                    for lane in np.flatnonzero(late).tolist():
+                        table = self.idle_ns[lane]
+                        table[WAKE_UP_CAUSE] = table.get(WAKE_UP_CAUSE, 0) + sign * int(late[lane])
         (self.overlap.add if add else self.overlap.remove)(overlap)
         per_lane = np.tile(np.arange(n_lanes), n_steps)
         (self.busy.add if add else self.busy.remove)(per_lane, busy)

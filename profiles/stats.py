@@ -23,7 +23,7 @@ from taskgraph import QUEUE_LANE_NAME
 
 from .aggregate import RunAggregates
 from .intervals import clip, intersection_length, length, union
-from .kinds import BUSY_KINDS, DEVICE_KINDS, WORK_KINDS, span_idle_cause
+from .kinds import BUSY_KINDS, DEVICE_KINDS, WAKE_UP_CAUSE, WORK_KINDS, span_idle_cause, wake_up_ns
 from .timeline import Event, Timeline
 
 
@@ -224,14 +224,27 @@ def idle_by_cause(timeline: Timeline, skip_steps: int = 0) -> dict[str, dict[str
     spans, by :func:`idle_cause`, summed over the measured steps and divided by their
     number (the mean per step, in ms). Every lane is a key; causes are sorted by time,
     largest first. Time covered by no span at all is not here (see
-    :func:`unrecorded_ms`)."""
+    :func:`unrecorded_ms`).
+
+    The part of a span after what it waited for was done is :data:`~profiles.kinds.
+    WAKE_UP_CAUSE` ("wake-up"), not its cause (:func:`~profiles.kinds.wake_up_ns`)."""
     steps = measured_steps(timeline, skip_steps)
     numbers = {s for s, _, _ in steps}
     sums: list[dict[str, int]] = [defaultdict(int) for _ in timeline.lanes]
-    for e in timeline.events:
-        cause = idle_cause(e) if e.step in numbers else None
-        if cause is not None:
-            sums[e.lane][cause] += e.end_ns - e.start_ns
+    rows = [
+        (e.step, e.lane, e.task, e.kind, e.start_ns, e.end_ns, e.detail)
+        for e in timeline.events
+        if e.step in numbers
+    ]
+    waiting = [i for i, row in enumerate(rows) if row[3] in ("idle", "wait")]
+    for i, late in zip(waiting, wake_up_ns(rows, waiting), strict=True):
+        step, lane, task, kind, start, end, detail = rows[i]
+        cause = span_idle_cause(kind, task, detail)
+        assert cause is not None  # an idle or wait span
+        if end - start > late:
+            sums[lane][cause] += end - start - late
+        if late:
+            sums[lane][WAKE_UP_CAUSE] += late
     out = {}
     for i, name in enumerate(timeline.lanes):
         ranked = sorted(sums[i].items(), key=lambda kv: (-kv[1], kv[0]))

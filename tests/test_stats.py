@@ -147,13 +147,57 @@ def test_utilisation_clips_spans_to_their_step():
 def test_idle_by_cause_is_mean_ms_per_step():
     idle = idle_by_cause(diamond())
     assert idle["gpu-control"] == pytest.approx({"wait:a": 3.0, "c": 3.0, "wait:d": 2.0})
-    assert idle["cpu-worker-0"] == pytest.approx({"a": 4.5})
-    assert idle["cpu-worker-1"] == pytest.approx({"a": (1.5 + 4.5 + 1.5) / 3, "step start": 2 / 3})
+    # a's kernel ends at 4 ms, the workers start at 4.5 ms: 0.5 ms of each idle is wake-up
+    assert idle["cpu-worker-0"] == pytest.approx({"a": 4.0, "wake-up": 0.5})
+    assert idle["cpu-worker-1"] == pytest.approx(
+        {"a": (1 + 4 + 1) / 3, "wake-up": 0.5, "step start": 2 / 3}
+    )
     assert idle["opencl-queue"] == {}
     assert list(idle["gpu-control"])[-1] == "wait:d"  # largest first
     assert idle_by_cause(diamond(), skip_steps=2)["cpu-worker-1"] == pytest.approx(
-        {"a": 1.5, "step start": 1.0}
+        {"a": 1.0, "wake-up": 0.5, "step start": 1.0}
     )
+
+
+def late_wake_timeline() -> Timeline:
+    """One 10 ms step with known wake-up latency: the wait on g returns 0.3 ms after g's
+    last device command ended (at 3 ms), and worker 0 starts c 0.2 ms after b, which
+    released it, ended on worker 1 (at 6 ms); worker 1's idle before b has no releaser."""
+    rows = [
+        ("gpu-control", "g", "dispatch", 0, 1, ""),
+        ("gpu-control", "g", "wait", 1, 3.3, "g"),
+        ("opencl-queue", "g", "gpu_kernel", 1, 2, "k1"),
+        ("opencl-queue", "g", "copy", 2, 3, "read back"),
+        ("cpu-worker-1", "b", "idle", 0, 3.5, "g"),
+        ("cpu-worker-1", "b", "cpu", 3.5, 6, ""),
+        ("cpu-worker-0", "c", "idle", 0, 6.2, "b"),
+        ("cpu-worker-0", "c", "cpu", 6.2, 9, ""),
+        ("gpu-control", "h", "idle", 3.3, 9.1, "c"),
+        ("gpu-control", "h", "dispatch", 9.1, 9.5, ""),
+    ]
+    lanes = ["gpu-control", "cpu-worker-0", "cpu-worker-1", "opencl-queue"]
+    events = [
+        Event(0, lanes.index(lane), task, kind, int(a * MS), int(b * MS), detail)
+        for lane, task, kind, a, b, detail in rows
+    ]
+    return Timeline(lanes=lanes, events=events, steps=[(0, 0, 10 * MS)])
+
+
+def test_wake_up_latency_is_its_own_cause():
+    idle = idle_by_cause(late_wake_timeline())
+    assert idle["gpu-control"] == pytest.approx({"wait:g": 2.0, "c": 5.7, "wake-up": 0.4})
+    assert idle["cpu-worker-0"] == pytest.approx({"b": 6.0, "wake-up": 0.2})
+    assert idle["cpu-worker-1"] == pytest.approx({"g": 3.0, "wake-up": 0.5})
+
+
+def test_wake_up_latency_of_the_aggregates_matches_the_events():
+    from profiles.aggregate import RunAggregates
+
+    tl = late_wake_timeline()
+    agg = RunAggregates(tl.lanes, queue_lane=3)
+    agg.fold(tl.steps, [tuple(vars(e).values()) for e in tl.events])
+    exact = idle_by_cause(tl)
+    assert agg.idle_by_cause() == {k: pytest.approx(v) for k, v in exact.items()}
 
 
 def test_unrecorded_time_is_what_no_span_covers():
