@@ -22,7 +22,13 @@ from .stats import (
     whole_run,
 )
 from .timeline import Event, Timeline, read_stream
-from .trace import check_nesting, chrome_trace, save_chrome_trace
+from .trace import (
+    check_nesting,
+    chrome_trace,
+    merged_chrome_trace,
+    save_chrome_trace,
+    save_merged_chrome_trace,
+)
 
 __all__ = [
     "Event",
@@ -45,6 +51,8 @@ __all__ = [
     "read_stream",
     "report_figure",
     "save_chrome_trace",
+    "save_merged_chrome_trace",
+    "merged_chrome_trace",
     "step_summary",
     "task_durations_ms",
     "task_stats",

@@ -1,6 +1,7 @@
 """Kinds of span, what counts as work, busy time and device activity, what an idle or
-wait span waited for and how much of it was wake-up latency: the one definition that the timeline statistics
-(:mod:`profiles.stats`) and the run's aggregates (:mod:`profiles.aggregate`) share."""
+wait span waited for and how much of it was wake-up latency: the one definition that the
+timeline statistics (:mod:`profiles.stats`) and the run's aggregates
+(:mod:`profiles.aggregate`) share."""
 
 from __future__ import annotations
 

@@ -27,6 +27,10 @@ def test_figure4_writes_report_traces_and_summary(tmp_path):
         assert set(stats["utilisation"]) == set(tl.lanes)
         assert stats["critical_path"] and 0 <= stats["cpu_gpu_overlap"] <= 1
         assert stats["steps_kept"] == "0-11" and not tl.trimmed
+    merged = json.loads((tmp_path / "trace.json").read_text())  # both modes, one time zero
+    assert check_nesting(merged) == []
+    processes = {e["args"]["name"] for e in merged["traceEvents"] if e["name"] == "process_name"}
+    assert {"shared: pile / shared", "copy: pile / copy"} <= processes
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     ratio = on_disk["copy"]["step_ms"]["median"] / on_disk["shared"]["step_ms"]["median"]
     assert on_disk["copy_over_shared"] == pytest.approx(ratio)

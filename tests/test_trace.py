@@ -3,6 +3,7 @@ import json
 import pytest
 
 from profiles import Event, Timeline, check_nesting, chrome_trace, save_chrome_trace
+from profiles.trace import DEVICE_PID, PID, merged_chrome_trace
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -47,6 +48,12 @@ def thread_names(trace) -> dict[int, str]:
     return {e["tid"]: e["args"]["name"] for e in trace["traceEvents"] if e["name"] == "thread_name"}
 
 
+def process_names(trace) -> dict[int, str]:
+    return {
+        e["pid"]: e["args"]["name"] for e in trace["traceEvents"] if e["name"] == "process_name"
+    }
+
+
 def spans(trace):
     return [e for e in trace["traceEvents"] if e["ph"] == "X"]
 
@@ -54,14 +61,23 @@ def spans(trace):
 def test_trace_format_and_units():
     trace = chrome_trace(run_with_overlapping_device_spans())
     assert trace["displayTimeUnit"] == "ms"
-    process = [e for e in trace["traceEvents"] if e["name"] == "process_name"]
-    assert [p["args"]["name"] for p in process] == ["paper / copy"]
-    assert {e["pid"] for e in trace["traceEvents"]} == {process[0]["pid"]}
+    # the host's threads in one process, the device's tracks in another
+    assert process_names(trace) == {PID: "paper / copy", DEVICE_PID: "OpenCL device"}
+    assert {e["pid"] for e in trace["traceEvents"]} == {PID, DEVICE_PID}
+    device = {thread_names(trace)[e["tid"]] for e in spans(trace) if e["pid"] == DEVICE_PID}
+    assert device == {"opencl-queue", "opencl-copies", "opencl-maps"}
     dispatch = [e for e in spans(trace) if e["cat"] == "dispatch"]
     assert [(e["ts"], e["dur"]) for e in dispatch] == [(0.0, 1000.0), (10000.0, 1000.0)]
     assert dispatch[1]["args"] == {"step": 1, "task": "k", "detail": ""}
     assert all(isinstance(e["ts"], float) and isinstance(e["dur"], float) for e in spans(trace))
-    assert {e["cat"] for e in spans(trace)} >= {"idle", "wait", "cpu", "gpu_kernel", "copy"}
+    assert {e["cat"] for e in spans(trace)} >= {"wait", "cpu", "gpu_kernel", "copy"}
+    assert "idle" not in {e["cat"] for e in spans(trace)}  # idle is the gap between slices
+    with_idle = chrome_trace(run_with_overlapping_device_spans(), idle=True)
+    assert "idle" in {e["cat"] for e in spans(with_idle)}
+    assert check_nesting(with_idle) == []
+    # a device command is named by its kernel's label, its task in args
+    kernels = [e for e in spans(trace) if e["cat"] == "gpu_kernel"]
+    assert {(e["name"], e["args"]["task"]) for e in kernels} == {("smooth", "k")}
     steps = [e for e in spans(trace) if e["cat"] == "step"]
     assert [e["name"] for e in steps] == ["step 0", "step 1"]
 
@@ -165,3 +181,111 @@ def test_a_trimmed_timeline_says_which_steps_it_kept():
     steps = [e["name"] for e in trace["traceEvents"] if e.get("cat") == "step"]
     assert steps == ["step 0", "step 4", "step 5"]
     assert check_nesting(trace) == []
+
+
+def test_flow_events_link_tasks_that_enabled_each_other_on_other_threads():
+    from test_stats import diamond
+
+    tl = diamond()  # a(gpu) -> b, c (cpu) -> d(gpu), three steps
+    trace = chrome_trace(tl, idle=True)
+    assert check_nesting(trace) == []
+    events = trace["traceEvents"]
+    starts = {e["id"]: e for e in events if e["ph"] == "s"}
+    finishes = {e["id"]: e for e in events if e["ph"] == "f"}
+    assert starts.keys() == finishes.keys() and len(starts) == 4 * 3  # every edge, every step
+    names = thread_names_of(trace)
+
+    def slice_at(point):
+        """The task of the slice the flow point binds to (it lies inside it)."""
+        (task,) = {
+            e["args"]["task"]
+            for e in spans(trace)
+            if (e["pid"], e["tid"]) == (point["pid"], point["tid"])
+            and e["ts"] <= point["ts"] <= e["ts"] + e["dur"]
+            and e["cat"] != "step"
+        }
+        return task
+
+    linked = set()
+    for i, s in starts.items():
+        f = finishes[i]
+        assert f["bp"] == "e" and s["cat"] == f["cat"] and s["name"] == f["name"]
+        u, v = slice_at(s), slice_at(f)
+        assert [u, v] in tl.meta["edges"] and s["name"] == f"{u} -> {v}"
+        assert names[(s["pid"], s["tid"])] != names[(f["pid"], f["tid"])]
+        linked.add((u, v))
+    assert linked == {("a", "b"), ("a", "c"), ("b", "d"), ("c", "d")}
+    # a's flows leave its device command; d's arrive at its dispatch on the control thread
+    a_out = [s for s in starts.values() if s["name"].startswith("a ->")]
+    assert {s["pid"] for s in a_out} == {DEVICE_PID}
+
+
+def thread_names_of(trace) -> dict[tuple[int, int], str]:
+    return {
+        (e["pid"], e["tid"]): e["args"]["name"]
+        for e in trace["traceEvents"]
+        if e["name"] == "thread_name"
+    }
+
+
+def test_counters_for_busy_workers_and_queue_depth():
+    from test_stats import diamond
+
+    trace = chrome_trace(diamond())
+    counters = [e for e in trace["traceEvents"] if e["ph"] == "C"]
+    busy = [e["args"]["busy workers"] for e in counters if e["name"] == "busy workers"]
+    depth = [e["args"]["queue depth"] for e in counters if e["name"] == "queue depth"]
+    assert max(busy) == 2 and busy[-1] == 0 and min(busy) == 0
+    assert {e["pid"] for e in counters if e["name"] == "queue depth"} == {DEVICE_PID}
+    # d's kernel and copy overlap: two commands in the queue at once, none at the end
+    assert max(depth) == 2 and depth[-1] == 0
+
+
+def test_wake_up_latency_is_a_slice_of_its_own():
+    from test_stats import late_wake_timeline
+
+    trace = chrome_trace(late_wake_timeline())
+    assert check_nesting(trace) == []
+    late = sorted(
+        (thread_names(trace)[e["tid"]], round(e["dur"], 3))
+        for e in spans(trace)
+        if e["cat"] == "wake-up"
+    )
+    us = 1000.0
+    assert late == [
+        ("cpu-worker-0", 0.2 * us),
+        ("cpu-worker-1", 0.5 * us),
+        ("gpu-control", 0.1 * us),
+        ("gpu-control", 0.3 * us),  # inside the wait span on g
+    ]
+
+
+def test_a_merged_trace_gives_each_run_its_processes_and_a_shared_time_zero():
+    one = run_with_overlapping_device_spans()
+    later = Timeline(
+        lanes=one.lanes,
+        events=[
+            Event(e.step, e.lane, e.task, e.kind, e.start_ns + 7 * MS, e.end_ns + 7 * MS, e.detail)
+            for e in one.events
+        ],
+        steps=[(s, a + 7 * MS, b + 7 * MS) for s, a, b in one.steps],
+        meta={"scene": "paper", "mode": "shared"},
+    )
+    merged = merged_chrome_trace({"copy": one, "shared": later})
+    assert check_nesting(merged) == []
+    names = process_names(merged)
+    assert sorted(names.values()) == [
+        "copy: OpenCL device",
+        "copy: paper / copy",
+        "shared: OpenCL device",
+        "shared: paper / shared",
+    ]
+    first_step = {
+        names[e["pid"]].split(":")[0]: e["ts"] for e in spans(merged) if e["name"] == "step 0"
+    }
+    assert first_step == {"copy": 0.0, "shared": 0.0}  # each run's time zero: its first step
+    own = chrome_trace(later)
+    assert sorted(e["ts"] for e in spans(merged) if names[e["pid"]].startswith("shared")) == sorted(
+        e["ts"] for e in spans(own)
+    )
+    assert set(merged["otherData"]["runs"]) == {"copy", "shared"}

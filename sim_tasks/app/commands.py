@@ -208,6 +208,14 @@ def cmd_report(args) -> int:
         raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
     except ValueError as exc:  # a step or extent the timelines cannot draw
         raise OptionError(str(exc)) from None
+    if args.vs:  # one trace of the compared runs, each from its first step's start
+        from profiles.trace import save_merged_chrome_trace
+
+        runs: dict = {}
+        for label, tl in panels:
+            runs[label if label not in runs else f"{label} #{len(runs) + 1}"] = tl
+        trace = save_merged_chrome_trace(runs, Path(out).with_suffix(".trace.json"))
+        print(f"wrote {trace}")
     print(f"wrote {out}")
     return 0
 

@@ -17,6 +17,7 @@ from profiles import (
     median_step,
     overlap_fraction,
     save_chrome_trace,
+    save_merged_chrome_trace,
     task_stats,
     utilisation,
     whole_run,
@@ -88,8 +89,9 @@ def run_figure4(
 ) -> dict[str, Any]:
     """Run ``scene`` in both memory modes and write the report, traces and summary.
 
-    Writes ``out/figure4.html``, ``out/<mode>/timeline.json``, ``out/<mode>/trace.json``
-    and ``out/summary.json``; returns the summary.
+    Writes ``out/figure4.html``, ``out/<mode>/timeline.json``, ``out/<mode>/trace.json``,
+    both modes in one trace ``out/trace.json`` and ``out/summary.json``; returns the
+    summary.
     """
     check_step(step, steps)
     device = open_device() if scene.n_small else None
@@ -131,6 +133,10 @@ def run_figure4(
         panels.append((f"({'ab'[len(panels)]}) {mode} memory", result.timeline))
     summary["copy_over_shared"] = (
         summary["copy"]["step_ms"]["median"] / summary["shared"]["step_ms"]["median"]
+    )
+    # One trace of both modes, each from its first step's start.
+    save_merged_chrome_trace(
+        dict(zip(MODES, (tl for _, tl in panels), strict=True)), out / "trace.json"
     )
     panels += extra_panels or []
     write_report(
