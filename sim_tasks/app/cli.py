@@ -307,10 +307,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_parser(sub).add_argument("--device", default=None, help=DEVICE_HELP)
     add_replay_parser(sub)
 
-    graph = sub.add_parser("graph", help="write a scene's step graph (Mermaid or DOT)")
+    graph = sub.add_parser(
+        "graph", help="write a scene's step graph (Mermaid or DOT text, an SVG or HTML picture)"
+    )
     graph.add_argument("--scene", default="paper")
     graph.add_argument("--cpu-workers", type=_positive, default=3)
-    graph.add_argument("--format", choices=["mermaid", "dot"], default="mermaid")
+    graph.add_argument("--format", choices=["mermaid", "dot", "svg", "html"], default="mermaid")
+    graph.add_argument(
+        "--timeline",
+        default=None,
+        help="a timeline.json: show each task's measured median time (svg and html)",
+    )
     graph.add_argument(
         "--mode",
         choices=["none", "shared", "mapped", "copy"],

@@ -141,7 +141,7 @@ def cmd_sweep(args) -> int:
         warmup=args.warmup,
         cost_steps=args.cost_steps,
     )
-    json_path, html_path = write_sweep(sweep, args.out)
+    json_path, html_path = write_sweep(sweep, args.out, scene.accuracy)
     print(format_fronts(sweep))
     print(f"\nwrote {json_path} and {html_path}")
     return 0
@@ -221,6 +221,21 @@ def cmd_report(args) -> int:
 
 
 def cmd_graph(args) -> int:
+    if args.format in ("svg", "html"):
+        from .graphpage import write_step_graph_picture
+
+        if args.out == "-":
+            raise OptionError(f"--format {args.format} needs --out FILE, got '-'")
+        tl = _load_timeline(args.timeline) if args.timeline is not None else None
+        scene = load_scene(args.scene)
+        try:
+            path = write_step_graph_picture(
+                scene, args.cpu_workers, args.format, args.mode, args.out, tl
+            )
+        except OSError as exc:
+            raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
+        print(f"wrote {path}")
+        return 0
     from .drawing import step_graph_text
 
     text = step_graph_text(load_scene(args.scene), args.cpu_workers, args.format, args.mode)

@@ -380,83 +380,19 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
-def write_sweep(sweep: dict[str, Any], out: str | Path) -> tuple[Path, Path]:
+def write_sweep(
+    sweep: dict[str, Any], out: str | Path, targets: dict[str, float] | None = None
+) -> tuple[Path, Path]:
     """``out/sweep.json`` (an unbounded error, from a missed probe contact, as ``null``)
-    and ``out/speed_vs_error.html``."""
+    and ``out/speed_vs_error.html`` (:mod:`sim_tasks.studies.sweeppage`; ``targets``: the
+    scene's ``[accuracy]`` targets, whose cheapest setting the page names)."""
+    from .sweeppage import write_sweep_page
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "sweep.json"
     path.write_text(json.dumps(_finite_or_none(sweep), indent=2, allow_nan=False) + "\n")
-    return path, write_plot(sweep, out / "speed_vs_error.html")
-
-
-def _plotted(error: float) -> float | None:
-    """An error on a log axis: zero lifted to 1e-18, an unbounded one left out."""
-    return max(error, 1e-18) if math.isfinite(error) else None
-
-
-def write_plot(sweep: dict[str, Any], path: Path) -> Path:
-    """Cost against each error, log-log, one panel per metric, the front joined."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
-    metrics_ = list(sweep["pareto"])
-    fig = make_subplots(
-        rows=1, cols=len(metrics_), subplot_titles=metrics_, horizontal_spacing=0.06
-    )
-    settings = sweep["settings"]
-    colours = {"float32": "#1f77b4", "float64": "#d62728"}
-    for col, metric in enumerate(metrics_, start=1):
-        for precision, colour in colours.items():
-            pts = [s for s in settings if s["precision"] == precision]
-            if not pts:
-                continue
-            fig.add_trace(
-                go.Scatter(
-                    x=[s["ms_per_sim_s"] / 1000 for s in pts],
-                    y=[_plotted(s[metric]) for s in pts],
-                    mode="markers",
-                    marker={
-                        "color": colour,
-                        "size": 9,
-                        "symbol": ["circle" if s["sort"] else "square" for s in pts],
-                    },
-                    name=precision,
-                    legendgroup=precision,
-                    showlegend=col == 1,
-                    text=[label(s) for s in pts],
-                    hovertemplate="%{text}<br>cost %{x:.3g} s per simulated s<br>"
-                    + metric
-                    + " %{y:.3g}<extra></extra>",
-                ),
-                row=1,
-                col=col,
-            )
-        front = [settings[i] for i in sweep["pareto"][metric]]
-        fig.add_trace(
-            go.Scatter(
-                x=[s["ms_per_sim_s"] / 1000 for s in front],
-                y=[_plotted(s[metric]) for s in front],
-                mode="lines",
-                line={"color": "black", "dash": "dot"},
-                name="Pareto front",
-                legendgroup="front",
-                showlegend=col == 1,
-                hoverinfo="skip",
-            ),
-            row=1,
-            col=col,
-        )
-        fig.update_xaxes(type="log", title_text="s per simulated s", row=1, col=col)
-        fig.update_yaxes(type="log", row=1, col=col)
-    fig.update_layout(
-        title=f"hetsim speed against error: {sweep['scene']} (circles: sort on, squares: off)",
-        height=480,
-        width=380 * len(metrics_) + 120,
-        template="plotly_white",
-    )
-    fig.write_html(path, include_plotlyjs=True)
-    return path
+    return path, write_sweep_page(sweep, out / "speed_vs_error.html", targets)
 
 
 def choose_setting(sweep: dict[str, Any], targets: dict[str, float]) -> dict[str, Any]:
