@@ -1,10 +1,10 @@
 import math
 
 import pytest
+from test_report import javascript_errors, render
 
 from sim_tasks.studies.sweep import ERROR_METRICS, pareto_front
 from sim_tasks.studies.sweeppage import cost_range, knee, pick, write_sweep_page
-from test_report import javascript_errors, render
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -33,9 +33,7 @@ def hand_sweep() -> dict:
                 **errors,
             }
         )
-    fronts = {
-        m: pareto_front([(s["ms_per_sim_s"], s[m]) for s in settings]) for m in ERROR_METRICS
-    }
+    fronts = {m: pareto_front([(s["ms_per_sim_s"], s[m]) for s in settings]) for m in ERROR_METRICS}
     return {"scene": "made-up", "cost_steps": 30, "settings": settings, "pareto": fronts}
 
 

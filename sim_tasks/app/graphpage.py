@@ -18,6 +18,7 @@ from typing import Any
 import networkx as nx
 
 from taskgraph import TaskGraph
+from taskgraph.task import Affinity
 
 #: Fill colour and legend text per kind of task.
 KINDS = {
@@ -84,7 +85,7 @@ def lay_out(
         left = (pic.width - row_w) / 2
         for x, name in enumerate(layer):
             task = graph[name]
-            kind = "sync" if task.meta.get("sync") else task.affinity.value
+            kind = "sync" if task.meta.get("sync") else Affinity.parse(task.affinity, name).value
             pic.nodes[name] = (
                 left + x * (NODE_W + GAP_X) + NODE_W / 2,
                 MARGIN + LEGEND_H + y * (NODE_H + GAP_Y) + NODE_H / 2,
