@@ -101,6 +101,13 @@ def pick(sweep: dict[str, Any], targets: dict[str, float] | None) -> tuple[str, 
     return text, named
 
 
+def _error_text(error: float) -> str:
+    """An error for the table: "0" when exact, "unbounded" for a missed probe contact."""
+    if error == 0:
+        return "0"
+    return "unbounded" if math.isinf(error) else f"{error:.3g}"
+
+
 def settings_table(sweep: dict[str, Any], picked: list[dict]) -> str:
     """Every setting as an HTML table row, the picked ones in class ``picked``."""
     metrics = list(sweep["pareto"])
@@ -111,7 +118,7 @@ def settings_table(sweep: dict[str, Any], picked: list[dict]) -> str:
     for s in sweep["settings"]:
         cls = ' class="picked"' if any(s is p for p in picked) else ""
         cells = [
-            f"t_c/{s['steps_per_contact']:g} ({s['dt_s']:.3g} s)",
+            f"t_c/{s['steps_per_contact']:g}" + (f" ({s['dt_s']:.3g} s)" if "dt_s" in s else ""),
             s["precision"],
             "on" if s["sort"] else "off",
             s["mode"],
@@ -119,7 +126,7 @@ def settings_table(sweep: dict[str, Any], picked: list[dict]) -> str:
             f"{s['step_ms']:.3g} ({s.get('step_ms_p10', math.nan):.3g}-"
             f"{s.get('step_ms_p90', math.nan):.3g})",
             f"{cost_s(s):.3g}",
-            *[("0" if s[m] == 0 else f"{s[m]:.3g}") for m in metrics],
+            *[_error_text(s.get(m, math.nan)) for m in metrics],
         ]
         out.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
     out.append("</tbody></table>")
