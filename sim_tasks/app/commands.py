@@ -154,7 +154,7 @@ def cmd_sweep(args) -> int:
         warmup=args.warmup,
         cost_steps=args.cost_steps,
     )
-    json_path, html_path = write_sweep(sweep, args.out)
+    json_path, html_path = write_sweep(sweep, args.out, scene.accuracy)
     print(format_fronts(sweep))
     print(f"\nwrote {json_path} and {html_path}")
     return 0
@@ -227,11 +227,34 @@ def cmd_report(args) -> int:
         raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
     except ValueError as exc:  # a step or extent the timelines cannot draw
         raise OptionError(str(exc)) from None
+    if args.vs:  # one trace of the compared runs, each from its first step's start
+        from profiles.trace import save_merged_chrome_trace
+
+        runs: dict = {}
+        for label, tl in panels:
+            runs[label if label not in runs else f"{label} #{len(runs) + 1}"] = tl
+        trace = save_merged_chrome_trace(runs, Path(out).with_suffix(".trace.json"))
+        print(f"wrote {trace}")
     print(f"wrote {out}")
     return 0
 
 
 def cmd_graph(args) -> int:
+    if args.format in ("svg", "html"):
+        from .graphpage import write_step_graph_picture
+
+        if args.out == "-":
+            raise OptionError(f"--format {args.format} needs --out FILE, got '-'")
+        tl = _load_timeline(args.timeline) if args.timeline is not None else None
+        scene = load_scene(args.scene)
+        try:
+            path = write_step_graph_picture(
+                scene, args.cpu_workers, args.format, args.mode, args.out, tl
+            )
+        except OSError as exc:
+            raise OutputError(f"--out {args.out!r} cannot be written: {exc.strerror}") from None
+        print(f"wrote {path}")
+        return 0
     from .drawing import step_graph_text
 
     text = step_graph_text(load_scene(args.scene), args.cpu_workers, args.format, args.mode)

@@ -19,6 +19,7 @@ from profiles import (
     median_step,
     overlap_fraction,
     save_chrome_trace,
+    save_merged_chrome_trace,
     task_stats,
     utilisation,
     whole_run,
@@ -93,12 +94,12 @@ def run_figure4(
 ) -> dict[str, Any]:
     """Run ``scene`` in both memory modes and write the report, traces and summary.
 
-    Writes ``out/figure4.html``, ``out/<mode>/timeline.json``, ``out/<mode>/trace.json``
-    and ``out/summary.json``; returns the summary. With ``repeat`` N > 1 the modes run N
-    times, interleaved (shared, copy, shared, copy, ...), the later runs' files under
-    ``out/repeat-<k>/<mode>/``; the page draws the first runs and the summary's
-    ``repeats`` and ``copy_over_shared_spread`` give the ratio's spread
-    (:func:`ratio_spread`).
+    Writes ``out/figure4.html``, ``out/<mode>/timeline.json``, ``out/<mode>/trace.json``,
+    both modes in one trace ``out/trace.json`` and ``out/summary.json``; returns the
+    summary. With ``repeat`` N > 1 the modes run N times, interleaved (shared, copy,
+    shared, copy, ...), the later runs' files under ``out/repeat-<k>/<mode>/``; the page
+    draws the first runs and the summary's ``repeats`` and ``copy_over_shared_spread``
+    give the ratio's spread (:func:`ratio_spread`).
     """
     if repeat < 1:
         raise OptionError(f"--repeat must be 1 or more, got {repeat}")
@@ -152,6 +153,10 @@ def run_figure4(
     spread = ratio_spread(runs["shared"], runs["copy"])
     summary["repeats"] = spread["repeats"]
     summary["copy_over_shared_spread"] = {k: v for k, v in spread.items() if k != "repeats"}
+    # One trace of both modes, each from its first step's start.
+    save_merged_chrome_trace(
+        dict(zip(MODES, (tl for _, tl in panels), strict=True)), out / "trace.json"
+    )
     panels += extra_panels or []
     try:
         write_report(
