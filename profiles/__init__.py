@@ -5,11 +5,11 @@ Plugs into ``taskgraph`` as an observer; never imports ``sim_tasks`` or ``kernel
 
 from .aggregate import Histogram, RunAggregates
 from .costmodel import FittedCosts, TaskCost, fit_costs, fit_link
+from .critical_path import critical_path
 from .recorder import Recorder
 from .report import report_figure, write_report
 from .run import InsertedTask, Particles, RunDescription
 from .stats import (
-    critical_path,
     default_skip_steps,
     idle_by_cause,
     median_step,

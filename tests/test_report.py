@@ -6,9 +6,9 @@ import sys
 import pytest
 
 from profiles import Event, Timeline, report_figure, write_report
+from profiles.critical_path import complete_critical_path
 from profiles.report import STYLES, class_styles, panel_rows, shown_step, span_classes
 from profiles.run import RunDescription
-from profiles.stats import complete_critical_path
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -7,7 +7,7 @@ where the timeline has some. GPU work is blue (kernels dark, dispatch light), CP
 has one colour per task family (named in the legend), idle, wait, copy and map spans are
 grays. Bars show their task's name where it fits. A bar of a task whose work in the step
 is longer than its p90 over the measured steps has an orange outline; the step's
-:func:`~profiles.stats.complete_critical_path` is drawn over the bars (its spans
+:func:`~profiles.critical_path.complete_critical_path` is drawn over the bars (its spans
 outlined in black, its waits as dashed lines). A predicted panel (a replay) is tinted and
 its bars hatched.
 
@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING, Any
 
 from taskgraph import GPU_LANE_NAME
 
-from ..stats import complete_critical_path, default_skip_steps, queue_lane, task_stats
+from ..critical_path import complete_critical_path
+from ..stats import default_skip_steps, queue_lane, task_stats
 from ..timeline import Event, Timeline
 from ..trace import QUEUE_SPLIT, track_of
 from .steps import shown_step, step_window

@@ -10,14 +10,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..aggregate import RunAggregates
+from ..critical_path import PATH_CAUSES, complete_critical_path, path_frequency
 from ..stats import (
-    PATH_CAUSES,
-    complete_critical_path,
     default_skip_steps,
     idle_by_cause,
     measured_steps,
     overlap_fraction,
-    path_frequency,
     percentiles,
     task_stats,
     unrecorded_ms,

@@ -1,11 +1,11 @@
-"""The complete critical path (profiles.stats.complete_critical_path) on hand-built steps
+"""The complete critical path (profiles.critical_path.complete_critical_path) on hand-built steps
 with known answers."""
 
 import pytest
 
 from profiles import Event, Timeline
+from profiles.critical_path import complete_critical_path, path_frequency
 from profiles.run import RunDescription
-from profiles.stats import complete_critical_path, path_frequency
 
 MS = 1_000_000
 LANES = ["gpu-control", "cpu-worker-0", "cpu-worker-1", "opencl-queue"]
