@@ -6,6 +6,12 @@ field on the device by the norm, while a third CPU task histograms the previous 
 The run's timeline is written as JSON.
 
 Run: ``python examples/custom_graph.py --steps 20 --out out/custom_graph``
+
+Benchmark it against a numpy version of the same step, and gate a change with a baseline
+(``docs/benchmarks.md``)::
+
+    hetsim bench --graph examples/custom_graph.py:build \
+        --reference examples/custom_graph.py:reference --json out/graph.json
 """
 
 from __future__ import annotations
@@ -123,6 +129,33 @@ def initial_data(n: int, halves: int = 2, seed: int = 7) -> DataStore:
             "counts": np.zeros(16, np.int64),
         }
     )
+
+
+#: Field length of :func:`build` (the benchmark's size).
+BENCH_N = 1 << 18
+
+
+def build(device, n: int = BENCH_N):
+    """``hetsim bench --graph`` entry point: the step graph and its initial data (no
+    memory policy: the benchmark attaches the mode's)."""
+    return build_graph(device, n), initial_data(n)
+
+
+def reference(device, n: int = BENCH_N):
+    """``hetsim bench --reference`` entry point: one step of the same computation in
+    numpy (smooth, normalise, histogram), as a zero-argument function."""
+    data = initial_data(n)
+    u = data["u"].copy()
+    counts = np.zeros(16, np.int64)
+
+    def step() -> None:
+        nonlocal u
+        histogram(u, counts)
+        padded = np.concatenate((u[:1], u, u[-1:]))
+        w = 0.25 * padded[:-2] + 0.5 * padded[1:-1] + 0.25 * padded[2:]
+        u = (w / np.sqrt(np.sum(w.astype(np.float64) ** 2))).astype(np.float32)
+
+    return step
 
 
 def main(

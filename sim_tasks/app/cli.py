@@ -46,6 +46,25 @@ DEVICE_HELP = (
 )
 
 
+def _add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--workers N`` and ``--cluster ADDR``: where a study's independent runs go."""
+    parser.add_argument(
+        "--workers",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="run the independent runs on a local Dask cluster of N single-threaded worker "
+        "processes (needs pip install hetsim[dask]; docs/scale-out.md)",
+    )
+    parser.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDR",
+        help="'local' (a local Dask cluster, one worker per core unless --workers) or a "
+        "Dask scheduler's address, tcp://HOST:PORT",
+    )
+
+
 # -- parsers of the bench and replay subcommands ------------------------------------------
 def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="the short suite (40-70 s on 2 cores)")
@@ -75,6 +94,36 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
         help="also exit 1 when a performance target is missed",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument(
+        "--graph",
+        metavar="MOD:FUNC",
+        default=None,
+        help="benchmark your own graph instead of the suite: FUNC(device) returns "
+        "(TaskGraph, DataStore); MOD is a module or a .py file (docs/benchmarks.md)",
+    )
+    parser.add_argument(
+        "--reference",
+        metavar="MOD:FUNC",
+        default=None,
+        help="with --graph: FUNC(device) returns a one-step function, timed in blocks "
+        "interleaved with the graph's (the in-run ratio)",
+    )
+    parser.add_argument(
+        "--gate-factor",
+        type=float,
+        default=None,
+        metavar="F",
+        help="with --graph: time and ratio figures regress only beyond xF (default: the "
+        "suite's gates)",
+    )
+    parser.add_argument(
+        "--matrix",
+        metavar="FILE",
+        default=None,
+        help="run a TOML or JSON list of benchmark configurations, one Dask task each "
+        "(docs/scale-out.md)",
+    )
+    _add_cluster_arguments(parser)
 
 
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:

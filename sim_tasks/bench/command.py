@@ -12,6 +12,28 @@ from .results import BenchFileError, compare, load_results, save_results
 from .suite import SECTIONS, run_suite
 
 
+def _run_graph_or_matrix(args: argparse.Namespace, progress) -> dict | None:
+    """The results of ``--graph`` (:mod:`sim_tasks.bench.usergraph`) or ``--matrix``
+    (:mod:`sim_tasks.bench.matrix`); None after printing an error about the options."""
+    if args.graph and args.matrix:
+        print("hetsim bench: error: give --graph or --matrix, not both", file=sys.stderr)
+        return None
+    if args.matrix:
+        from .matrix import run_matrix
+
+        return run_matrix(args.matrix, args.workers, args.cluster, quick=args.quick)
+    if args.reference and not args.graph:
+        print("hetsim bench: error: --reference needs --graph", file=sys.stderr)
+        return None
+    from dataclasses import replace
+
+    from .usergraph import QUICK_GRAPH, GraphBenchConfig, run_graph_bench
+
+    config = QUICK_GRAPH if args.quick else GraphBenchConfig()
+    config = replace(config, gate_factor=args.gate_factor)
+    return run_graph_bench(args.graph, args.reference, config, progress=progress)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """``hetsim bench``: 0 when nothing regressed, 1 on a regression (or a missed target
     with ``--require-targets``), 2 when a file or an option is wrong."""
@@ -27,6 +49,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 print("hetsim bench: error: --results needs --baseline", file=sys.stderr)
                 return 2
             current = load_results(args.results)
+        elif args.graph or args.matrix:
+            measured = _run_graph_or_matrix(args, progress)
+            if measured is None:
+                return 2
+            current = measured
+            print(format_results(current))
+            if "graph" in current:
+                from .usergraph import format_graph
+
+                print(format_graph(current))
+            if args.json:
+                save_results(current, args.json)
+                print(f"\nwrote {args.json}")
         else:
             sections = None
             if args.only:
