@@ -339,6 +339,25 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--cost-steps", type=_positive, default=60)
     sw.add_argument("--device", default=None, help=DEVICE_HELP)
 
+    _add_cluster_arguments(sw)
+
+    batch = sub.add_parser(
+        "batch",
+        help="run many scenes, one folder each, with a combined table (docs/scale-out.md)",
+    )
+    batch.add_argument(
+        "scenes", nargs="+", metavar="SCENE_OR_DIR", help="presets, TOML files or folders of them"
+    )
+    batch.add_argument("--steps", type=_positive, default=100, help="steps per scene")
+    batch.add_argument("--out", required=True, help="output folder: OUT/<scene>/, batch.json")
+    batch.add_argument("--cpu-workers", type=_positive, default=None)
+    batch.add_argument("--mode", default=None, choices=["shared", "mapped", "copy"])
+    batch.add_argument(
+        "--resume", action="store_true", help="skip the scenes OUT already holds a finished run of"
+    )
+    batch.add_argument("--force", action="store_true", help="run every scene again")
+    _add_cluster_arguments(batch)
+
     rep = sub.add_parser("report", help="the timeline report of any recorded run")
     rep.add_argument("timeline", help="a timeline.json")
     rep.add_argument(
@@ -389,6 +408,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "sweep": _handler(".commands", "cmd_sweep"),
     "bench": _handler("..bench.command", "cmd_bench"),
     "replay": _handler("..studies.prediction", "cmd_replay"),
+    "batch": _handler("..studies.batch", "cmd_batch"),
     "report": _handler(".commands", "cmd_report"),
     "graph": _handler(".commands", "cmd_graph"),
     "devices": _handler(".commands", "cmd_devices"),
