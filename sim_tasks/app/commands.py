@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 from ..errors import CheckpointError, InputFileError, OptionError, OutputError
 from ..model.footprint import parse_size
@@ -126,21 +127,27 @@ def _list(value: str, name: str, parse=str, allowed=None) -> list:
 
 
 def cmd_sweep(args) -> int:
+    from ..studies.cluster import open_pool
     from ..studies.sweep import format_fronts, run_sweep, write_sweep
 
     scene = load_scene(args.scene)
     sorts = {"on": True, "off": False}
-    sweep = run_sweep(
-        scene,
-        steps_per_contact=_list(args.steps_per_contact, "steps-per-contact", float),
-        precisions=_list(args.precisions, "precisions", allowed={"float32", "float64"}),
-        sorts=[sorts[v] for v in _list(args.sort, "sort", allowed=set(sorts))],
-        modes=_list(args.modes, "modes", allowed={"shared", "mapped", "copy"}),
-        workers=_list(args.cpu_workers, "cpu-workers", int),
-        horizon=args.horizon,
-        warmup=args.warmup,
-        cost_steps=args.cost_steps,
-    )
+    grid: dict[str, Any] = {
+        "steps_per_contact": _list(args.steps_per_contact, "steps-per-contact", float),
+        "precisions": _list(args.precisions, "precisions", allowed={"float32", "float64"}),
+        "sorts": [sorts[v] for v in _list(args.sort, "sort", allowed=set(sorts))],
+        "modes": _list(args.modes, "modes", allowed={"shared", "mapped", "copy"}),
+        "workers": _list(args.cpu_workers, "cpu-workers", int),
+    }
+    with open_pool(args.workers, args.cluster) as pool:  # options checked first
+        sweep = run_sweep(
+            scene,
+            **grid,
+            horizon=args.horizon,
+            warmup=args.warmup,
+            cost_steps=args.cost_steps,
+            pool=pool,
+        )
     json_path, html_path = write_sweep(sweep, args.out)
     print(format_fronts(sweep))
     print(f"\nwrote {json_path} and {html_path}")

@@ -23,6 +23,7 @@ each result to disk at once and keep it when the client is interrupted.
 
 from __future__ import annotations
 
+import functools
 import os
 import socket
 import time
@@ -31,7 +32,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from taskgraph import HetsimError
+from taskgraph import HetsimError, RunFailure
 
 from ..errors import OptionError
 
@@ -50,6 +51,8 @@ class RunOutcome:
     error: str | None = None
     machine: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
+    #: the exception a failed run raised, where it survives pickling (else None)
+    exception: BaseException | None = None
 
     @property
     def ok(self) -> bool:
@@ -93,16 +96,58 @@ def call_run(fn: Callable[..., Any], key: str, args: tuple, kwargs: dict) -> Run
     machine; runs where the run runs (a Dask worker, or this process). A hetsim error is
     its one-line message; any other exception adds the place it was raised."""
     t0 = time.perf_counter()
+    caught: BaseException | None = None
     try:
         value = fn(*args, **kwargs)
         error = None
     except HetsimError as exc:
-        value, error = None, one_line(exc)
+        value, error, caught = None, one_line(exc), exc
     except Exception as exc:  # noqa: BLE001 - a failing run is reported, the others go on
         where = traceback.extract_tb(exc.__traceback__)[-1]
-        value = None
+        value, caught = None, exc
         error = f"{one_line(exc)} (at {os.path.basename(where.filename)}:{where.lineno})"
-    return RunOutcome(key, value, error, run_machine(), time.perf_counter() - t0)
+    if caught is not None:
+        caught = _portable(caught)
+    return RunOutcome(key, value, error, run_machine(), time.perf_counter() - t0, caught)
+
+
+def _portable(exc: BaseException) -> BaseException | None:
+    """``exc`` without its traceback when it survives a pickle round trip (it goes back
+    to the client), else None."""
+    import pickle
+
+    exc = exc.with_traceback(None)
+    try:
+        again = pickle.loads(pickle.dumps(exc))
+    except Exception:  # noqa: BLE001 - an exception class that does not pickle
+        return None
+    return exc if type(again) is type(exc) and str(again) == str(exc) else None
+
+
+class StudyRunFailed(RunFailure):
+    """A run of a study failed with an error that could not travel back as itself."""
+
+
+def raise_failure(outcome: RunOutcome) -> None:
+    """Raise the exception ``outcome``'s run failed with (a :class:`StudyRunFailed`
+    naming the run and its one-line error when the exception itself did not travel)."""
+    if outcome.exception is not None:
+        raise outcome.exception
+    raise StudyRunFailed(f"run {outcome.key!r} failed: {outcome.error}")
+
+
+@functools.cache
+def worker_device() -> Any:
+    """The OpenCL device of this process, opened once (:func:`taskgraph.open_device`):
+    runs on a worker share it, and with it the programs it has built."""
+    from taskgraph import open_device
+
+    return open_device()
+
+
+def with_worker_device(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args, device=worker_device())``: a run on a worker, on its one device."""
+    return fn(*args, device=worker_device())
 
 
 @dataclass(frozen=True)

@@ -172,6 +172,48 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     return front
 
 
+def warm_scene(scene: Scene, warmup: float, device=None) -> dict[str, np.ndarray]:
+    """The state after ``warmup`` contact times at the scene's own setting."""
+    steps = int(round(warmup * scene.time.steps_per_contact))
+    warm = Simulation(scene, cpu_workers=1, device=device)
+    warm.run(steps)
+    st = warm.state()
+    return {k: st[k] for k in ("small_pos", "small_vel", "large_pos", "large_vel")}
+
+
+def probe_run(probe_scene: Scene, n: float, precision: str, phases: int, device=None) -> dict:
+    """The impact probes and the energy drift of one time step and precision."""
+    dt = time_step(with_setting(probe_scene, n, precision, False))
+    found = scene_probe_errors(probe_scene, dt, precision, phases, device)
+    found["energy_drift"] = energy_drift(probe_scene, dt, precision, device)
+    return found
+
+
+def state_run(
+    s: Scene, horizon: float, sample: bool = True, device=None
+) -> tuple[dict[str, np.ndarray], float]:
+    """Positions after ``horizon`` contact times of setting scene ``s``, and the largest
+    overlap over the small radius seen on the way (0 when not ``sample``)."""
+    steps = int(round(horizon * s.time.steps_per_contact))
+    sim, overlap = _scene_run(s, steps, device, max(1, steps // 8) if sample else steps + 1)
+    st = sim.state()
+    return {"small_pos": st["small_pos"], "large_pos": st["large_pos"]}, overlap
+
+
+def _results(pool, runs, log) -> dict[str, Any]:
+    """Each run's value by key; the first failure is raised as it was raised in the run
+    (so a sweep on a cluster fails with the error it fails with in process)."""
+    from .cluster import raise_failure
+
+    values: dict[str, Any] = {}
+    for outcome in pool.run(runs):
+        if not outcome.ok:
+            raise_failure(outcome)
+        values[outcome.key] = outcome.value
+        log(f"  {outcome.key}: done on {outcome.machine.get('host', '?')}")
+    return values
+
+
 def run_sweep(
     scene: Scene,
     steps_per_contact=(10, 20, 50, 100),
@@ -185,6 +227,7 @@ def run_sweep(
     phases: int = 8,
     device=None,
     log=print,
+    pool=None,
 ) -> dict[str, Any]:
     """Measure every setting of the grid (see the module docstring); returns sweep.json's
     content.
@@ -195,8 +238,17 @@ def run_sweep(
         warmup: contact times the scene runs first (at its own setting) so that every
             setting starts from a state with contacts; 0 starts from the scene's state.
         phases: contact phases per impact probe (evenly spaced over one step).
+        pool: where the independent runs go (:func:`sim_tasks.studies.cluster.open_pool`):
+            the warm-up first, then the reference, every probe, every setting's run and
+            every cost measurement at once. None: in this process, on ``device``. Each run
+            on a cluster opens its worker's device.
     """
-    if device is None and scene.n_small:
+    from .cluster import InProcessPool, Run, with_worker_device
+
+    if pool is None:
+        pool = InProcessPool()
+    local = isinstance(pool, InProcessPool)
+    if local and device is None and scene.n_small:
         device = open_device()
     if device is not None and not device.fp64:
         raise DeviceError(
@@ -205,36 +257,52 @@ def run_sweep(
         )
     t_c = min(contact_times(scene).values())
     probe_scene = scene  # the probes take the box, material and speeds, not the state
+
+    def run(key: str, fn, *args) -> Run:
+        if local:
+            return Run(key, fn, args, {"device": device})
+        return Run(key, with_worker_device, (fn, *args))
+
     if warmup > 0:
         steps = int(round(warmup * scene.time.steps_per_contact))
         log(f"warm-up: {steps} steps at the scene's own setting")
-        warm = Simulation(scene, cpu_workers=1, device=device)
-        warm.run(steps)
-        st = warm.state()
-        scene = scene.with_(
-            small_pos=st["small_pos"],
-            small_vel=st["small_vel"],
-            large_pos=st["large_pos"],
-            large_vel=st["large_vel"],
-        )
-    ref_scene = with_setting(scene, REFERENCE_STEPS_PER_CONTACT, "float64", scene.sort.enabled)
+        warm = _results(pool, [run("warm-up", warm_scene, scene, warmup)], log)
+        scene = scene.with_(**warm["warm-up"])
     ref_steps = int(round(horizon * REFERENCE_STEPS_PER_CONTACT))
-    log(f"reference: float64, dt = t_c/{REFERENCE_STEPS_PER_CONTACT}, {ref_steps} steps")
-    ref_sim, _ = _scene_run(ref_scene, ref_steps, device, ref_steps + 1)
-    reference = ref_sim.state()
+    log(
+        f"reference: float64, dt = t_c/{REFERENCE_STEPS_PER_CONTACT}, {ref_steps} steps; "
+        f"probes, settings and costs: {pool.describe()}"
+    )
+    grid = list(itertools.product(steps_per_contact, precisions))
+    states = list(itertools.product(steps_per_contact, precisions, sorts))
+    costs = list(itertools.product(steps_per_contact, precisions, sorts, modes, workers))
+    ref_scene = with_setting(scene, REFERENCE_STEPS_PER_CONTACT, "float64", scene.sort.enabled)
+    runs = [run("reference", state_run, ref_scene, horizon, False)]
+    runs += [run(f"probes t_c/{n:g} {p}", probe_run, probe_scene, n, p, phases) for n, p in grid]
+    runs += [
+        run(f"state {_key(n, p, so)}", state_run, with_setting(scene, n, p, so), horizon)
+        for n, p, so in states
+    ]
+    runs += [
+        run(
+            f"cost {_key(n, p, so)} {mode} {k}w",
+            measure_cost,
+            with_setting(scene, n, p, so),
+            mode,
+            k,
+            cost_steps,
+        )
+        for n, p, so, mode, k in costs
+    ]
+    values = _results(pool, runs, log)
+    reference = values["reference"][0]
     probes: dict[tuple, dict[str, Any]] = {}
-    for n, precision in itertools.product(steps_per_contact, precisions):
-        dt = time_step(with_setting(probe_scene, n, precision, False))
-        found = scene_probe_errors(probe_scene, dt, precision, phases, device)
-        found["energy_drift"] = energy_drift(probe_scene, dt, precision, device)
-        probes[(n, precision)] = found
-        log(f"dt = t_c/{n:g} {precision} probes: " + format_probe_line(found))
+    for n, precision in grid:
+        probes[(n, precision)] = values[f"probes t_c/{n:g} {precision}"]
+        log(f"dt = t_c/{n:g} {precision} probes: " + format_probe_line(probes[(n, precision)]))
     errors: dict[tuple, dict[str, float]] = {}
-    for n, precision, sort in itertools.product(steps_per_contact, precisions, sorts):
-        s = with_setting(scene, n, precision, sort)
-        steps = int(round(horizon * n))
-        sim, overlap = _scene_run(s, steps, device, max(1, steps // 8))
-        st = sim.state()
+    for n, precision, sort in states:
+        st, overlap = values[f"state {_key(n, precision, sort)}"]
         deviation = (
             max(
                 float(np.abs(st["small_pos"] - reference["small_pos"]).max(initial=0.0)),
@@ -256,11 +324,8 @@ def run_sweep(
             + ", ".join(f"{k} {v:.3g}" for k, v in errors[(n, precision, sort)].items())
         )
     settings = []
-    for n, precision, sort, mode, k in itertools.product(
-        steps_per_contact, precisions, sorts, modes, workers
-    ):
-        s = with_setting(scene, n, precision, sort)
-        cost = measure_cost(s, mode, k, cost_steps, device)
+    for n, precision, sort, mode, k in costs:
+        cost = values[f"cost {_key(n, precision, sort)} {mode} {k}w"]
         settings.append(
             {
                 "steps_per_contact": n,
@@ -289,6 +354,7 @@ def run_sweep(
         "phases": phases,
         "probe_speeds": speeds,
         "gas_speed": gas_speed(probe_scene),
+        "ran_on": pool.describe(),
         "settings": settings,
         "probes": [
             {"steps_per_contact": n, "precision": precision, **found}
@@ -296,6 +362,10 @@ def run_sweep(
         ],
         "pareto": fronts,
     }
+
+
+def _key(n: float, precision: str, sort: bool) -> str:
+    return f"t_c/{n:g} {precision} sort {'on' if sort else 'off'}"
 
 
 def _range(errors: dict[str, float]) -> str:
