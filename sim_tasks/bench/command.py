@@ -36,7 +36,8 @@ def _run_graph_or_matrix(args: argparse.Namespace, progress) -> dict | None:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """``hetsim bench``: 0 when nothing regressed, 1 on a regression (or a missed target
-    with ``--require-targets``), 2 when a file or an option is wrong."""
+    with ``--require-targets``, or a failed configuration of ``--matrix``), 2 when a file
+    or an option is wrong."""
 
     def progress(text: str) -> None:
         if not args.quiet:
@@ -54,10 +55,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
             if measured is None:
                 return 2
             current = measured
-            print(format_results(current))
-            if "graph" in current:
+            if "matrix" in current:
+                from .matrix import format_matrix
+
+                print(format_matrix(current))
+            else:
                 from .usergraph import format_graph
 
+                print(format_results(current))
                 print(format_graph(current))
             if args.json:
                 save_results(current, args.json)
@@ -83,7 +88,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     except BenchFileError as exc:
         print(f"hetsim bench: error: {exc}", file=sys.stderr)
         return 2
-    status = 0
+    # a configuration of a matrix that failed (its error is in the table)
+    status = 1 if any(not row["ok"] for row in current.get("matrix", [])) else 0
     if baseline is not None:
         comparison = compare(baseline, current)
         print()

@@ -186,7 +186,9 @@ def bench_graph(
         )
     gates = _gates(config)
     if device is None:
-        confine_pocl(default_pocl_threads())
+        from sim_tasks.studies.cluster import pocl_threads_here
+
+        confine_pocl(pocl_threads_here() or default_pocl_threads())
         device = open_device(pocl_threads=None)
     t0 = time.perf_counter()
     meter = LoadMeter()

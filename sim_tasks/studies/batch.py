@@ -66,10 +66,18 @@ def run_one(scene_ref: str, steps: int, out: str, cpu_workers: int | None, mode:
     the run's summary a batch table shows; raises what loading or running raised."""
     from ..app.runner import run_scene
     from ..model.scene import load_scene
+    from .cluster import pocl_threads_here
 
     scene = load_scene(scene_ref, cpu_workers=cpu_workers)
     result = run_scene(
-        scene, steps, cpu_workers=cpu_workers, mode=mode, out=out, force=True, progress=False
+        scene,
+        steps,
+        cpu_workers=cpu_workers,
+        mode=mode,
+        out=out,
+        force=True,
+        progress=False,
+        pocl_threads=pocl_threads_here(),
     )
     s = result.summary
     return {

@@ -136,6 +136,14 @@ def raise_failure(outcome: RunOutcome) -> None:
     raise StudyRunFailed(f"run {outcome.key!r} failed: {outcome.error}")
 
 
+def pocl_threads_here() -> int | None:
+    """PoCL's thread cap from this process's environment (a local worker's share of the
+    cores, or the user's own), None when unset: what a run here passes as
+    ``pocl_threads`` so that it asks for the cap PoCL already has."""
+    value = os.environ.get("POCL_MAX_PTHREAD_COUNT", "")
+    return int(value) if value.isdigit() and int(value) > 0 else None
+
+
 @functools.cache
 def worker_device() -> Any:
     """The OpenCL device of this process, opened once (:func:`taskgraph.open_device`):
