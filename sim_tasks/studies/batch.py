@@ -173,6 +173,10 @@ def run_batch(
                 records[outcome.key] = record
         except KeyboardInterrupt:
             interrupted = True
+            log(
+                f"batch: interrupted; the {len(records)} finished runs are in {out}: the "
+                "same command with --resume runs the rest"
+            )
         finally:
             progress.close()
     batch = {
