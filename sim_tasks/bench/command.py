@@ -43,6 +43,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"[bench {time.strftime('%H:%M:%S')}] {text}", file=sys.stderr, flush=True)
 
+    if (args.workers or args.cluster) and not args.matrix:
+        print("hetsim bench: error: --workers and --cluster go with --matrix", file=sys.stderr)
+        return 2
     try:
         baseline = load_results(args.baseline) if args.baseline else None
         if args.results:

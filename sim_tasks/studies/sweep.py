@@ -203,14 +203,18 @@ def state_run(
 def _results(pool, runs, log) -> dict[str, Any]:
     """Each run's value by key; the first failure is raised as it was raised in the run
     (so a sweep on a cluster fails with the error it fails with in process)."""
-    from .cluster import raise_failure
+    from .cluster import StudyProgress, raise_failure
 
     values: dict[str, Any] = {}
-    for outcome in pool.run(runs):
-        if not outcome.ok:
-            raise_failure(outcome)
-        values[outcome.key] = outcome.value
-        log(f"  {outcome.key}: done on {outcome.machine.get('host', '?')}")
+    progress = StudyProgress(len(runs), "sweep")
+    try:
+        for outcome in pool.run(runs, progress):
+            if not outcome.ok:
+                raise_failure(outcome)
+            values[outcome.key] = outcome.value
+            log(f"  {outcome.key}: done on {outcome.machine.get('host', '?')}")
+    finally:
+        progress.close()
     return values
 
 
