@@ -126,3 +126,34 @@ def test_killed_worker_loses_nothing(tmp_path, cluster):
     assert all(r["ok"] for r in batch["runs"]), [r["error"] for r in batch["runs"]]
     for name in names:
         assert json.loads((out / name / "summary.json").read_text())["steps"] == 3000
+
+
+@pytest.mark.timeout(180)
+def test_interrupted_batch_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):
+    """Ctrl-C while the second scene runs (in process): the first scene's record and
+    batch.json are on disk; --resume runs only the other two."""
+    import sim_tasks.studies.batch as batch_module
+
+    scenes = write_scenes(tmp_path / "s", 3)
+    out = tmp_path / "out"
+    real = batch_module.run_one
+
+    def interrupted_at_pile1(scene_ref, *args):
+        if scene_ref.endswith("pile1.toml"):
+            raise KeyboardInterrupt
+        return real(scene_ref, *args)
+
+    monkeypatch.setattr(batch_module, "run_one", interrupted_at_pile1)
+    lines: list[str] = []
+    with pytest.raises(KeyboardInterrupt):
+        run_batch([str(scenes)], 3, out, log=lines.append)
+    assert any("--resume runs the rest" in line for line in lines)
+    batch = json.loads((out / "batch.json").read_text())
+    assert [r["name"] for r in batch["runs"]] == ["pile0"] and batch["interrupted"]
+    assert batch["missing"] == ["pile1", "pile2"]
+    monkeypatch.setattr(batch_module, "run_one", real)
+    lines.clear()
+    done = run_batch([str(scenes)], 3, out, resume=True, log=lines.append)
+    assert "resume: 1 of 3 runs already finished, skipped" in lines
+    assert [r["name"] for r in done["runs"]] == ["pile0", "pile1", "pile2"]
+    assert all(r["ok"] for r in done["runs"]) and not done["missing"]
