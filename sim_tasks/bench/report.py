@@ -289,7 +289,8 @@ def format_results(results: dict[str, Any]) -> str:
                 f"  WARNING: the machine was busy during {', '.join(busy)}: its timings, "
                 "ratios included, are suspect; rerun on a quieter machine"
             )
-    lines += ["", "targets (2-core machine):"]
+    if results.get("targets"):  # a user graph (bench --graph) has none
+        lines += ["", "targets (2-core machine):"]
     for t in results.get("targets", []):
         verdict = {True: "met", False: "MISSED", None: "-"}[t["met"]]
         limit = "" if t["limit"] is None else f" (limit {t['limit']:g})"
