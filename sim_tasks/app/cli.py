@@ -49,6 +49,25 @@ DEVICE_HELP = (
 )
 
 
+def _add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--workers N`` and ``--cluster ADDR``: where a study's independent runs go."""
+    parser.add_argument(
+        "--workers",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="run the independent runs on a local Dask cluster of N single-threaded worker "
+        "processes (needs pip install hetsim[dask]; docs/scale-out.md)",
+    )
+    parser.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDR",
+        help="'local' (a local Dask cluster, one worker per core unless --workers) or a "
+        "Dask scheduler's address, tcp://HOST:PORT",
+    )
+
+
 # -- parsers of the bench and replay subcommands ------------------------------------------
 def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="the short suite (40-70 s on 2 cores)")
@@ -78,6 +97,36 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
         help="also exit 1 when a performance target is missed",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument(
+        "--graph",
+        metavar="MOD:FUNC",
+        default=None,
+        help="benchmark your own graph instead of the suite: FUNC(device) returns "
+        "(TaskGraph, DataStore); MOD is a module or a .py file (docs/benchmarks.md)",
+    )
+    parser.add_argument(
+        "--reference",
+        metavar="MOD:FUNC",
+        default=None,
+        help="with --graph: FUNC(device) returns a one-step function, timed in blocks "
+        "interleaved with the graph's (the in-run ratio)",
+    )
+    parser.add_argument(
+        "--gate-factor",
+        type=float,
+        default=None,
+        metavar="F",
+        help="with --graph: time and ratio figures regress only beyond xF (default: the "
+        "suite's gates)",
+    )
+    parser.add_argument(
+        "--matrix",
+        metavar="FILE",
+        default=None,
+        help="run a TOML or JSON list of benchmark configurations, one Dask task each "
+        "(docs/scale-out.md)",
+    )
+    _add_cluster_arguments(parser)
 
 
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:
@@ -300,6 +349,25 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--cost-steps", type=_positive, default=60)
     sw.add_argument("--device", default=None, help=DEVICE_HELP)
 
+    _add_cluster_arguments(sw)
+
+    batch = sub.add_parser(
+        "batch",
+        help="run many scenes, one folder each, with a combined table (docs/scale-out.md)",
+    )
+    batch.add_argument(
+        "scenes", nargs="+", metavar="SCENE_OR_DIR", help="presets, TOML files or folders of them"
+    )
+    batch.add_argument("--steps", type=_positive, default=100, help="steps per scene")
+    batch.add_argument("--out", required=True, help="output folder: OUT/<scene>/, batch.json")
+    batch.add_argument("--cpu-workers", type=_positive, default=None)
+    batch.add_argument("--mode", default=None, choices=["shared", "mapped", "copy"])
+    batch.add_argument(
+        "--resume", action="store_true", help="skip the scenes OUT already holds a finished run of"
+    )
+    batch.add_argument("--force", action="store_true", help="run every scene again")
+    _add_cluster_arguments(batch)
+
     rep = sub.add_parser("report", help="the timeline report of any recorded run")
     rep.add_argument("timeline", help="a timeline.json")
     rep.add_argument(
@@ -357,6 +425,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "sweep": _handler(".commands", "cmd_sweep"),
     "bench": _handler("..bench.command", "cmd_bench"),
     "replay": _handler("..studies.prediction", "cmd_replay"),
+    "batch": _handler("..studies.batch", "cmd_batch"),
     "report": _handler(".commands", "cmd_report"),
     "graph": _handler(".commands", "cmd_graph"),
     "devices": _handler(".commands", "cmd_devices"),
