@@ -5,7 +5,10 @@ pair and wall forces), grid.cl (uniform grid by counting sort: fill_int,
 count_cells, scan_chunks + add_chunk_offsets or scan_blocks + add_block_offsets,
 scatter, order_cells; the call sequence is documented at the top of grid.cl),
 small.cl (collide_small, integrate_small) and reduce.cl (nearest_chunks or
-nearest_blocks).
+nearest_blocks). A second program, :func:`build_large_program`, holds the large-disc
+kernels: common.cl and large.cl (collide_large_large, integrate_large), the OpenCL
+implementation of two phases kernels.large runs on CPU workers; :func:`split_real`
+gives their float32 radius pairs and box lows.
 
 The scan and the guard's reduction come in two shapes with the same results
 (shape_for picks one per device): "chunks", a serial loop per work item over a
@@ -47,6 +50,7 @@ GROUPS_PER_UNIT = 8
 """Work-groups per compute unit of a "chunks" launch (its local size follows)."""
 
 _SOURCE_NAMES = ("common.cl", "grid.cl", "small.cl", "reduce.cl")
+_LARGE_SOURCE_NAMES = ("common.cl", "large.cl")
 _REAL_TYPES = {"float": ("float", "float2"), "double": ("double", "double2")}
 
 
@@ -59,6 +63,12 @@ def source_files():
 def program_source():
     """The concatenated OpenCL C source (str)."""
     return "\n".join(path.read_text() for path in source_files())
+
+
+def large_source_files():
+    """Paths of the large-disc program's .cl sources, in build_large_program's order."""
+    here = Path(__file__).resolve().parent
+    return [here / name for name in _LARGE_SOURCE_NAMES]
 
 
 def build_options(real="float", shear=False, group=MAX_GROUP_SIZE, compensated=False):
@@ -148,6 +158,27 @@ def build_program(ctx, real="float", shear=False, compensated=False):
         if lacking:
             raise ValueError(f"real='double' needs cl_khr_fp64, missing on: {lacking}")
     return cl.Program(ctx, program_source()).build(options=options)
+
+
+def build_large_program(ctx, real="float", shear=False, compensated=False):
+    """Build the large-disc kernels (common.cl + large.cl) for context ctx; a
+    pyopencl.Program. Settings, checks and options as for build_program; no caching."""
+    options = build_options(real, shear, group_size(ctx.devices), compensated)
+    if real == "double":
+        lacking = [d.name for d in ctx.devices if "cl_khr_fp64" not in d.extensions]
+        if lacking:
+            raise ValueError(f"real='double' needs cl_khr_fp64, missing on: {lacking}")
+    source = "\n".join(path.read_text() for path in large_source_files())
+    return cl.Program(ctx, source).build(options=options)
+
+
+def split_real(values, dtype=np.float32):
+    """``(hi, lo)`` of float64 values (any shape) in dtype: hi the rounded values, lo what
+    they miss, rounded too (zeros for float64). The radius pair (rad, rad_lo) and the box
+    lows (box_w_lo, box_h_lo) of large.cl's kernels."""
+    exact = np.asarray(values, dtype=np.float64)
+    hi = exact.astype(dtype)
+    return hi, (exact - hi).astype(dtype)
 
 
 def wall_lows(radius, box_w, box_h):
