@@ -33,6 +33,8 @@ workers may run disjoint ``[lo, hi)`` ranges of one phase at once. Units as in
 kernels.contact (SI in the simulation).
 """
 
+from typing import Any
+
 import numba
 import numpy as np
 from numba.core import types
@@ -97,8 +99,7 @@ def build_grid(pos, inv_cell, grid_w, grid_h, cell_of, cell_count, cell_start, s
 
 
 # -- float helpers (common.cl) ------------------------------------------------------------
-@intrinsic
-def _fma(typingctx, a, b, c):
+def _fma_intrinsic(typingctx, a, b, c):
     """fma(a, b, c): a * b + c rounded once (LLVM's llvm.fma), what PoCL's compiler makes
     of ``a * b + c`` under FP_CONTRACT; b and c are converted to a's float type first, as
     OpenCL C converts a literal to REAL."""
@@ -113,6 +114,10 @@ def _fma(typingctx, a, b, c):
         return builder.fma(x, y, z)
 
     return a(a, b, c), codegen
+
+
+# Any: mypy reads the intrinsic's call as the typing function's (typingctx first).
+_fma: Any = intrinsic(_fma_intrinsic)
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
