@@ -21,17 +21,17 @@ import pyopencl as cl
 import pytest
 from devicekinds import need_fp64, ulp_factor
 
-from kernels.contact import damping_ratio_from_restitution
 from kernels.large import collide_large_large, integrate_large
 from kernels.opencl import build_large_program, large_source_files, split_real
 from kernels.reference import reference_step
+from sim_tasks.model.contact import damping_ratio
 
 pytest_plugins = ["devices"]  # the any_device fixture
 pytestmark = pytest.mark.timeout(120)
 
 K = 1.0e3
 K_T = 0.02
-ZETA = damping_ratio_from_restitution(0.5)
+ZETA = damping_ratio(0.5)
 BOX_W, BOX_H = 0.8, 0.7
 DT = 2.5e-6
 GRAVITY = (0.0, -9.81)

@@ -21,10 +21,10 @@ import pytest
 from devicekinds import need_fp64
 
 from kernels import small_cpu
-from kernels.contact import damping_ratio_from_restitution
 from kernels.grid_cpu import build_grid_cpu, grid_dims
 from kernels.opencl import build_program, wall_lows
 from kernels.reference import reference_step
+from sim_tasks.model.contact import damping_ratio
 
 pytest_plugins = ["devices"]  # the any_device fixture
 pytestmark = pytest.mark.timeout(120)
@@ -32,7 +32,7 @@ pytestmark = pytest.mark.timeout(120)
 RADIUS = 1.0e-3
 MASS = math.pi * RADIUS**2
 K = 1.0e3
-ZETA = damping_ratio_from_restitution(0.5)
+ZETA = damping_ratio(0.5)
 C_SS = 2 * ZETA * math.sqrt(K * MASS / 2)
 C_WALL = 2 * ZETA * math.sqrt(K * MASS)
 BOX_W, BOX_H = 0.12, 0.1
