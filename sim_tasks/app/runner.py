@@ -164,7 +164,6 @@ def run_scene(
         raise OutputError("stream needs an output folder")
     try:
         recorder = Recorder(
-            meta={"precision": scene.precision},
             stream=out / "events.jsonl" if stream and out is not None else None,
             **window,
         )

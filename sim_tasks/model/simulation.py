@@ -195,11 +195,13 @@ class Simulation:
         that step, and an exception from it stops the run there. Setting ``stop`` (from a
         signal handler, say) ends the run after the step in flight; :attr:`steps_done`
         then says how far it got."""
+        # The model's facts of the run record; the executor adds its own (workers, lanes,
+        # memory, device, graph), so that each fact is written by one layer.
         meta = {
             "scene": self.scene.name,
             "mode": self.mode,
-            "cpu_workers": self.cpu_workers,
             "dt": self.dt,
+            "precision": self.scene.precision,
             "particles": {"small": self.scene.n_small, "large": self.scene.n_large},
         }
         if self._scratch_dirty and self.scene.n_small:
