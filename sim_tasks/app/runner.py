@@ -34,10 +34,9 @@ class RunResult:
 def default_pocl_threads() -> int:
     """PoCL's thread cap for simulations: every core.
 
-    On the 2-core development machine the GPU side (grid, small-small collision) is the
-    step's critical path and the CPU side is light, so giving PoCL both cores made the
-    paper scene's median step about 1.5x faster than confining it to one (see
-    ``docs/simulation.md``). Scenes with heavy CPU work may prefer fewer.
+    The seed's step has the device side (grid, small-small collision) on its critical
+    path, so the device gets every core; scenes with heavy CPU work may prefer fewer
+    (``--pocl-threads``; measured figures in ``docs/simulation.md``).
     """
     return os.cpu_count() or 1
 

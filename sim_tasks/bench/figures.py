@@ -77,7 +77,7 @@ REPLAY_FACTOR = 1.2
 #: median step (reported beside the figures, not a gate).
 REPLAY_TOLERANCE = 0.15
 
-# -- performance targets (issue 6, part 4; 2-core machine) ---------------------------------
+# -- performance targets (docs/benchmarks.md says where each comes from) -----------------
 TARGET_STEP_MS = 4.0
 
 
