@@ -244,9 +244,9 @@ def test_graph_and_replay_work_without_an_opencl_platform_and_run_says_why_not(t
         str(out),
     )
     assert replayed.returncode == 0, replayed.stderr
-    meta = json.loads((out / "timeline.json").read_text())["meta"]
-    assert meta["replay"]["graph_rebuilt_for_workers"] is True
-    assert "collide_ls[2]" in [t["name"] for t in meta["graph"]["tasks"]]
+    run = json.loads((out / "timeline.json").read_text())["run"]
+    assert run["replay"]["graph_rebuilt_for_workers"] is True
+    assert "collide_ls[2]" in [t["name"] for t in run["structure"]["tasks"]]
 
     run_out = str(tmp_path / "run")
     run = hetsim("run", "--scene", "paper", "--steps", "1", "--no-progress", "--out", run_out)
