@@ -24,7 +24,7 @@ from taskgraph import AfterStep
 pytestmark = pytest.mark.timeout(300)
 
 # At e = 0.5, dt = t_c / 50 the restitution error over contact phases spans -1.49 ..
-# +1.43% (tests/test_metrics.py, 8 phases, small box); a float64 probe in any box must
+# +1.43% (tests/test_impact_phases.py, 8 phases, small box); a float64 probe in any box must
 # stay inside it: 1.2 times the extreme.
 FLOAT64_RESTITUTION_TOL = 0.018
 

@@ -77,7 +77,7 @@ def test_momentum_is_conserved_without_walls_and_gravity(device, precision, boun
     assert np.abs(p1 - p0).max() / scale < bound
 
 
-# Normal impacts over contact phases at t_c / 20 and t_c / 100 (tests/test_metrics.py
+# Normal impacts over contact phases at t_c / 20 and t_c / 100 (tests/test_impact_phases.py
 # covers t_c / 50). The errors are of first order in omega dt: the damping term lags by
 # half a step (about zeta omega dt / 2 in zeta, which the restitution amplifies most at
 # low e, where d ln e / d zeta = -pi / (1 - zeta^2)^1.5), and where in a step the contact
