@@ -4,15 +4,17 @@ import math
 import pytest
 
 from sim_tasks.app.cli import main
-from sim_tasks.errors import InputFileError
+from sim_tasks.errors import InputFileError, OptionError
 from sim_tasks.model.scene import SceneError, load_scene
 from sim_tasks.studies.sweep import (
     ERROR_METRICS,
     choose_setting,
     elastic_gas,
     load_sweep,
+    measure_cost,
     pareto_front,
     run_sweep,
+    with_setting,
     write_sweep,
 )
 
@@ -209,3 +211,18 @@ def test_a_target_an_older_sweep_did_not_measure_is_a_clear_error():
         InputFileError, match=r"does not measure \['resting_error'\] \(an older sweep\)"
     ):
         choose_setting(old, {"resting_error": 0.01})
+
+
+def test_a_cost_is_measured_in_blocks_of_the_steps_asked_for(device):
+    scene = with_setting(load_scene("pile"), 20, "float32", True)
+    cost = measure_cost(scene, "shared", 1, 7, device=device, blocks=3)
+    assert len(cost["step_ms_blocks"]) == 3
+    assert cost["step_ms_p10"] <= cost["step_ms"] <= cost["step_ms_p90"]
+    assert cost["ms_per_sim_s"] > 0
+    with pytest.raises(ValueError, match="cost blocks must be 1 to steps"):
+        measure_cost(scene, "shared", 1, 2, device=device, blocks=3)
+
+
+def test_more_cost_blocks_than_cost_steps_is_refused_before_any_run():
+    with pytest.raises(OptionError, match="--cost-blocks must be 1 to --cost-steps"):
+        run_sweep(load_scene("pile"), cost_steps=2, cost_blocks=3, log=lambda *_: None)

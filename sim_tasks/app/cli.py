@@ -347,6 +347,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="contact times to run first so settings start with contacts",
     )
     sw.add_argument("--cost-steps", type=_positive, default=60)
+    sw.add_argument(
+        "--cost-blocks",
+        type=_positive,
+        default=3,
+        help="each cost measured in this many recorded runs: the range over them is the "
+        "cost's error bar (default 3)",
+    )
     sw.add_argument("--device", default=None, help=DEVICE_HELP)
 
     _add_cluster_arguments(sw)

@@ -159,6 +159,7 @@ def cmd_sweep(args) -> int:
             horizon=args.horizon,
             warmup=args.warmup,
             cost_steps=args.cost_steps,
+            cost_blocks=args.cost_blocks,
             pool=pool,
         )
     json_path, html_path = write_sweep(sweep, args.out, scene.accuracy)

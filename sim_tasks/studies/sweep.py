@@ -42,10 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from profiles import Recorder, step_summary
+from profiles import Recorder, percentiles
 from taskgraph import AfterStep, DeviceError, open_device
 
-from ..errors import InputFileError
+from ..errors import InputFileError, OptionError
 from ..model import metrics
 from ..model.contact import contact_times, time_step
 from ..model.scene import ACCURACY_METRICS, Scene, SceneError, SortOptions, validate_state
@@ -140,17 +140,34 @@ def _scene_run(scene: Scene, steps: int, device, sample_every: int) -> tuple[Sim
     return sim, worst[0]
 
 
-def measure_cost(scene: Scene, mode: str, workers: int, steps: int, device=None) -> dict:
-    """Median step (ms) of ``steps`` steps after a warm-up step, and ms per simulated s."""
+def measure_cost(
+    scene: Scene, mode: str, workers: int, steps: int, device=None, blocks: int = 3
+) -> dict:
+    """Median step (ms) of ``steps`` steps after a warm-up step, measured in ``blocks``
+    recorded runs one after another on the same simulation, and ms per simulated s.
+
+    ``step_ms_blocks`` holds each block's median step, so that the spread between blocks
+    (the machine's drift over the measurement) shows beside the spread of single steps
+    (``step_ms_p10``, ``step_ms_p90``)."""
+    if blocks < 1 or steps < blocks:
+        raise ValueError(f"cost blocks must be 1 to steps ({steps}), got {blocks}")
     sim = Simulation(scene, cpu_workers=workers, device=device, mode=mode)
     sim.run(1)
-    rec = Recorder()
-    sim.run(steps, observer=rec)
-    stats = step_summary(rec.timeline())["step_ms"]
+    per_block = [steps // blocks + (1 if b < steps % blocks else 0) for b in range(blocks)]
+    every: list[float] = []
+    block_medians: list[float] = []
+    for n in per_block:
+        rec = Recorder()
+        sim.run(n, observer=rec)
+        ms = [(end - start) * 1e-6 for _, start, end in rec.timeline().steps]
+        every += ms
+        block_medians.append(percentiles(ms)["median"])
+    stats = percentiles(every)
     return {
         "step_ms": stats["median"],
         "step_ms_p10": stats["p10"],
         "step_ms_p90": stats["p90"],
+        "step_ms_blocks": block_medians,
         "ms_per_sim_s": stats["median"] / sim.dt,
     }
 
@@ -223,6 +240,7 @@ def run_sweep(
     horizon: float = 4.0,
     warmup: float = 100.0,
     cost_steps: int = 60,
+    cost_blocks: int = 3,
     phases: int = 8,
     device=None,
     log=print,
@@ -236,6 +254,8 @@ def run_sweep(
             and ``deviation`` are measured.
         warmup: contact times the scene runs first (at its own setting) so that every
             setting starts from a state with contacts; 0 starts from the scene's state.
+        cost_steps, cost_blocks: each setting's cost is the median of ``cost_steps``
+            steps, measured in ``cost_blocks`` recorded runs (:func:`measure_cost`).
         phases: contact phases per impact probe (evenly spaced over one step).
         pool: where the independent runs go (:func:`sim_tasks.studies.cluster.open_pool`):
             the warm-up first, then the reference, every probe, every setting's run and
@@ -244,6 +264,10 @@ def run_sweep(
     """
     from .cluster import InProcessPool, Run, with_worker_device
 
+    if not 1 <= cost_blocks <= cost_steps:
+        raise OptionError(
+            f"--cost-blocks must be 1 to --cost-steps ({cost_steps}), got {cost_blocks}"
+        )
     if pool is None:
         pool = InProcessPool()
     local = isinstance(pool, InProcessPool)
@@ -290,6 +314,8 @@ def run_sweep(
             mode,
             k,
             cost_steps,
+            None,
+            cost_blocks,
         )
         for n, p, so, mode, k in costs
     ]
@@ -350,6 +376,7 @@ def run_sweep(
         "warmup_contact_times": warmup,
         "reference": {"precision": "float64", "steps_per_contact": REFERENCE_STEPS_PER_CONTACT},
         "cost_steps": cost_steps,
+        "cost_blocks": cost_blocks,
         "phases": phases,
         "probe_speeds": speeds,
         "gas_speed": gas_speed(probe_scene),
