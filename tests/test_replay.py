@@ -74,17 +74,18 @@ def test_chain_of_cpu_tasks_costs_their_sum_and_the_overheads():
     costs = FixedCosts(cpu={"a": 1 * MS, "b": 2 * MS, "c": 3 * MS})
     ex, tl = replay(g, costs)
     assert ex.step_times_s == [pytest.approx(6 * MS, abs=1e-12)]
-    ov = Overheads(worker_start_s=10 * US, worker_gap_s=1 * US, control_wake_s=5 * US)
+    ov = Overheads(worker_start_s=10 * US, worker_gap_s=8 * US, control_wake_s=5 * US)
     ex, tl = replay(g, FixedCosts(cpu=costs.cpu, overheads=ov), python_gil=False)
     # start latency, two gaps between the tasks, the control thread's wake-up at the end
-    assert ex.step_times_s[0] == pytest.approx(6 * MS + 10 * US + 2 * US + 5 * US, abs=1e-12)
-    # with the interpreter lock, the woken control thread first waits for the worker to
-    # finish its 1 us of Python after the last task
+    # (a latency: it passes while the worker runs its 8 us gap after the last task)
+    assert ex.step_times_s[0] == pytest.approx(6 * MS + 10 * US + 16 * US + 5 * US, abs=1e-12)
+    # with the interpreter lock, the woken control thread then waits for the worker to
+    # finish its 8 us of Python after the last task
     ex, tl = replay(g, FixedCosts(cpu=costs.cpu, overheads=ov), python_gil=True)
-    assert ex.step_times_s[0] == pytest.approx(6 * MS + 10 * US + 3 * US + 5 * US, abs=1e-12)
+    assert ex.step_times_s[0] == pytest.approx(6 * MS + 10 * US + 16 * US + 8 * US, abs=1e-12)
     cpu = spans(tl, "cpu")
     assert [e.task for e in cpu] == ["a", "b", "c"]
-    assert [ms(e.start_ns) for e in cpu] == pytest.approx([0.010, 1.011, 3.012])
+    assert [ms(e.start_ns) for e in cpu] == pytest.approx([0.010, 1.018, 3.026])
 
 
 @pytest.mark.parametrize("workers, expected_ms", [(1, 4), (2, 2), (3, 2), (4, 1), (6, 1)])

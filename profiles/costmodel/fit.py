@@ -26,7 +26,7 @@ from .costs import (
     _sync_group,
 )
 from .overheads import (
-    _DEVICE_OVERHEADS,
+    _NO_HOST_OVERHEADS,
     _gil_delayed_from,
     _gil_holds,
     _median_commands,
@@ -172,11 +172,11 @@ def fit_costs(
         # first, they count as host demand (1) beside the spans, then are deflated.
         found = _step_overheads(evs, start, end, control, queue, workers)
         demands = [(e.start_ns, e.end_ns, demand(e)) for e in evs]
-        demands += [(s, e, 1) for key, s, e, _ in found if key not in _DEVICE_OVERHEADS]
+        demands += [(s, e, 1) for key, s, e, _ in found if key not in _NO_HOST_OVERHEADS]
         sharing = _Sharing(demands, host_cores)
         own = _OverheadSamples()
         for key, a, b, count in found:
-            own.add(key, sharing.work(a, b, 0 if key in _DEVICE_OVERHEADS else 1), count, b - a)
+            own.add(key, sharing.work(a, b, 0 if key in _NO_HOST_OVERHEADS else 1), count, b - a)
         per_step.append(own)
         per_work: dict[str, float] = defaultdict(float)
         per_dispatch: dict[str, float] = defaultdict(float)

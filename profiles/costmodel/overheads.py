@@ -112,6 +112,19 @@ def _gil_delayed_from(span: Event, held: dict[int, list[tuple[int, int]]]) -> in
 
 #: Overhead samples that are device time, not a host thread's work.
 _DEVICE_OVERHEADS = ("command_gap", "launch_after_dispatch")
+#: Overhead samples that are a blocked thread's wake-up latency (the time until the OS
+#: runs it again), not host work: they are fitted as elapsed time, take no host core in
+#: the fit's sharing, and the replay passes them as delays
+#: (``taskgraph.replay.LATENCY_OVERHEADS``).
+_LATENCY_OVERHEADS = (
+    "worker_start",
+    "worker_wake",
+    "worker_wake_after_wait",
+    "control_wake",
+    "wait_blocked",
+)
+#: Overhead samples that take no host core.
+_NO_HOST_OVERHEADS = _DEVICE_OVERHEADS + _LATENCY_OVERHEADS
 
 
 def _step_overheads(

@@ -339,8 +339,8 @@ class ReplayExecutor:
                     self._control_blocked = True
                     clock.release_gil(self._control_proc)
                     yield BLOCK
+                    yield delay(ov.control_wake_s)
                     yield GIL
-                    yield work(ov.control_wake_s, 1)
                     continue
                 if choice.action is DONE:
                     break
@@ -402,8 +402,8 @@ class ReplayExecutor:
         else:
             self._awaiting = last
             yield BLOCK  # until the device finishes `last`
+            yield delay(self._ov.wait_blocked_s)
             yield GIL
-            yield work(self._ov.wait_blocked_s, 1)
         t1 = clock.now
         covered = ",".join(task for task, _ in taken)
         self._emit(0, step, last, SpanKind.WAIT, t0, t1, covered)
@@ -461,8 +461,8 @@ class ReplayExecutor:
                 self._idle_workers.append(index)
                 clock.release_gil(self._worker_procs[index])
                 yield BLOCK
+                yield delay(self._wake_s[index])
                 yield GIL
-                yield work(self._wake_s[index], 1)
                 continue
             assert state is not None  # a task was taken
             t0 = clock.now
