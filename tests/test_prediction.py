@@ -235,12 +235,14 @@ def test_copy_mode_with_a_known_link():
         ("h2d:keys", "h2d", "keys", "integrate"),
     ]
     # 1 GB/s + 10 us: cells 1 MB 1010 us, keys 0.1 MB 110 us, fa and fb 0.2 MB 210 us each;
-    # the copies have no recorded dispatch (0). Device: grid 100-2100, d2h:cells
-    # 2100-3110; collides 3140-4140 and 3140-4640; h2d:keys 3110-3220 (dispatched once
-    # the wait returns); h2d:fa 4160-4370 (control woken 20 after collide_a); h2d:fb at
-    # 4660-4870 and integrate dispatched 4660-4760, its kernel after h2d:fb: 4870-5370.
+    # the recording had no copies, so each copy's dispatch costs its median kernel
+    # dispatch, 100 us. Control: grid 0-100, d2h:cells 100-200, wait to 3110. Device: grid
+    # 100-2100, d2h:cells 2100-3110; collides 3140-4140 and 3140-4640; h2d:keys dispatched
+    # 3110-3210 (once the wait returns), copied 3210-3320; h2d:fa dispatched 4160-4260
+    # (control woken 20 after collide_a), copied 4260-4470; h2d:fb dispatched 4660-4760,
+    # copied 4760-4970; integrate dispatched 4760-4860, its kernel after h2d:fb: 4970-5470.
     ms, tl = predicted_ms(rec, Machine(name="link", link=Link(1.0, 10.0)), mode="copy")
-    assert ms == pytest.approx(5.37, abs=NS)
+    assert ms == pytest.approx(5.47, abs=NS)
     copies = {e.task: e.duration_ns for e in tl.events if e.kind == "copy" and e.step == 2}
     assert copies == {
         "d2h:cells": 1_010_000,
@@ -249,18 +251,24 @@ def test_copy_mode_with_a_known_link():
         "h2d:fb": 210_000,
     }
     assert tl.run.memory == "copy" and tl.run.replay["link_source"] == "machine"
-    assert set(tl.run.replay["unmodelled"]) == {s.name for s in plan.inserted}
+    dispatches = {e.task: e.duration_ns for e in tl.events if e.kind == "dispatch" and e.step == 2}
+    assert {dispatches[s.name] for s in plan.inserted} == {100_000}
+    assert tl.run.replay["unmodelled"] == {}
+    terms = tl.run.replay["dispatch_terms"]
+    assert set(terms) == {s.name for s in plan.inserted}
+    assert all("median kernel dispatch, 100.0 us" in t for t in terms.values())
 
 
 def test_a_discrete_gpu_preset_predicts_copy_mode_over_its_link():
     # pcie2-x16: no zero-copy (so copy mode), 6 GB/s + 10 us, 4 host cores for at most 4
-    # busy threads (no sharing): d2h:cells 176.667 us (2100-2276.667), collides from
-    # 2306.667; h2d:keys when keys ends (+20: 2520); h2d:fb at 3826.667-3870, integrate
-    # dispatched 3826.667-3926.667, its kernel 3926.667-4426.667
+    # busy threads (no sharing), each copy dispatched in 100 us (the median kernel
+    # dispatch): d2h:cells 176.667 us (2100-2276.667), collides from 2306.667; h2d:keys
+    # when keys ends (+20: 2520); h2d:fb dispatched at 3826.667-3926.667, copied to 3970,
+    # integrate dispatched 3926.667-4026.667, its kernel 4026.667-4526.667
     ms, tl = predicted_ms(synthetic_recording(), "pcie2-x16")
     assert tl.run.memory == "copy"
     copy_ms = (1e6 / 6e9 + 10e-6) * 1e3  # d2h:cells
-    assert ms == pytest.approx(2.1 + copy_ms + 0.03 + 1.5 + 0.02 + 0.6, abs=NS)
+    assert ms == pytest.approx(2.1 + copy_ms + 0.03 + 1.5 + 0.02 + 0.1 + 0.6, abs=NS)
 
 
 def test_mapped_zero_copy_with_a_known_map_time():
@@ -275,14 +283,16 @@ def test_mapped_zero_copy_with_a_known_map_time():
         ("unmap:fb", "integrate"),
         ("unmap:keys", "integrate"),
     ]
-    # 300 us a map command, no dispatch recorded (0); sync tasks go first, by longest
-    # path: device unmap:cells 0-300, map:keys 300-600, map:fb 600-900, map:fa 900-1200,
-    # grid 1200-3200 (dispatched 0-100), map:cells 3200-3500. keys 630-3130 (after the
-    # wait on map:keys), collide_b 3230-4730 (grid), collide_a 3530-4530 (map:cells);
-    # unmap:keys 3500-3800, unmap:fa 4550-4850, unmap:fb 4850-5150; integrate dispatched
-    # 4750-4850, its kernel 5150-5650.
+    # 300 us a map command; no map dispatch recorded: each costs the median kernel
+    # dispatch, 100 us; sync tasks go first, by longest path: dispatched unmap:cells 0-100,
+    # map:keys 100-200, map:fb 200-300, map:fa 300-400, grid 400-500, map:cells 500-600; on
+    # the device 100-400, 400-700, 700-1000, 1000-1300, grid 1300-3300, map:cells 3300-3600.
+    # keys 730-3230 (after the wait on map:keys), collide_b 3330-4830 (grid), collide_a
+    # 3630-4630 (map:cells); unmap:keys dispatched 3600-3700, run 3700-4000; unmap:fa
+    # 4650-4750 (woken 20 after collide_a), run 4750-5050; unmap:fb 4850-4950, run
+    # 5050-5350; integrate dispatched 4950-5050, its kernel 5350-5850.
     ms, tl = predicted_ms(synthetic_recording(), Machine(name="maps", map_us=300.0), mode="mapped")
-    assert ms == pytest.approx(5.65, abs=NS)
+    assert ms == pytest.approx(5.85, abs=NS)
     maps = [e for e in tl.events if e.kind == "map" and e.step == 2]
     assert len(maps) == 8 and {e.duration_ns for e in maps} == {300_000}
     assert tl.run.to_dict()["inserted"] == [

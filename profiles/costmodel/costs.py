@@ -28,6 +28,19 @@ _P10, _P90 = QUANTILES.index(10), QUANTILES.index(90)
 #: How a replay varies costs from step to step (:attr:`FittedCosts.variability`).
 VARIABILITIES = ("median", "sample", "steps")
 
+#: For a GPU task the recording did not have, by kind: the groups of
+#: :attr:`FittedCosts.sync_dispatch_us` its dispatch time is taken from, first present
+#: first. A copy or a map enqueues one command on a host pointer, as the other does; a
+#: kernel launch (one command or a few) is the last resort, never zero: on the 2-core
+#: development machine a copy's dispatch took 0.54-1.10x (median 0.78x) the median kernel
+#: dispatch in five copy-mode runs of the replay scene.
+DISPATCH_FALLBACK = {
+    "map": ("map", "copy", "unmap", "kernel"),
+    "unmap": ("unmap", "map", "copy", "kernel"),
+    "h2d": ("copy", "map", "unmap", "kernel"),
+    "d2h": ("copy", "map", "unmap", "kernel"),
+}
+
 #: Kinds of the memory plan's tasks, by name prefix (``map:x``, ``d2h:x[0/2]``).
 SYNC_PREFIXES = ("map", "unmap", "h2d", "d2h")
 _PART_TASK = re.compile(r"^(?P<family>.*)\[(?P<i>\d+)\]$")
@@ -98,7 +111,8 @@ class FittedCosts:
         sync_dispatch_us: median dispatch time (µs) of the recording's tasks by group
             (``map``, ``unmap``, ``copy``, ``kernel``), for inserted tasks it did not have:
             a copy it did not have costs what its copies cost, else what its maps cost
-            (both enqueue a command on a host pointer; an unmap only releases one).
+            (both enqueue a command on a host pointer; an unmap only releases one), else
+            what its kernels' dispatches cost (:data:`DISPATCH_FALLBACK`).
         recorded: what the timeline was (memory mode, workers, device, scene, steps, its
             median step in ms, the host sharing assumed in the fit).
         variability: how the cost of a task varies from step to step (draws are
@@ -153,16 +167,32 @@ class FittedCosts:
         if tc is not None and tc.dispatch_us:
             pick = self._pick(tc.dispatch_us, tc.dispatch_by_step_us, "dispatch:" + task, step)
             return pick * 1e-6
-        order = {
-            "map": ("map", "copy", "unmap"),
-            "unmap": ("unmap", "map", "copy"),
-            "h2d": ("copy", "map", "unmap"),
-            "d2h": ("copy", "map", "unmap"),
-        }.get(kind, ("kernel",))
-        for key in order:
+        group = self._dispatch_group(kind)
+        return None if group is None else self.sync_dispatch_us[group] * 1e-6
+
+    def _dispatch_group(self, kind: str) -> str | None:
+        """The :attr:`sync_dispatch_us` group a task of ``kind`` the recording did not have
+        takes its dispatch time from: its own group, else the nearest the recording had
+        (:data:`DISPATCH_FALLBACK`)."""
+        for key in DISPATCH_FALLBACK.get(kind, ("kernel",)):
             if key in self.sync_dispatch_us:
-                return self.sync_dispatch_us[key] * 1e-6
+                return key
         return None
+
+    def dispatch_term(self, task: str, kind: str) -> str:
+        """Which cost term gives ``task``'s dispatch time, in words (for a predicted
+        timeline's ``run.replay["cost_terms"]``)."""
+        tc = self.tasks.get(task)
+        if tc is not None and tc.dispatch_us:
+            return "its recorded dispatch"
+        group = self._dispatch_group(kind)
+        if group is None:
+            return "none: 0"
+        own = _sync_group(kind)
+        how = "" if group == own else f" (the recording had no {own or kind} dispatch)"
+        return (
+            f"the recording's median {group} dispatch, {self.sync_dispatch_us[group]:.1f} us{how}"
+        )
 
     def commands(self, task: str, kind: str, step: int) -> list[tuple[str, str, float]] | None:
         tc = self.tasks.get(task)

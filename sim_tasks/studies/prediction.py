@@ -353,6 +353,10 @@ def replay_timeline(
                 else None,
                 "graph_rebuilt_for_workers": rebuilt,
                 "link_source": link_source,
+                # which cost term each inserted task's dispatch takes (none is free)
+                "dispatch_terms": {
+                    t.name: costs.dispatch_term(t.name, t.kind) for t in plan.inserted
+                },
                 "variability": costs.variability,
                 "cost_model": costs.summary(),
             },
