@@ -1,8 +1,9 @@
-"""The ``replay`` section: the what-if replay (:mod:`sim_tasks.studies.prediction`) against measured
-runs: rounds of a shared-memory run on 3 workers (the recording), a copy-memory run on 3
-workers and a shared run on 1 worker, interleaved; each round's shared run replayed on
-``this-machine`` as copy memory, on 1 worker and as itself, over the round's measured
-median step (the median of the rounds' ratios)."""
+"""The ``replay`` section: the what-if replay (:mod:`sim_tasks.studies.prediction`) against
+measured runs. Each round runs the replay scene in shared memory on 3, 2 and 1 workers and in
+copy memory on 3 and 1, one after another; each prediction replays one of the round's runs
+on ``this-machine`` as another (:data:`REPLAY_PREDICTIONS`: the other memory mode, worker
+count or both) and is divided by the round's measured median step of that other run. The
+figure is the median of the rounds' ratios."""
 
 from __future__ import annotations
 
@@ -15,26 +16,40 @@ from ..figures import REPLAY_FACTOR, REPLAY_TOLERANCE, figure
 from ..scenes import replay_scene
 from .common import log
 
-#: The runs of a replay round: ``(key, memory mode, CPU workers)``; the first is the
-#: recording the others are predicted from.
-REPLAY_RUNS = (("shared3", "shared", 3), ("copy3", "copy", 3), ("shared1", "shared", 1))
+#: The runs of a replay round: ``(key, memory mode, CPU workers)``.
+REPLAY_RUNS = (
+    ("shared3", "shared", 3),
+    ("shared2", "shared", 2),
+    ("shared1", "shared", 1),
+    ("copy3", "copy", 3),
+    ("copy1", "copy", 1),
+)
+_RUN = {key: (mode, workers) for key, mode, workers in REPLAY_RUNS}
 
-
-#: What each prediction replays the round's shared recording as (``replay_timeline``
-#: arguments, besides the ``this-machine`` preset and, for another worker count, the scene).
-REPLAY_PREDICTIONS: dict[str, dict[str, Any]] = {
-    "shared3": {},
-    "copy3": {"mode": "copy"},
-    "shared1": {"cpu_workers": 1},
+#: Each prediction by key: ``(recorded run, predicted run)``. The first three (keyed by
+#: their target) predict from the shared 3-worker run, as the section always has; the others
+#: cross worker counts (1 <-> 2 <-> 3) and memory modes in both directions.
+REPLAY_PREDICTIONS: dict[str, tuple[str, str]] = {
+    "shared3": ("shared3", "shared3"),
+    "copy3": ("shared3", "copy3"),
+    "shared1": ("shared3", "shared1"),
+    "shared3_to_shared2": ("shared3", "shared2"),
+    "shared1_to_shared3": ("shared1", "shared3"),
+    "shared2_to_shared1": ("shared2", "shared1"),
+    "shared1_to_shared2": ("shared1", "shared2"),
+    "copy3_to_copy1": ("copy3", "copy1"),
+    "copy1_to_copy3": ("copy1", "copy3"),
+    "copy3_to_shared1": ("copy3", "shared1"),
+    "shared1_to_copy3": ("shared1", "copy3"),
 }
 
 
 def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """The replay's predictions over measured runs, rounds interleaved (module docstring).
 
-    A ratio is taken within a round (its shared recording, predicted, over its run of the
-    target, measured seconds apart), so that a change in the machine's speed between
-    rounds cancels; the figure is the median of the rounds' ratios.
+    A ratio is taken within a round (a recording, predicted, over the round's run of the
+    target, measured seconds apart), so that a change in the machine's speed between rounds
+    cancels; the figure is the median of the rounds' ratios.
     """
     from profiles import default_skip_steps, step_summary
     from sim_tasks.app.runner import run_scene
@@ -43,16 +58,17 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
     scene = replay_scene(config.replay_small, config.replay_large)
     pocl_threads = device.pocl_threads if device is not None else None
     rounds = max(1, config.replay_rounds)
-    log(progress, f"replay: {rounds} rounds of shared 3 workers, copy 3 workers, shared 1")
+    log(progress, f"replay: {rounds} rounds of {', '.join(k for k, _, _ in REPLAY_RUNS)}")
 
     def median_ms(tl) -> float:
         return step_summary(tl, skip_steps=default_skip_steps(tl))["step_ms"]["median"]
 
-    measured: dict[str, list[float]] = {key: [] for key, _, _ in REPLAY_RUNS}
+    runs_ms: dict[str, list[float]] = {key: [] for key, _, _ in REPLAY_RUNS}
+    measured: dict[str, list[float]] = {key: [] for key in REPLAY_PREDICTIONS}
     predicted: dict[str, list[float]] = {key: [] for key in REPLAY_PREDICTIONS}
     link_source = ""
     for _ in range(rounds):
-        recording = None
+        recordings = {}
         for key, mode, workers in REPLAY_RUNS:
             result = run_scene(
                 scene,
@@ -62,34 +78,38 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
                 pocl_threads=pocl_threads,
                 progress=False,
             )
-            measured[key].append(median_ms(result.timeline))
-            if recording is None:
-                recording = result.timeline
-        assert recording is not None  # REPLAY_RUNS is not empty
-        for key, args in REPLAY_PREDICTIONS.items():
-            extra = {"scene": scene} if "cpu_workers" in args else {}
-            tl = replay_timeline(recording, "this-machine", **args, **extra)
+            recordings[key] = result.timeline
+            runs_ms[key].append(median_ms(result.timeline))
+        for key, (source, target) in REPLAY_PREDICTIONS.items():
+            mode, workers = _RUN[target]
+            tl = replay_timeline(
+                recordings[source], "this-machine", mode=mode, cpu_workers=workers, scene=scene
+            )
             predicted[key].append(median_ms(tl))
-            if args.get("mode") == "copy":
+            measured[key].append(runs_ms[target][-1])
+            if key == "copy3":
                 link_source = (tl.run.replay or {})["link_source"]
     section: dict[str, Any] = {
         "scene": scene.name,
         "particles": [scene.n_small, scene.n_large],
         "steps": config.replay_steps,
         "rounds": rounds,
-        "recording": "shared memory, 3 CPU workers",
+        "runs": {key: {"memory": mode, "cpu_workers": w} for key, mode, w in REPLAY_RUNS},
+        "predictions": {key: list(pair) for key, pair in REPLAY_PREDICTIONS.items()},
         "machine": "this-machine",
         "link_source": link_source,
         "default_link": {
             "bandwidth_gb_s": THIS_MACHINE_LINK.bandwidth_gb_s,
             "latency_us": THIS_MACHINE_LINK.latency_us,
         },
+        "runs_ms": runs_ms,
+        # by prediction key: the measured median step of its target, per round
         "measured_ms": measured,
         "predicted_ms": predicted,
         "tolerance": REPLAY_TOLERANCE,
     }
     figures: dict[str, Any] = {}
-    for key in REPLAY_PREDICTIONS:
+    for key, (source, target) in REPLAY_PREDICTIONS.items():
         ratios = [p / m for p, m in zip(predicted[key], measured[key], strict=True)]
         ratio = median(ratios)
         section[key] = {
@@ -103,9 +123,11 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
             "ratio",
             better="one",
             factor=REPLAY_FACTOR,
-            note="median over rounds of the shared recording's prediction over the round's "
-            "measured median step",
+            note=f"median over rounds of the {source} run replayed as {target}, over the "
+            f"round's measured {target} median step",
         )
-        figures[f"replay.{key}_measured_ms"] = figure(median(measured[key]), "ms", "info")
+    for key in runs_ms:
+        figures[f"replay.{key}_measured_ms"] = figure(median(runs_ms[key]), "ms", "info")
+    for key in ("shared3", "copy3", "shared1"):
         figures[f"replay.{key}_predicted_ms"] = figure(median(predicted[key]), "ms", "info")
     return section, figures
