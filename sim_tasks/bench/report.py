@@ -261,14 +261,14 @@ def format_results(results: dict[str, Any]) -> str:
         lines += [
             "",
             f"replay ({rp['particles'][0]} + {rp['particles'][1]} discs, {rp['rounds']} rounds "
-            f"of {rp['steps']} steps): the shared 3-worker recording replayed on this-machine, "
-            "predicted / measured median step (median of the rounds; within "
+            f"of {rp['steps']} steps): each recording replayed on this-machine as another "
+            "run, predicted / measured median step (median of the rounds; within "
             f"{rp['tolerance']:.0%}?):",
         ]
-        for key in REPLAY_PREDICTIONS:
+        for key, (source, target) in REPLAY_PREDICTIONS.items():
             sec = rp[key]
             lines.append(
-                f"  {key:<8} measured {', '.join(f'{x:.3f}' for x in rp['measured_ms'][key])}"
+                f"  {source + ' -> ' + target:<18} measured {', '.join(f'{x:.3f}' for x in rp['measured_ms'][key])}"
                 f"  predicted {', '.join(f'{x:.3f}' for x in rp['predicted_ms'][key])} ms"
                 f"  ratio {sec['predicted_over_measured']:.3f} "
                 f"({'within' if sec['within_tolerance'] else 'OUTSIDE'})"
