@@ -267,8 +267,9 @@ def format_results(results: dict[str, Any]) -> str:
         ]
         for key, (source, target) in REPLAY_PREDICTIONS.items():
             sec = rp[key]
+            measured = ", ".join(f"{x:.3f}" for x in rp["measured_ms"][key])
             lines.append(
-                f"  {source + ' -> ' + target:<18} measured {', '.join(f'{x:.3f}' for x in rp['measured_ms'][key])}"
+                f"  {source + ' -> ' + target:<18} measured {measured}"
                 f"  predicted {', '.join(f'{x:.3f}' for x in rp['predicted_ms'][key])} ms"
                 f"  ratio {sec['predicted_over_measured']:.3f} "
                 f"({'within' if sec['within_tolerance'] else 'OUTSIDE'})"
