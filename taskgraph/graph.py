@@ -53,17 +53,29 @@ class TaskGraph:
     def add_task(
         self,
         name: str,
-        fn: Callable[[Any], Any],
+        fn: Callable[[Any], Any] | None,
         affinity: Affinity | str,
         reads: Iterable[str] = (),
         writes: Iterable[str] = (),
         after: Iterable[str] = (),
         cost_hint: float = 1e-4,
+        impls: Mapping[str, Callable[[Any], Any]] | None = None,
         **meta: Any,
     ) -> Task:
-        """Build a :class:`Task` from the arguments and :meth:`add` it."""
+        """Build a :class:`Task` from the arguments and :meth:`add` it (``fn`` None and
+        ``impls`` for a task with one implementation per side)."""
         return self.add(
-            Task(name, fn, affinity, tuple(reads), tuple(writes), tuple(after), cost_hint, meta)
+            Task(
+                name,
+                fn,
+                affinity,
+                tuple(reads),
+                tuple(writes),
+                tuple(after),
+                cost_hint,
+                meta,
+                dict(impls or {}),  # type: ignore[arg-type]
+            )
         )
 
     def swap_after_step(self, a: str, b: str) -> None:
@@ -180,6 +192,21 @@ class TaskGraph:
                 if before == task.name:
                     raise GraphError(f"task {task.name!r} is listed as its own predecessor")
                 self._link(before, task.name, {EXPLICIT})
+
+    def unplaced(self) -> list[str]:
+        """The tasks of affinity ``any``, in the order added: a placement must pin them
+        (``taskgraph.placement.Placement.apply``) before the graph runs."""
+        return [t.name for t in self if t.affinity is Affinity.ANY]
+
+    def check_placed(self) -> None:
+        """Raise :class:`GraphError` naming the first ``any`` task, if there is one."""
+        free = self.unplaced()
+        if free:
+            raise GraphError(
+                f"graph {self.name!r}: task {free[0]!r} has affinity 'any' and no side "
+                f"({len(free)} such task(s)): pin them with a taskgraph.Placement "
+                "(Placement.apply) before running the graph"
+            )
 
     # -- scheduling helpers --------------------------------------------------------
     def scheduling_dag(self) -> nx.DiGraph:

@@ -94,6 +94,7 @@ class Plan:
     """
 
     def __init__(self, graph: TaskGraph):
+        graph.check_placed()
         dag = graph.scheduling_dag()
         self.graph = graph
         self.names = graph.names

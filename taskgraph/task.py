@@ -24,10 +24,13 @@ from .errors import GraphError
 
 
 class Affinity(str, enum.Enum):
-    """Where a task runs: the GPU control thread (``gpu``) or a CPU worker (``cpu``)."""
+    """Where a task runs: the GPU control thread (``gpu``), a CPU worker (``cpu``), or
+    either (``any``: the task has an implementation for each side and a placement
+    chooses one, ``taskgraph.placement``)."""
 
     GPU = "gpu"
     CPU = "cpu"
+    ANY = "any"
 
     @classmethod
     def parse(cls, value: Affinity | str, task: str = "?") -> Affinity:
@@ -37,9 +40,12 @@ class Affinity(str, enum.Enum):
             return cls(str(value).lower())
         except ValueError:
             raise GraphError(
-                f"task {task!r}: unknown affinity {value!r} (expected 'gpu' or 'cpu')"
+                f"task {task!r}: unknown affinity {value!r} (expected 'gpu', 'cpu' or 'any')"
             ) from None
 
+
+#: The two sides a task can be placed on, in the order placements list them.
+SIDES = (Affinity.GPU, Affinity.CPU)
 
 _PART = re.compile(r"^(?P<base>[^\[\]]+)\[(?P<i>\d+)/(?P<n>\d+)\]$")
 
@@ -97,33 +103,118 @@ class Task:
             the kernel in the timeline, or None, for which the executor enqueues a
             marker that completes after whatever the task enqueued). The scheduler
             trusts the events: return at least the last command's.
-        affinity: ``gpu`` or ``cpu``.
-        reads, writes: handle names (see the module docstring for parts).
+            None when ``impls`` gives the implementations.
+        affinity: ``gpu``, ``cpu`` or ``any`` (runs where a placement puts it).
+        reads, writes: handle names (see the module docstring for parts); the same for
+            every implementation.
         after: names of tasks that must finish first, beyond the inferred dependencies.
         cost_hint: a guess of the duration in seconds, used for priorities before any
             duration has been measured.
+        impls: one implementation per side, ``{"gpu": enqueue_fn, "cpu": cpu_fn}`` (each
+            with the contract of ``fn`` for its side). An ``any`` task needs both; a pinned
+            task may give its own side's here instead of ``fn``. Empty: ``fn`` alone.
     """
 
     name: str
-    fn: Callable[[Any], Any]
+    fn: Callable[[Any], Any] | None
     affinity: Affinity | str
     reads: tuple[str, ...] = ()
     writes: tuple[str, ...] = ()
     after: tuple[str, ...] = ()
     cost_hint: float = 1e-4
     meta: dict[str, Any] = field(default_factory=dict)
+    impls: dict[Affinity, Callable[[Any], Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise GraphError(f"task name must be a non-empty string, got {self.name!r}")
-        if not callable(self.fn):
-            raise GraphError(f"task {self.name!r}: fn must be callable, got {self.fn!r}")
         self.affinity = Affinity.parse(self.affinity, self.name)
+        self.impls = _implementations(self.name, self.impls)
+        self._check_implementations()
         self.reads = _names(self.reads, self.name, "reads")
         self.writes = _names(self.writes, self.name, "writes")
         self.after = _names(self.after, self.name, "after")
         self.read_refs = tuple(HandleRef.parse(h, self.name) for h in self.reads)
         self.write_refs = tuple(HandleRef.parse(h, self.name) for h in self.writes)
+
+
+    def _check_implementations(self) -> None:
+        name, impls = self.name, self.impls
+        if self.affinity is Affinity.ANY:
+            if self.fn is not None:
+                raise GraphError(
+                    f"task {name!r}: affinity 'any' takes its implementations in impls "
+                    "(one per side), not fn"
+                )
+            for side in SIDES:
+                if side not in impls:
+                    given = ", ".join(repr(s.value) for s in impls) or "none"
+                    raise GraphError(
+                        f"task {name!r}: affinity 'any' needs a {side.value!r} "
+                        f"implementation (impls gives {given})"
+                    )
+            return
+        own = impls.get(self.affinity)
+        if self.fn is None:
+            if own is None:
+                raise GraphError(
+                    f"task {name!r}: no implementation for its affinity "
+                    f"{self.affinity.value!r} (give fn or impls[{self.affinity.value!r}])"
+                )
+            self.fn = own
+        elif own is not None and own is not self.fn:
+            raise GraphError(
+                f"task {name!r}: fn and impls[{self.affinity.value!r}] are different functions"
+            )
+        if not callable(self.fn):
+            raise GraphError(f"task {name!r}: fn must be callable, got {self.fn!r}")
+
+    @property
+    def sides(self) -> tuple[Affinity, ...]:
+        """The sides the task may run on: both for ``any``, else its affinity."""
+        return SIDES if self.affinity is Affinity.ANY else (Affinity(self.affinity),)
+
+    def implementation(self, side: Affinity | str) -> Callable[[Any], Any]:
+        """The function that runs the task on ``side`` (``gpu`` or ``cpu``)."""
+        wanted = Affinity.parse(side, self.name)
+        if wanted not in self.sides:
+            raise GraphError(
+                f"task {self.name!r} runs on {self.affinity.value!r} only, not {wanted.value!r}"
+            )
+        fn = self.impls.get(wanted) or self.fn
+        assert fn is not None  # __post_init__ checked every allowed side
+        return fn
+
+    def pinned(self, side: Affinity | str) -> Task:
+        """The task pinned to ``side`` with that side's implementation: same name, reads,
+        writes, predecessors and hint; ``meta["placed"]`` says it was placed."""
+        wanted = Affinity.parse(side, self.name)
+        fn = self.implementation(wanted)
+        meta = dict(self.meta)
+        if self.affinity is Affinity.ANY:
+            meta["placed"] = wanted.value
+        return Task(
+            self.name, fn, wanted, self.reads, self.writes, self.after, self.cost_hint, meta
+        )
+
+
+def _implementations(task: str, impls: Any) -> dict[Affinity, Callable[[Any], Any]]:
+    """``impls`` keyed by side, each checked callable; raises naming ``task``."""
+    if impls is None:
+        return {}
+    if not hasattr(impls, "items"):
+        raise GraphError(f"task {task!r}: impls must map 'gpu'/'cpu' to functions, got {impls!r}")
+    out: dict[Affinity, Callable[[Any], Any]] = {}
+    for key, fn in impls.items():
+        side = Affinity.parse(key, task)
+        if side not in SIDES:
+            raise GraphError(f"task {task!r}: impls keys are 'gpu' and 'cpu', got {key!r}")
+        if not callable(fn):
+            raise GraphError(
+                f"task {task!r}: the {side.value!r} implementation must be callable, got {fn!r}"
+            )
+        out[side] = fn
+    return out
 
 
 def _names(value: Iterable[str] | str, task: str, what: str) -> tuple[str, ...]:
