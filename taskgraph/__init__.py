@@ -48,6 +48,7 @@ from .replay import (
     ReplayExecutor,
     plan_replay,
 )
+from .placement import Placement
 from .scheduler import GPU_LANE_NAME, QUEUE_LANE_NAME
 from .serial import SerialExecutor
 from .task import Affinity, In, InOut, Out, Task, Unused, kernel_access, part, part_range
@@ -81,6 +82,7 @@ __all__ = [
     "GraphError",
     "HetsimError",
     "Observer",
+    "Placement",
     "Observers",
     "OversubscriptionWarning",
     "QUEUE_LANE_NAME",

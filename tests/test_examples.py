@@ -41,3 +41,30 @@ def test_custom_graph_serial_equals_threaded(tmp_path, device):
     serial, _, _ = example.main(tmp_path / "s", steps=3, n=4096, executor=SerialExecutor)
     for name in threaded:
         assert threaded[name].tobytes() == serial[name].tobytes(), name
+
+
+@pytest.mark.slow
+def test_placement_example_finds_its_known_best_placement(device):
+    example = load("placement_graph")
+    choice, measured = example.place(device, n=1 << 15)
+    # Each any task was measured on both sides, and the 10x-cheaper side is chosen.
+    for task in ("relax", "moments"):
+        assert measured.cost(task, "cpu") is not None and measured.cost(task, "gpu") is not None
+    assert choice.chosen.placement == example.KNOWN_BEST
+    assert {c.origin for c in choice.candidates} >= {"start", "all cpu"}
+
+
+def test_placement_example_sides_agree(device):
+    example = load("placement_graph")
+    graph = example.build_graph(device, 4096)
+    out = {}
+    for label, placement in (("best", example.KNOWN_BEST), ("flip", example.KNOWN_BEST.flipped())):
+        data = example.initial_data(4096)
+        from taskgraph import policy_for
+
+        data.attach(policy_for("mapped", device))
+        SerialExecutor(device).run(placement.apply(graph), data, 2)
+        out[label] = data.snapshot()
+    # float32 sweeps in the same order; the moments in float64 over the same values
+    np.testing.assert_allclose(out["best"]["u"], out["flip"]["u"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(out["best"]["moments"], out["flip"]["moments"], rtol=1e-6)
