@@ -29,7 +29,7 @@ from taskgraph import (
     open_device,
     policy_for,
 )
-from taskgraph.placement import Placement, PlacedCosts, calibrate, choose, heft, predict_step
+from taskgraph.placement import PlacedCosts, Placement, calibrate, choose, heft, predict_step
 
 REPEAT = 10  #: how many times over the costly side does its work
 PASSES = 4  #: Jacobi passes of relax

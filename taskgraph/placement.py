@@ -526,6 +526,7 @@ def choose(
         chosen = first
         reason = (
             f"no placement predicted {margin:.0%} faster than the start's "
-            f"{first.predicted_s * 1e3:.3f} ms (best {best.predicted_s * 1e3:.3f} ms, {best.origin})"
+            f"{first.predicted_s * 1e3:.3f} ms "
+            f"(best {best.predicted_s * 1e3:.3f} ms, {best.origin})"
         )
     return Choice(chosen, first, tuple(seen.values()), reason)
