@@ -69,6 +69,8 @@ class RunDescription:
         predicted: whether a replay predicted the run rather than a machine running it.
         machine: the replay's machine description (predicted runs).
         replay: what the replay took from the recording (predicted runs).
+        placement: the side of each ``any`` task (``taskgraph.Placement.as_dict()``;
+            None: the graph had none).
         extra: any other fact given at the run's start, by name.
     """
 
@@ -91,6 +93,7 @@ class RunDescription:
     predicted: bool = False
     machine: dict[str, Any] | None = None
     replay: dict[str, Any] | None = None
+    placement: dict[str, str] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -158,10 +161,10 @@ class RunDescription:
         check("predicted", bool)
         check("cpu_workers", int)
         check("dt_s", int, float)
-        for name in ("device_memory", "structure", "clock", "machine", "replay"):
+        for name in ("device_memory", "structure", "clock", "machine", "replay", "placement"):
             check(name, Mapping)
         out: dict[str, Any] = dict(values)
-        for name in ("device_memory", "structure", "clock", "machine", "replay"):
+        for name in ("device_memory", "structure", "clock", "machine", "replay", "placement"):
             if out.get(name) is not None:
                 out[name] = dict(out[name])
         if out.get("dt_s") is not None:

@@ -25,10 +25,12 @@ import numpy as np
 
 from kernels import opencl as cl_kernels
 from taskgraph import (
+    Affinity,
     AfterStep,
     DataStore,
     GraphError,
     Observer,
+    Placement,
     SerialExecutor,
     TaskFailed,
     TaskGraph,
@@ -113,6 +115,7 @@ class Simulation:
         device: Any = None,
         mode: str | None = None,
         compensate: bool = True,
+        placement: Placement | str | None = None,
     ):
         if mode is not None and mode not in MODES:
             raise GraphError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -126,8 +129,17 @@ class Simulation:
                 "use float32, or another device ('hetsim devices' lists them)"
             )
         self.mode, self.mode_reason = resolve_mode(mode, device)
-        steps = StepGraph(scene, workers, compensate, DeviceLayout.of(device))
+        placeable = placement is not None
+        steps = StepGraph(scene, workers, compensate, DeviceLayout.of(device), placeable)
         self.step_graph = steps
+        if placement == "hand":
+            placement = steps.hand_placement()
+        if placement is not None and not isinstance(placement, Placement):
+            raise GraphError(f"placement must be a taskgraph.Placement or 'hand', got {placement!r}")
+        #: The frozen placement of the ``any`` tasks (None: the seed's pinned graph).
+        self.placement: Placement | None = placement
+        #: ``(step, placement)`` each time the run was re-placed (:meth:`replace_at_boundary`).
+        self.placements: list[tuple[int, dict[str, str]]] = []
         self.scene, self.cpu_workers = scene, workers
         self.real, self.compensated = steps.real, steps.compensated
         self.dt, self.zeta = steps.dt, steps.zeta
@@ -145,11 +157,28 @@ class Simulation:
         self.energy_budget = steps.energy_budget
         # Kernel arguments are bound at the first launch, so the graph can be built
         # first: the handles only its GPU tasks use then stay on the device, unmapped.
-        self.graph = bind_kernels(steps, device) if device is not None else steps.graph
+        #: The step graph with the GPU tasks bound, ``any`` tasks unpinned.
+        self.bound_graph = bind_kernels(steps, device) if device is not None else steps.graph
+        self.graph = (
+            self.bound_graph if placement is None else placement.apply(self.bound_graph)
+        )
+        if placement is not None:
+            self.placements.append((0, placement.as_dict()))
         if device is not None:
             self.data.attach(
-                policy_for(self.mode, device), device_only=gpu_only_handles(self.graph)
+                policy_for(self.mode, device), device_only=gpu_only_handles(self.bound_graph)
             )
+
+    def replace_at_boundary(self, placement: Placement) -> None:
+        """Re-place the ``any`` tasks from the next step on (between runs: a step
+        boundary), recorded in :attr:`placements`. Only a simulation built with a
+        placement has ``any`` tasks to re-place; the memory policy plans the new graph's
+        transfers at the next run, and the handles stay host-visible."""
+        if self.placement is None:
+            raise GraphError("this simulation was built without placement: no task to re-place")
+        self.graph = placement.apply(self.bound_graph)
+        self.placement = placement
+        self.placements.append((self.steps_done, placement.as_dict()))
 
     # -- data ----------------------------------------------------------------------
     def _initial_data(self) -> DataStore:
@@ -202,6 +231,8 @@ class Simulation:
             "dt": self.dt,
             "particles": {"small": self.scene.n_small, "large": self.scene.n_large},
         }
+        if self.placement is not None:
+            meta["placement"] = self.placement.as_dict()
         if self._scratch_dirty and self.scene.n_small:
             self.data.write("cell_count", 0)
 
@@ -270,6 +301,10 @@ def bind_kernels(steps: StepGraph, device: Any) -> TaskGraph:
         if task.affinity.value == "gpu":
             launches = [_Launch(steps, device, call) for call in steps.kernels[task.name]]
             task = replace(task, fn=_enqueue_all(launches), meta=dict(task.meta))
+        elif task.affinity.value == "any":
+            launches = [_Launch(steps, device, call) for call in steps.kernels[task.name]]
+            impls = {**task.impls, Affinity.GPU: _enqueue_all(launches)}
+            task = replace(task, impls=impls, meta=dict(task.meta))
         bound.add(task)
     for a, b in steps.graph.swaps:
         bound.swap_after_step(a, b)

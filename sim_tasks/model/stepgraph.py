@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from kernels import large as large_k
+from kernels import small_cpu
 from kernels import opencl as cl_kernels
 from kernels import zorder
 from kernels.grid_cpu import cell_side, grid_dims
@@ -44,6 +45,7 @@ from taskgraph import (
     In,
     InOut,
     Out,
+    Placement,
     TaskGraph,
     Unused,
     default_cpu_workers,
@@ -52,10 +54,15 @@ from taskgraph import (
     part_range,
 )
 from taskgraph.scheduler import describe_graph
+from taskgraph.task import HandleArg
 
 from .contact import time_step
 from .guard import check_state, energy_budget, guard_reads
 from .scene import Scene
+
+#: The phases with a second implementation, declared ``any`` when placement is asked
+#: for, and the side the seed puts each on.
+PLACEABLE_PHASES = {"build_grid": "gpu", "collide_ss": "gpu", "integrate_small": "gpu"}
 
 NEAREST_CHUNK = 1024  # discs per work-group of the guard's nearest-distance reduction
 
@@ -141,6 +148,9 @@ class StepGraph:
         compensate: in float32, carry each position's rounding error (``*_lo`` handles,
             see ``sim_tasks.model.simulation``). No effect in float64.
         layout: the device's cut of the scan (:class:`DeviceLayout`); None: no device.
+        placeable: declare the phases that have a second implementation
+            (:data:`PLACEABLE_PHASES`) as ``any`` tasks, for a ``taskgraph.Placement`` to
+            pin; False (default): the seed's hand placement, pinned as ever.
 
     Attributes:
         graph: the ``TaskGraph``; its GPU tasks' functions refuse to run until bound.
@@ -158,8 +168,10 @@ class StepGraph:
         cpu_workers: int | None = None,
         compensate: bool = True,
         layout: DeviceLayout | None = None,
+        placeable: bool = False,
     ):
         workers = checked_workers(cpu_workers)
+        self.placeable = bool(placeable)
         self.scene, self.cpu_workers = scene, workers
         self.layout = layout or DeviceLayout()
         self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
@@ -278,7 +290,48 @@ class StepGraph:
     def _add_gpu(self, name: str, calls: list[KernelCall], cost_hint: float) -> None:
         reads, writes = kernel_access(c.args for c in calls)
         self.kernels[name] = tuple(calls)
-        self.graph.add_task(name, _unbound, "gpu", reads, writes, cost_hint=cost_hint)
+        cpu = self._cpu_version(name, calls) if self.placeable else None
+        if cpu is None:
+            self.graph.add_task(name, _unbound, "gpu", reads, writes, cost_hint=cost_hint)
+            return
+        impls = {"gpu": _unbound, "cpu": cpu}
+        self.graph.add_task(name, None, "any", reads, writes, cost_hint=cost_hint, impls=impls)
+
+    def hand_placement(self) -> Placement:
+        """The seed's placement of the ``any`` tasks (each on the side it is pinned to
+        without ``placeable``): the default a placed run starts from."""
+        return Placement.of({name: PLACEABLE_PHASES[name] for name in self.graph.unplaced()})
+
+    def _cpu_version(self, name: str, calls: list[KernelCall]) -> Any:
+        """The numba implementation (``kernels.small_cpu``) of GPU task ``name``, taking
+        the kernel's own arguments (handles as host arrays), or None when it has none."""
+        if name == "build_grid":
+            inv_cell = self.real.type(1.0 / self.cell)
+            w, h = int(self.grid_w), int(self.grid_h)
+
+            def grid(ctx):
+                small_cpu.build_grid(
+                    ctx["pos_s"], inv_cell, w, h, ctx["cell_of"], ctx["cell_count"],
+                    ctx["cell_start"], ctx["sorted_idx"],
+                )  # fmt: skip
+
+            return grid
+        if name not in ("collide_ss", "integrate_small"):
+            return None
+        (call,) = calls
+        n, compensated = self.scene.n_small, self.compensated
+        # The numba functions take the kernel's arguments without the disc count (a
+        # range [lo, hi) instead) and with the COMPENSATED switch before the outputs.
+        count_at, outputs = (3, 2) if name == "collide_ss" else (6, 5)
+        args = list(call.args)
+        del args[count_at]
+        args.insert(len(args) - outputs, compensated)
+        fn = small_cpu.collide_small if name == "collide_ss" else small_cpu.integrate_small
+
+        def phase(ctx):
+            fn(0, n, *[ctx[a.handle] if isinstance(a, HandleArg) else a for a in args])
+
+        return phase
 
     def _low(self, handle: str) -> In | Unused:
         """The positions' low part ``handle``: read when compensated, else ignored."""
