@@ -29,7 +29,7 @@ from taskgraph import (
     open_device,
     policy_for,
 )
-from taskgraph.placement import PlacedCosts, Placement, calibrate, choose, heft, predict_step
+from taskgraph.placement import Placement, calibrate, choose, heft, predict_step
 
 REPEAT = 10  #: how many times over the costly side does its work
 PASSES = 4  #: Jacobi passes of relax
@@ -169,7 +169,7 @@ def place(device, n: int = 1 << 16, mode: str = "mapped", cpu_workers: int = 2):
 
     measured = calibrate(graph, run)
     sizes = {k: [int(a.nbytes), int(a.shape[0])] for k, a in initial_data(n).items()}
-    costs = PlacedCosts(measured.fixed(), measured, graph.unplaced())
+    costs = measured.fixed()  # one table per side answers for either placement
     machine = Machine("this machine", cpu_workers=cpu_workers)
     memory = "mapped" if mode in ("mapped", "shared") else mode
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import json
 import statistics
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -294,32 +294,29 @@ def calibrate(
 
 
 class PlacedCosts:
-    """A replay cost model for every placement: a free task placed on a side takes
-    ``sides``'s figure for that side where it has one, else ``base``'s (which also gives
-    the pinned tasks, the overheads and the link)."""
+    """A replay cost model for every placement: a free task placed on a side asks the
+    model ``models[(task, side)]`` (a fit of a run that had it on that side), every other
+    question goes to ``base`` (the pinned tasks, the overheads and the link)."""
 
-    def __init__(self, base: CostModel, sides: SideCosts, free: Iterable[str]):
-        self.base, self.sides, self.free = base, sides, set(free)
+    def __init__(self, base: CostModel, models: Mapping[tuple[str, str], CostModel]):
+        self.base, self.models = base, dict(models)
         self.overheads = base.overheads
         self.link = base.link
 
+    def _model(self, task: str, kind: str) -> CostModel:
+        return self.models.get((task, "cpu" if kind == "cpu" else "gpu"), self.base)
+
     def work_s(self, task: str, kind: str, step: int) -> float | None:
-        if task in self.free and task in self.sides.cpu:
-            return self.sides.cpu[task]
-        return self.base.work_s(task, kind, step)
+        return self._model(task, kind).work_s(task, kind, step)
 
     def dispatch_s(self, task: str, kind: str, step: int) -> float | None:
-        if task in self.free and task in self.sides.dispatch:
-            return self.sides.dispatch[task]
-        return self.base.dispatch_s(task, kind, step)
+        return self._model(task, kind).dispatch_s(task, kind, step)
 
     def commands(self, task: str, kind: str, step: int) -> list[Command] | None:
-        if task in self.free and task in self.sides.device:
-            return list(self.sides.device[task])
-        return self.base.commands(task, kind, step)
+        return self._model(task, kind).commands(task, kind, step)
 
     def launch_s(self, task: str) -> float | None:
-        return self.base.launch_s(task)
+        return self._model(task, "kernel").launch_s(task)
 
     def overheads_for(self, step: int) -> Overheads:
         return self.base.overheads_for(step)

@@ -141,6 +141,39 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     return parser
 
 
+PLACEMENT_HELP = (
+    "declare the placeable phases (build_grid, collide_ss, integrate_small) with both "
+    "implementations and pin them: 'hand' (the seed's sides), 'auto' (calibrate and choose "
+    "now: hetsim place) or a placement.json / summary.json to repeat a run bit for bit "
+    "(default: the seed's pinned graph)"
+)
+
+
+def add_place_parser(subparsers) -> argparse.ArgumentParser:
+    """Add ``hetsim place`` to the ``hetsim`` command's subparsers."""
+    place = subparsers.add_parser(
+        "place",
+        help="choose where the placeable phases run (calibrate, replay the candidates, "
+        "measure the chosen against the hand placement)",
+    )
+    place.add_argument("--scene", required=True, help="a scene preset or .toml file")
+    place.add_argument(
+        "--machine",
+        default=None,
+        help=f"predict on this preset or machine file ({', '.join(machine_names())}) "
+        "instead of this machine (nothing is measured then)",
+    )
+    place.add_argument("--mode", choices=["shared", "mapped", "svm", "copy"], default=None)
+    place.add_argument("--workers", type=_positive, default=None, help="CPU workers (default 2)")
+    place.add_argument("--pairs", type=_positive, default=3, help="measured pairs (default 3)")
+    place.add_argument("--steps", type=_positive, default=12, help="steps per measured run")
+    place.add_argument(
+        "--no-measure", dest="measure", action="store_false", help="predict only, measure nothing"
+    )
+    place.add_argument("--out", default=None, help="write placement.json and place.json here")
+    return place
+
+
 def add_replay_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``hetsim replay`` to the ``hetsim`` command's subparsers."""
     rep = subparsers.add_parser(
@@ -234,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="thread cap of PoCL's CPU device (default: every core)",
     )
     run.add_argument("--device", default=None, help=DEVICE_HELP)
+    run.add_argument("--placement", default=None, metavar="hand|auto|FILE", help=PLACEMENT_HELP)
     run.add_argument("--out", default="out/run", help="output folder")
     run.add_argument(
         "--force",
@@ -384,6 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_bench_parser(sub).add_argument("--device", default=None, help=DEVICE_HELP)
     add_replay_parser(sub)
+    add_place_parser(sub)
 
     graph = sub.add_parser(
         "graph", help="write a scene's step graph (Mermaid or DOT text, an SVG or HTML picture)"
@@ -425,6 +460,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "sweep": _handler(".commands", "cmd_sweep"),
     "bench": _handler("..bench.command", "cmd_bench"),
     "replay": _handler("..studies.prediction", "cmd_replay"),
+    "place": _handler("..studies.placement", "cmd_place"),
     "batch": _handler("..studies.batch", "cmd_batch"),
     "report": _handler(".commands", "cmd_report"),
     "graph": _handler(".commands", "cmd_graph"),

@@ -33,6 +33,11 @@ def cmd_run(args) -> int:
         if args.cpu_workers is None:
             args.cpu_workers = chosen["cpu_workers"]
             check_memory(scene, args.cpu_workers, limit)
+    from ..studies.placement import resolve_placement
+
+    placement, choice = resolve_placement(args.placement, scene, args.mode, args.cpu_workers or 2)
+    if choice is not None:
+        print(f"placement: {choice.chosen.placement.label()} ({choice.reason})")
     with StopOnSignal(ignore_after=True) as interrupt:
         try:
             result = run_scene(
@@ -51,6 +56,7 @@ def cmd_run(args) -> int:
                 stream=args.stream,
                 interrupt=interrupt,
                 log=lambda line: print(line, file=sys.stderr),
+                placement=placement,
             )
         except RunFailed as exc:
             print(f"hetsim run: {exc}", file=sys.stderr)

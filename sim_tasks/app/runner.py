@@ -66,6 +66,7 @@ def summarise(sim: Simulation, timeline: Timeline, steps: int, warmup: int) -> d
         "particles": asdict(run.particles) if run.particles is not None else None,
         "step_ms": stats["step_ms"],
         "phases_ms": dict(sorted(stats["phases_ms"].items(), key=lambda kv: -kv[1])),
+        "placement": sim.placement.as_dict() if sim.placement is not None else None,
     }
 
 
@@ -115,6 +116,7 @@ def run_scene(
     stream: bool = False,
     interrupt: StopOnSignal | None = None,
     log: Callable[[str], None] | None = None,
+    placement: Any = None,
 ) -> RunResult:
     """Simulate ``scene`` for ``steps`` steps with recording; write outputs under ``out``.
 
@@ -129,6 +131,8 @@ def run_scene(
     run after the step in flight; the run then writes what a finished run writes, with
     ``summary["stopped"] = "interrupted"``, and :attr:`RunResult.interrupted` names the
     signal. ``log`` receives one-line notes (the step a resumed run starts from).
+    ``placement`` (a ``taskgraph.Placement`` or ``"hand"``) pins the placeable phases
+    (``Simulation``'s argument); None runs the seed's pinned graph.
 
     ``timeline.json`` keeps every span of the first ``keep_first`` (default
     :data:`~profiles.recorder.DEFAULT_KEEP_FIRST`) and last ``keep_last`` steps and
@@ -144,7 +148,7 @@ def run_scene(
     out = prepare_out(out, force=force, resume=resume) if out is not None else None
     confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
     device = open_device(device_name, pocl_threads=None) if scene.n_small else None
-    sim = Simulation(scene, cpu_workers=cpu_workers, device=device, mode=mode)
+    sim = Simulation(scene, cpu_workers=cpu_workers, device=device, mode=mode, placement=placement)
     if resume is not None:
         step = sim.load_checkpoint(resume)
         if log is not None:

@@ -135,7 +135,9 @@ class Simulation:
         if placement == "hand":
             placement = steps.hand_placement()
         if placement is not None and not isinstance(placement, Placement):
-            raise GraphError(f"placement must be a taskgraph.Placement or 'hand', got {placement!r}")
+            raise GraphError(
+                f"placement must be a taskgraph.Placement or 'hand', got {placement!r}"
+            )
         #: The frozen placement of the ``any`` tasks (None: the seed's pinned graph).
         self.placement: Placement | None = placement
         #: ``(step, placement)`` each time the run was re-placed (:meth:`replace_at_boundary`).
@@ -159,9 +161,7 @@ class Simulation:
         # first: the handles only its GPU tasks use then stay on the device, unmapped.
         #: The step graph with the GPU tasks bound, ``any`` tasks unpinned.
         self.bound_graph = bind_kernels(steps, device) if device is not None else steps.graph
-        self.graph = (
-            self.bound_graph if placement is None else placement.apply(self.bound_graph)
-        )
+        self.graph = self.bound_graph if placement is None else placement.apply(self.bound_graph)
         if placement is not None:
             self.placements.append((0, placement.as_dict()))
         if device is not None:

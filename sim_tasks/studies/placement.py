@@ -1,0 +1,231 @@
+"""``hetsim place``: choose where the simulation's placeable phases run, predict it on the
+replay presets, and measure the chosen placement against the seed's on this machine.
+
+The phases with a second implementation (``sim_tasks.model.stepgraph.PLACEABLE_PHASES``)
+are calibrated on scratch simulations (``taskgraph.placement.calibrate``: the hand
+placement and its flip, ``CALIBRATION_STEPS`` steps each), the hand run's recording fitted
+(``profiles.costmodel.fit_costs``) for the pinned tasks and the scheduling overheads, and
+the search (``taskgraph.placement.choose``, HEFT as its baseline) replays every candidate
+on each machine asked for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from profiles import Recorder
+from taskgraph import Machine, Observers, Placement
+from taskgraph.placement import (
+    CALIBRATION_STEPS,
+    Choice,
+    CostRecorder,
+    PlacedCosts,
+    SideCosts,
+    choose,
+    crossing_transfers,
+    heft,
+    predict_step,
+)
+from taskgraph.replay import replay_memory
+
+from ..model.scene import Scene, load_scene
+from ..model.simulation import Simulation
+from .prediction import THIS_MACHINE_LINK, fit_timeline, load_machine, presets
+
+#: The replay presets ``hetsim place`` shows the best placement on, besides this machine.
+LINK_PRESETS = ("apu", "pcie2-x16", "pcie4-x16")
+
+
+@dataclass
+class Calibration:
+    """What the search needs of a scene: the measured side costs, the hand run's fitted
+    model, the handles' sizes, the step graph with its ``any`` tasks and the hand placement."""
+
+    sides: SideCosts
+    fitted: Any
+    handles: dict[str, list[int]]
+    graph: Any
+    hand: Placement
+    mode: str
+    memory: str
+    cpu_workers: int
+
+
+def calibrate_scene(
+    scene: Scene, mode: str | None, cpu_workers: int, steps: int = CALIBRATION_STEPS
+) -> Calibration:
+    """Run the hand placement and its flip ``steps`` steps each on scratch simulations,
+    recording both; fit the hand run."""
+    probe = Simulation(scene, cpu_workers, mode=mode, placement="hand")
+    hand = probe.step_graph.hand_placement()
+    graph = probe.bound_graph
+    recorded: list[Any] = []
+    merged = SideCosts()
+    for placement in (hand, hand.flipped()):
+        sim = (
+            probe
+            if placement == hand
+            else Simulation(scene, cpu_workers, probe.device, probe.mode, placement=placement)
+        )
+        recorder, costs = Recorder(), CostRecorder()
+        sim.run(steps, Observers(recorder, costs))
+        recorded.append(recorder.timeline())
+        measured = costs.costs(skip=1)
+        for table, new in (
+            (merged.cpu, measured.cpu),
+            (merged.dispatch, measured.dispatch),
+            (merged.device, measured.device),
+        ):
+            for task, value in new.items():
+                if placement == hand or task in hand.as_dict():
+                    table.setdefault(task, value)  # type: ignore[arg-type]
+    fitted = fit_timeline(recorded[0])
+    flipped = fit_timeline(recorded[1])
+    # Each side's figures from a fit of the run that had the task there: the fit takes
+    # the sharing of this machine's cores out, as the replay puts it back.
+    models = {}
+    for task, side in hand.sides:
+        other = "cpu" if side == "gpu" else "gpu"
+        models[(task, side)], models[(task, other)] = fitted, flipped
+    fitted = PlacedCosts(fitted, models)
+    handles = {k: list(v) for k, v in probe.step_graph.describe()["handles"].items()}
+    memory = replay_memory(probe.mode, recorded[0].run.memory)
+    return Calibration(merged, fitted, handles, graph, hand, probe.mode, memory, cpu_workers)
+
+
+def search(cal: Calibration, machine: Machine, memory: str | None = None) -> Choice:
+    """The placement search on ``machine`` (``memory``: the mechanism to predict, default
+    the calibration's; a machine without zero-copy memory is predicted in copy mode)."""
+    memory = memory or cal.memory
+    if not machine.zero_copy:
+        memory = "copy"
+    if memory == "copy" and machine.link is None and cal.fitted.link is None:
+        machine = replace(machine, link=THIS_MACHINE_LINK)
+    graph = cal.graph
+    costs = cal.fitted
+
+    def cost(task: str, side: str) -> float:
+        value = cal.sides.cost(task, side)
+        speed = machine.speed(task, side)
+        return (graph[task].cost_hint if value is None else value) / speed
+
+    link = (machine.link or cal.fitted.link) if memory == "copy" else None
+    baseline, _ = heft(graph, cost, crossing_transfers(graph, cal.handles, link), cal.cpu_workers)
+    return choose(
+        graph,
+        lambda p: predict_step(graph, p, costs, machine, memory, cal.handles, cal.cpu_workers),
+        start=cal.hand,
+        baseline=baseline,
+    )
+
+
+def measure_pairs(
+    scene: Scene,
+    mode: str,
+    cpu_workers: int,
+    placements: dict[str, Placement],
+    pairs: int,
+    steps: int,
+) -> dict[str, list[float]]:
+    """Median step (s) of each placement, ``pairs`` times interleaved, each a fresh
+    simulation run ``steps`` steps (the first dropped)."""
+    out: dict[str, list[float]] = {k: [] for k in placements}
+    sims = {
+        k: Simulation(scene, cpu_workers, mode=mode, placement=p) for k, p in placements.items()
+    }
+    for _ in range(pairs):
+        for label, sim in sims.items():
+            times: list[float] = []
+
+            def stamp(step: int, times=times) -> None:
+                times.append(time.perf_counter())
+
+            from taskgraph import AfterStep
+
+            t0 = time.perf_counter()
+            sim.run(steps, AfterStep(stamp))
+            edges = [t0, *times]
+            per = [b - a for a, b in zip(edges, edges[1:], strict=False)][1:]
+            out[label].append(statistics.median(per))
+    return out
+
+
+def _table(choice: Choice) -> list[str]:
+    rows = []
+    for c in sorted(choice.candidates, key=lambda c: c.predicted_s):
+        mark = "*" if c is choice.chosen else " "
+        rows.append(f"  {mark} {c.predicted_s * 1e3:8.3f} ms  {c.placement.label():60s} {c.origin}")
+    return rows
+
+
+def cmd_place(args: argparse.Namespace) -> int:
+    """``hetsim place``: the search on this machine (or ``--machine``) and the link presets."""
+    scene = load_scene(args.scene)
+    workers = args.workers or 2
+    cal = calibrate_scene(scene, args.mode, workers)
+    machines: list[tuple[str, Machine]] = [
+        ("this-machine", load_machine(args.machine or "this-machine"))
+    ]
+    if args.machine:
+        machines[0] = (str(args.machine), machines[0][1])
+    known = presets()
+    machines += [(n, known[n]) for n in LINK_PRESETS if n in known and n != args.machine]
+    report: dict[str, Any] = {"scene": scene.name, "mode": cal.mode, "cpu_workers": workers}
+    print(
+        f"scene {scene.name}, mode {cal.mode} ({cal.memory}), {workers} worker(s); "
+        f"hand placement: {cal.hand.label()}"
+    )
+    chosen_here: Placement | None = None
+    for name, machine in machines:
+        choice = search(cal, machine)
+        report[name] = choice.as_dict()
+        print(f"\n{name}: {machine.description or machine.name}")
+        print("\n".join(_table(choice)))
+        print(f"  chosen: {choice.chosen.placement.label()}\n  why: {choice.reason}")
+        if chosen_here is None:
+            chosen_here = choice.chosen.placement
+    assert chosen_here is not None
+    if args.measure and not args.machine:
+        pairs = measure_pairs(
+            scene,
+            cal.mode,
+            workers,
+            {"chosen": chosen_here, "hand": cal.hand},
+            args.pairs,
+            args.steps,
+        )
+        ratios = [c / h for c, h in zip(pairs["chosen"], pairs["hand"], strict=True)]
+        report["measured_s"] = pairs
+        print(
+            f"\nmeasured on this machine ({args.pairs} interleaved pairs, {args.steps} steps each):"
+        )
+        for c, h, r in zip(pairs["chosen"], pairs["hand"], ratios, strict=True):
+            print(f"  chosen {c * 1e3:8.3f} ms   hand {h * 1e3:8.3f} ms   ratio {r:.3f}")
+        print(f"  median ratio chosen / hand: {statistics.median(ratios):.3f}")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        chosen_here.save(out / "placement.json", scene=scene.name, mode=cal.mode)
+        (out / "place.json").write_text(json.dumps(report, indent=2) + "\n")
+        print(f"\nwrote {out / 'placement.json'} (give it back with --placement)")
+    return 0
+
+
+def resolve_placement(value: str | None, scene: Scene, mode: str | None, workers: int):
+    """``--placement``: None (the seed's pinned graph), ``hand``, ``auto`` (calibrate and
+    search on this machine now) or a placement file."""
+    if value is None:
+        return None, None
+    if value == "hand":
+        return "hand", None
+    if value == "auto":
+        cal = calibrate_scene(scene, mode, workers)
+        choice = search(cal, load_machine("this-machine"))
+        return choice.chosen.placement, choice
+    return Placement.load(value), None
