@@ -38,6 +38,7 @@ from .memory import (
     zero_copy_policy_name,
 )
 from .observer import AfterStep, Observer, Observers, RunInfo, SpanKind, now_ns
+from .placement import Placement
 from .replay import (
     CostModel,
     FixedCosts,
@@ -48,7 +49,6 @@ from .replay import (
     ReplayExecutor,
     plan_replay,
 )
-from .placement import Placement
 from .scheduler import GPU_LANE_NAME, QUEUE_LANE_NAME
 from .serial import SerialExecutor
 from .task import Affinity, In, InOut, Out, Task, Unused, kernel_access, part, part_range

@@ -91,7 +91,7 @@ class Placement:
         """A placement from ``{task: side}``."""
         if not isinstance(sides, Mapping):
             raise GraphError(f"placement: expected a table task -> side, got {sides!r}")
-        return cls(tuple((str(k), v) for k, v in sides.items()))  # type: ignore[misc]
+        return cls(tuple((str(k), v) for k, v in sides.items()))
 
     @classmethod
     def uniform(cls, graph: TaskGraph, side: str | Affinity) -> Placement:
@@ -141,7 +141,7 @@ class Placement:
             if name not in free:
                 raise GraphError(
                     f"placement names task {name!r} of graph {graph.name!r}, which is pinned to "
-                    f"{graph[name].affinity.value!r} (only 'any' tasks are placed)"
+                    f"{Affinity(graph[name].affinity).value!r} (only 'any' tasks are placed)"
                 )
 
     def apply(self, graph: TaskGraph) -> TaskGraph:

@@ -137,7 +137,6 @@ class Task:
         self.read_refs = tuple(HandleRef.parse(h, self.name) for h in self.reads)
         self.write_refs = tuple(HandleRef.parse(h, self.name) for h in self.writes)
 
-
     def _check_implementations(self) -> None:
         name, impls = self.name, self.impls
         if self.affinity is Affinity.ANY:
@@ -154,17 +153,18 @@ class Task:
                         f"implementation (impls gives {given})"
                     )
             return
-        own = impls.get(self.affinity)
+        affinity = Affinity(self.affinity)
+        own = impls.get(affinity)
         if self.fn is None:
             if own is None:
                 raise GraphError(
                     f"task {name!r}: no implementation for its affinity "
-                    f"{self.affinity.value!r} (give fn or impls[{self.affinity.value!r}])"
+                    f"{affinity.value!r} (give fn or impls[{affinity.value!r}])"
                 )
             self.fn = own
         elif own is not None and own is not self.fn:
             raise GraphError(
-                f"task {name!r}: fn and impls[{self.affinity.value!r}] are different functions"
+                f"task {name!r}: fn and impls[{affinity.value!r}] are different functions"
             )
         if not callable(self.fn):
             raise GraphError(f"task {name!r}: fn must be callable, got {self.fn!r}")
@@ -179,7 +179,8 @@ class Task:
         wanted = Affinity.parse(side, self.name)
         if wanted not in self.sides:
             raise GraphError(
-                f"task {self.name!r} runs on {self.affinity.value!r} only, not {wanted.value!r}"
+                f"task {self.name!r} runs on {Affinity(self.affinity).value!r} only, "
+                f"not {wanted.value!r}"
             )
         fn = self.impls.get(wanted) or self.fn
         assert fn is not None  # __post_init__ checked every allowed side

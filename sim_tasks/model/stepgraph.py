@@ -35,9 +35,8 @@ from typing import Any
 import numpy as np
 
 from kernels import large as large_k
-from kernels import small_cpu
 from kernels import opencl as cl_kernels
-from kernels import zorder
+from kernels import small_cpu, zorder
 from kernels.grid_cpu import cell_side, grid_dims
 from taskgraph import (
     DataStore,

@@ -85,7 +85,7 @@ def calibrate_scene(
             for task, value in new.items():
                 if placement == hand or task in hand.as_dict():
                     table.setdefault(task, value)  # type: ignore[arg-type]
-    fitted = fit_timeline(recorded[0])
+    fitted: Any = fit_timeline(recorded[0])
     flipped = fit_timeline(recorded[1])
     # Each side's figures from a fit of the run that had the task there: the fit takes
     # the sharing of this machine's cores out, as the replay puts it back.
