@@ -38,6 +38,7 @@ from .memory import (
     zero_copy_policy_name,
 )
 from .observer import AfterStep, Observer, Observers, RunInfo, SpanKind, now_ns
+from .placement import Placement
 from .replay import (
     CostModel,
     FixedCosts,
@@ -81,6 +82,7 @@ __all__ = [
     "GraphError",
     "HetsimError",
     "Observer",
+    "Placement",
     "Observers",
     "OversubscriptionWarning",
     "QUEUE_LANE_NAME",
