@@ -41,6 +41,7 @@ from .observer import AfterStep, Observer, Observers, RunInfo, SpanKind, now_ns
 from .replay import (
     CostModel,
     FixedCosts,
+    KernelWaits,
     Link,
     Machine,
     Overheads,
@@ -61,6 +62,7 @@ __all__ = [
     "CopyPolicy",
     "CostModel",
     "FixedCosts",
+    "KernelWaits",
     "Link",
     "Machine",
     "MachineError",

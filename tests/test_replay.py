@@ -19,6 +19,7 @@ from profiles.costmodel import FittedCosts
 from taskgraph import (
     FixedCosts,
     GraphError,
+    KernelWaits,
     Link,
     Machine,
     MachineError,
@@ -472,3 +473,62 @@ def _cost(us):
     from profiles.costmodel import QUANTILES, TaskCost
 
     return TaskCost(kind="cpu", work_us=[us] * len(QUANTILES), steps=10)
+
+
+def kernel_beside_cpu():
+    """A 1 ms kernel ``k`` and an independent 0.3 ms CPU task ``c``: the worker, woken at
+    the step's start, is ready 100 us later, while ``k`` holds both host cores."""
+    description = describe([("k", "gpu", [], ["x"]), ("c", "cpu", [], ["y"])])
+    costs = FixedCosts(
+        cpu={"c": 0.3 * MS},
+        dispatch={"k": 10 * US},
+        device={"k": 1 * MS},
+        overheads=Overheads(worker_start_s=100 * US),
+    )
+    return description, costs
+
+
+def test_a_woken_thread_waits_for_the_kernels_end_as_often_as_the_model_says():
+    description, costs = kernel_beside_cpu()
+    graph = graph_from_description(description)
+    cores = {"host_cores": 2, "device_host_threads": 2}
+    # never waits: from 100 us c shares 2 cores with the kernel's 2 threads (rate 2/3): c's
+    # 300 us end at 550 us, when the kernel has 610 of its 1000 us left: it ends at 1160
+    ex, tl = replay(graph, costs, **cores)
+    assert ex.step_times_s == [pytest.approx(1.16 * MS, abs=1e-12)]
+    # always waits: ready at 100 us, run after the kernel's end (1010 us) and 100 us more
+    waits = FixedCosts(**{**costs.__dict__, "kernel_waits": KernelWaits(worker_start=1.0)})
+    ex, tl = replay(graph, waits, **cores)
+    (cpu,) = spans(tl, "cpu")
+    assert (cpu.start_ns, cpu.end_ns) == (1_110_000, 1_410_000)
+    assert ex.step_times_s == [pytest.approx(1.41 * MS, abs=1e-12)]
+    # half of them: a running sum from 0.5, so the first step waits and the second does not
+    half = FixedCosts(**{**costs.__dict__, "kernel_waits": KernelWaits(worker_start=0.5)})
+    ex, _ = replay(graph, half, steps=2, **cores)
+    assert ex.step_times_s == pytest.approx([1.41 * MS, 1.16 * MS], abs=1e-12)
+    # a device with its own processors holds no host core: nothing to wait for
+    ex, _ = replay(graph, waits, host_cores=2, device_host_threads=0)
+    assert ex.step_times_s == [pytest.approx(1.01 * MS, abs=1e-12)]
+
+
+@pytest.mark.parametrize("fraction", [0.0, 1.0])
+def test_the_fit_finds_how_often_a_wake_up_waited_for_the_kernel(fraction):
+    description, costs = kernel_beside_cpu()
+    graph = graph_from_description(description)
+    true = FixedCosts(**{**costs.__dict__, "kernel_waits": KernelWaits(worker_start=fraction)})
+    recorder = Recorder()
+    machine = Machine(cpu_workers=1, host_cores=2, device_host_threads=2)
+    first = ReplayExecutor(machine, true, recorder)
+    first.run(graph, steps=6, meta={"memory": "host", "graph": description})
+    fitted = fit_costs(recorder.timeline(), host_cores=2, device_host_threads=2)
+    assert fitted.kernel_waits.worker_start == fraction
+    assert fitted.kernel_wake_ups["worker_start"] == {
+        "waited": 5 * int(fraction),
+        "shared": 5 * int(1 - fraction),
+    }
+    # the latency is the wait's 100 us, after the kernel's end where it waited for it
+    assert fitted.overheads.worker_start_s == pytest.approx(100 * US, abs=1e-9)
+    assert fitted.tasks["c"].median_us == pytest.approx(300, abs=1e-3)
+    second = ReplayExecutor(machine, fitted, Recorder())
+    second.run(graph, steps=6, meta={"memory": "host"})
+    assert second.step_times_s[1:] == pytest.approx(first.step_times_s[1:], abs=1e-9)

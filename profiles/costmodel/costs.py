@@ -8,13 +8,13 @@ import random
 import re
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 
-from taskgraph.replay import Link, Overheads
+from taskgraph.replay import KernelWaits, Link, Overheads
 
 FORMAT = "hetsim-costmodel"
 VERSION = 1
@@ -103,7 +103,12 @@ class FittedCosts:
 
     Attributes:
         tasks: task name -> :class:`TaskCost`.
-        overheads: the fitted ``taskgraph.replay.Overheads`` (seconds).
+        overheads: the fitted ``taskgraph.replay.Overheads`` (seconds); a wake-up
+            latency's figure leaves out the wake-ups that waited for a kernel's end.
+        kernel_waits: the fraction of wake-ups landing in a host-occupying kernel that
+            waited for its end, by wake kind (``taskgraph.replay.KernelWaits``).
+        kernel_wake_ups: the counts it comes from: per wake kind, ``waited`` (started at
+            a kernel's end) and ``shared`` (started while the kernel ran).
         link: the fitted link, or None when the timeline had no copies.
         link_note: how the link was fitted, or why there is none.
         map_us: median device time of a map or unmap command (µs), for map tasks the
@@ -128,6 +133,8 @@ class FittedCosts:
 
     tasks: dict[str, TaskCost]
     overheads: Overheads = field(default_factory=Overheads)
+    kernel_waits: KernelWaits = field(default_factory=KernelWaits)
+    kernel_wake_ups: dict[str, dict[str, int]] = field(default_factory=dict)
     link: Link | None = None
     link_note: str = ""
     map_us: float | None = None
@@ -289,6 +296,8 @@ class FittedCosts:
                 f.name[:-2] + "_us": getattr(self.overheads, f.name) * 1e6
                 for f in fields(self.overheads)
             },
+            "kernel_waits": asdict(self.kernel_waits),
+            "kernel_wake_ups": self.kernel_wake_ups,
             "link": None
             if self.link is None
             else {"bandwidth_gb_s": self.link.bandwidth_gb_s, "latency_us": self.link.latency_us},
@@ -349,6 +358,8 @@ class FittedCosts:
                 for own in data.get("overheads_by_step_us", [])
             ],
             overheads=overheads,
+            kernel_waits=KernelWaits(**data.get("kernel_waits", {})),
+            kernel_wake_ups={k: dict(v) for k, v in data.get("kernel_wake_ups", {}).items()},
             link=None if link is None else Link(link["bandwidth_gb_s"], link["latency_us"]),
             link_note=data.get("link_note", ""),
             map_us=data.get("map_us"),
@@ -383,6 +394,7 @@ class FittedCosts:
             else {"bandwidth_gb_s": self.link.bandwidth_gb_s, "latency_us": self.link.latency_us},
             "link_note": self.link_note,
             "overheads_us": self.to_dict()["overheads_us"],
+            "kernel_waits": asdict(self.kernel_waits),
             "tasks": len(self.tasks),
         }
 

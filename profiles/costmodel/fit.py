@@ -11,7 +11,7 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 
 from taskgraph import GPU_LANE_NAME, QUEUE_LANE_NAME
-from taskgraph.replay import Link, Overheads, label_bytes
+from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes
 
 from ..stats import default_skip_steps, measured_steps
 from ..timeline import Event, Timeline
@@ -26,12 +26,16 @@ from .costs import (
     _sync_group,
 )
 from .overheads import (
+    _LATENCY_OVERHEADS,
     _NO_HOST_OVERHEADS,
+    WAKE_KIND_OF,
     _gil_delayed_from,
     _gil_holds,
     _median_commands,
     _OverheadSamples,
     _step_overheads,
+    kernel_runs,
+    kernel_verdict,
 )
 
 
@@ -166,6 +170,8 @@ def fit_costs(
     commands: dict[str, list[list[tuple[str, str, float]]]] = defaultdict(list)
     launch: dict[str, list[float]] = defaultdict(list)
     per_step: list[_OverheadSamples] = []
+    # wake-ups that landed in a host-occupying kernel, by wake kind: waited for its end
+    verdicts: dict[str, dict[str, int]] = {k: {"waited": 0, "shared": 0} for k in WAKE_KINDS}
     for index, (step, start, end) in enumerate(steps):
         evs = sorted(by_step.get(step, []), key=lambda e: (e.start_ns, e.end_ns))
         # Overheads are intervals of a thread running the scheduler's own code: found
@@ -175,7 +181,21 @@ def fit_costs(
         demands += [(s, e, 1) for key, s, e, _ in found if key not in _NO_HOST_OVERHEADS]
         sharing = _Sharing(demands, host_cores)
         own = _OverheadSamples()
+        kernels = (
+            [(e.start_ns, e.end_ns) for e in evs if e.lane == queue and e.kind == "gpu_kernel"]
+            if device_host_threads > 0
+            else []
+        )
+        runs = kernel_runs(kernels)
         for key, a, b, count in found:
+            if key in _LATENCY_OVERHEADS and kernels:
+                verdict = kernel_verdict(a, b, kernels, runs)
+                if verdict is not None:
+                    verdicts[WAKE_KIND_OF[key]][verdict[0]] += 1
+                    if verdict[0] == "waited":
+                        # the replay waits for the run's end, then the latency again:
+                        # the sample is the latency after the run
+                        a = verdict[1]
             own.add(key, sharing.work(a, b, 0 if key in _NO_HOST_OVERHEADS else 1), count, b - a)
         per_step.append(own)
         per_work: dict[str, float] = defaultdict(float)
@@ -232,6 +252,12 @@ def fit_costs(
         if s in numbers:
             everything.values["step_gap"].append((next_start - prev_end) * 1e-9)
     overheads = Overheads(**everything.fields(Overheads()))
+    kernel_waits = KernelWaits(
+        **{
+            kind: v["waited"] / (v["waited"] + v["shared"]) if v["waited"] + v["shared"] else 0.0
+            for kind, v in verdicts.items()
+        }
+    )
     overheads_by_step = [own.fields(overheads) for own in per_step]
     for fields_of_step in overheads_by_step:
         fields_of_step.pop("step_gap_s", None)
@@ -284,6 +310,8 @@ def fit_costs(
     return FittedCosts(
         tasks=tasks,
         overheads=overheads,
+        kernel_waits=kernel_waits,
+        kernel_wake_ups=verdicts,
         link=link,
         link_note=note,
         map_us=_median(map_times) if map_times else None,

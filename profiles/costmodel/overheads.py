@@ -123,6 +123,49 @@ _LATENCY_OVERHEADS = (
     "control_wake",
     "wait_blocked",
 )
+#: The :data:`taskgraph.replay.WAKE_KINDS` fraction each latency sample counts toward.
+WAKE_KIND_OF = {
+    "worker_start": "worker_start",
+    "worker_wake": "worker_wake",
+    "worker_wake_after_wait": "worker_wake",
+    "control_wake": "control_wake",
+    "wait_blocked": "wait_blocked",
+}
+#: ns: kernels less than this apart are one run of kernels (queued back to back: a woken
+#: thread that waits for the device's cores waits for the whole run).
+KERNEL_RUN_GAP_NS = 50_000
+#: ns: a run of kernels must have held the cores at least this long during a latency for
+#: the thread to have waited for it.
+KERNEL_HOLD_NS = 60_000
+
+
+def kernel_runs(kernels: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Kernel spans ``(start_ns, end_ns)`` merged into runs: a kernel that starts less than
+    :data:`KERNEL_RUN_GAP_NS` after the previous one's end continues its run."""
+    runs: list[list[int]] = []
+    for ks, ke in sorted(kernels):
+        if runs and ks - runs[-1][1] < KERNEL_RUN_GAP_NS:
+            runs[-1][1] = max(runs[-1][1], ke)
+        else:
+            runs.append([ks, ke])
+    return [(s, e) for s, e in runs]
+
+
+def kernel_verdict(
+    start: int, end: int, kernels: list[tuple[int, int]], runs: list[tuple[int, int]]
+) -> tuple[str, int] | None:
+    """What a wake-up latency ``[start, end)`` (ns) did about the host-occupying kernels
+    (``kernels``, their :func:`kernel_runs` ``runs``): ``("shared", 0)`` when the thread
+    started while a kernel ran (it was run beside it); ``("waited", t)`` when it started
+    after the end ``t`` of a run that held the cores at least :data:`KERNEL_HOLD_NS` of
+    the latency (it was not run until the run ended); None when no kernel bears on it."""
+    for ks, ke in kernels:
+        if ks < end < ke:
+            return "shared", 0
+    waited = [re for rs, re in runs if start < re <= end and re - max(start, rs) >= KERNEL_HOLD_NS]
+    return ("waited", max(waited)) if waited else None
+
+
 #: Overhead samples that take no host core.
 _NO_HOST_OVERHEADS = _DEVICE_OVERHEADS + _LATENCY_OVERHEADS
 

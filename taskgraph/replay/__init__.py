@@ -5,7 +5,7 @@ One module a concept:
 * :mod:`~taskgraph.replay.machine`: the :class:`Machine` (workers, speeds, host cores,
   link) and its file reader;
 * :mod:`~taskgraph.replay.costs`: what the executor asks of a cost model
-  (:class:`Overheads`, :class:`CostModel`, :class:`FixedCosts`);
+  (:class:`Overheads`, :class:`KernelWaits`, :class:`CostModel`, :class:`FixedCosts`);
 * :mod:`~taskgraph.replay.rebuild`: graphs rebuilt from a timeline and planned for
   another memory mode (:func:`plan_replay`);
 * :mod:`~taskgraph.replay.clock`: the simulated clock with processor sharing;
@@ -14,7 +14,7 @@ One module a concept:
 
 from ..errors import MachineError
 from .clock import SimClock
-from .costs import CostModel, FixedCosts, Overheads
+from .costs import WAKE_KINDS, CostModel, FixedCosts, KernelWaits, Overheads
 from .executor import ReplayExecutor, inserted_rows
 from .machine import (
     MEMORY_MODES,
@@ -41,9 +41,11 @@ __all__ = [
     "OLD_MEMORY_NAMES",
     "SYNC_KINDS",
     "TASK_KINDS",
+    "WAKE_KINDS",
     "ZERO_COPY_MODES",
     "CostModel",
     "FixedCosts",
+    "KernelWaits",
     "Link",
     "Machine",
     "MachineError",

@@ -52,6 +52,33 @@ class Overheads:
         return Overheads(**{f.name: getattr(self, f.name) / speed for f in fields(self)})
 
 
+#: The wake-ups :class:`KernelWaits` knows, each a latency field of :class:`Overheads`
+#: (``worker_wake`` covers a worker released by a task, a dispatch or a wait).
+WAKE_KINDS = ("worker_start", "worker_wake", "control_wake", "wait_blocked")
+
+
+@dataclass(frozen=True)
+class KernelWaits:
+    """How often a woken thread waits for the device's running kernel to end.
+
+    Where the device is the host's own cores (PoCL's CPU device), a thread that becomes
+    ready to run (its wake-up latency passed) while a kernel holds the cores is either
+    run at once, sharing the cores, or not run until that kernel ends. Each figure is the
+    fraction (0 to 1) of such wake-ups, by kind (:data:`WAKE_KINDS`), that wait for the
+    kernel's end; the replay realises it deterministically (a running sum: with 0.5, every
+    second such wake-up waits). All zero: a woken thread always shares the cores.
+    """
+
+    worker_start: float = 0.0
+    worker_wake: float = 0.0
+    control_wake: float = 0.0
+    wait_blocked: float = 0.0
+
+    def of(self, kind: str) -> float:
+        """The fraction for wake-up ``kind`` (one of :data:`WAKE_KINDS`)."""
+        return float(getattr(self, kind))
+
+
 #: A device command: ``(label, kind, seconds)`` with kind ``gpu_kernel``, ``copy`` or ``map``.
 Command = tuple[str, str, float]
 
@@ -68,6 +95,9 @@ class CostModel(Protocol):
 
     overheads: Overheads
     link: Link | None
+
+    # Optional (read with ``getattr``; absent: :class:`KernelWaits` all zero):
+    # ``kernel_waits: KernelWaits``.
 
     def work_s(self, task: str, kind: str, step: int) -> float | None:
         """A CPU task's compute time."""
@@ -97,6 +127,8 @@ class FixedCosts:
             map/unmap tasks), or its commands as ``(label, kind, seconds)``.
         launch: GPU task -> dispatch start to first command start (default: none).
         overheads, link: as :class:`CostModel`.
+        kernel_waits: how often a woken thread waits for a running kernel's end
+            (:class:`KernelWaits`; default never).
     """
 
     cpu: Mapping[str, float] = field(default_factory=dict)
@@ -106,6 +138,7 @@ class FixedCosts:
     overheads: Overheads = field(default_factory=Overheads)
     link: Link | None = None
     default_dispatch_s: float = 0.0
+    kernel_waits: KernelWaits = field(default_factory=KernelWaits)
 
     def work_s(self, task: str, kind: str, step: int) -> float | None:
         return self.cpu.get(task)

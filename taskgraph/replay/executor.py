@@ -41,6 +41,12 @@ a recording (``profiles.costmodel``) or zero for an ideal machine. They are the
 scheduler's own Python code, so they are host work like a task's (a thread busy waking
 up shares the cores too), except the device's gaps between commands.
 
+*Waiting for the kernel* (:class:`KernelWaits`): where a device command takes host cores
+(``device_host_threads`` > 0), a thread whose wake-up latency has passed while a kernel
+runs either shares the cores at once or, for the cost model's fraction of such wake-ups,
+is not run until the device's run of kernels ends (the commands queued back to back; the
+OS gives the device's threads the cores first), and then after its wake-up latency again.
+
 *The interpreter lock* (``Machine.python_gil``, off by default): when on, the control
 thread holds one lock but while it blocks and a worker but while it blocks or runs its
 (nogil) kernel, so a worker whose kernel ends while the control thread dispatches waits
@@ -82,7 +88,7 @@ from ..scheduler import (
 )
 from ..transfers import SyncTask
 from .clock import BLOCK, GIL, SimClock, delay, work
-from .costs import CostModel, Overheads
+from .costs import WAKE_KINDS, CostModel, KernelWaits, Overheads
 from .machine import Machine
 from .rebuild import Placeholder, task_kind
 
@@ -170,6 +176,8 @@ class ReplayExecutor:
                 "replay it in copy mode"
             )
         self._ov = self.costs.overheads.scaled(self.machine.cpu_speed)
+        waits = getattr(self.costs, "kernel_waits", None)
+        self._kernel_waits = waits if isinstance(waits, KernelWaits) else KernelWaits()
         self._link = self.machine.link or self.costs.link
         lanes = Lanes.threaded(self.cpu_workers)
         self._queue_lane = lanes.queue
@@ -212,6 +220,11 @@ class ReplayExecutor:
         self._awaiting: str | None = None
         self._worker_last: list[tuple[int | None, float]] = [(None, 0.0)] * self.cpu_workers
         self._wake_s = [0.0] * self.cpu_workers
+        self._wake_kind = ["worker_start"] * self.cpu_workers
+        self._kernel_running = False  # a command taking host cores runs on the device
+        self._kernel_waiters: list[Any] = []
+        # running sums realising KernelWaits' fractions (0.5: rounded, not floored)
+        self._wait_sum = dict.fromkeys(WAKE_KINDS, 0.5)
         self._completed = 0
         self._control_proc = self._control(steps, first_step, stop)
         self._worker_procs = [self._worker(i) for i in range(self.cpu_workers)]
@@ -296,13 +309,33 @@ class ReplayExecutor:
                 lane, step, task, kind, _ns(start), max(_ns(end), _ns(start)), detail
             )
 
-    def _notify_workers(self, count: int, wake_s: float) -> None:
-        """Wake up to ``count`` idle workers, longest idle first; each spends ``wake_s`` of
-        host work waking up before it looks for a task."""
+    def _notify_workers(self, count: int, wake_s: float, kind: str = "worker_wake") -> None:
+        """Wake up to ``count`` idle workers, longest idle first; each is ready to run
+        ``wake_s`` later (a wake-up of ``kind``, :data:`WAKE_KINDS`), then looks for a
+        task."""
         for _ in range(min(count, len(self._idle_workers))):
             i = self._idle_workers.popleft()
             self._wake_s[i] = wake_s
+            self._wake_kind[i] = kind
             self._clock.wake(self._worker_procs[i])
+
+    def _kernel_wait(self, kind: str, proc: Any, latency_s: float):
+        """A thread ready to run after a wake-up of ``kind``: while a kernel holds host
+        cores, the cost model's fraction of such wake-ups (:class:`KernelWaits`, realised
+        by a running sum) wait until the device's run of kernels ends, then ``latency_s``
+        more (the wake-up latency again)."""
+        if not self._kernel_running:
+            return
+        fraction = self._kernel_waits.of(kind)
+        if fraction <= 0.0:
+            return
+        self._wait_sum[kind] += fraction
+        if self._wait_sum[kind] < 1.0:
+            return
+        self._wait_sum[kind] -= 1.0
+        self._kernel_waiters.append(proc)
+        yield BLOCK
+        yield delay(latency_s)
 
     def _notify_control(self) -> None:
         if self._control_blocked:
@@ -327,7 +360,7 @@ class ReplayExecutor:
             step_start = clock.now
             self._state = state = StepState(plan, step, priority)
             self._step_start = step_start
-            self._notify_workers(len(self._idle_workers), ov.worker_start_s)
+            self._notify_workers(len(self._idle_workers), ov.worker_start_s, "worker_start")
             measured: dict[str, float] = {}
             yield work(ov.control_start_s, 1)
             idle_from = None
@@ -340,6 +373,9 @@ class ReplayExecutor:
                     clock.release_gil(self._control_proc)
                     yield BLOCK
                     yield delay(ov.control_wake_s)
+                    yield from self._kernel_wait(
+                        "control_wake", self._control_proc, ov.control_wake_s
+                    )
                     yield GIL
                     continue
                 if choice.action is DONE:
@@ -403,6 +439,9 @@ class ReplayExecutor:
             self._awaiting = last
             yield BLOCK  # until the device finishes `last`
             yield delay(self._ov.wait_blocked_s)
+            yield from self._kernel_wait(
+                "wait_blocked", self._control_proc, self._ov.wait_blocked_s
+            )
             yield GIL
         t1 = clock.now
         covered = ",".join(task for task, _ in taken)
@@ -436,7 +475,14 @@ class ReplayExecutor:
             if start > clock.now:
                 yield delay(start - clock.now)
             t0 = clock.now
+            holds_cores = kind == "gpu_kernel" and demand > 0
+            self._kernel_running = holds_cores
             yield work(seconds, demand)
+            self._kernel_running = False
+            if holds_cores and self._kernel_waiters and not self._kernel_follows(t0):
+                for proc in self._kernel_waiters:  # the run of kernels ends: the cores free
+                    clock.wake(proc)
+                self._kernel_waiters.clear()
             t1 = clock.now
             self._device_spans.setdefault(task, []).append((label, kind, t0, t1))
             self._device_free = t1
@@ -445,6 +491,14 @@ class ReplayExecutor:
                 if self._awaiting == task:
                     self._awaiting = None
                     clock.wake(self._control_proc)
+
+    def _kernel_follows(self, now: float) -> bool:
+        """Whether the next queued command is a kernel taking host cores that starts at
+        once (the run of kernels goes on)."""
+        if not self._fifo:
+            return False
+        _, _, kind, _, demand, ready, _ = self._fifo[0]
+        return kind == "gpu_kernel" and demand > 0 and ready <= self._clock.now
 
     def _worker(self, index: int):
         clock = self._clock
@@ -462,6 +516,9 @@ class ReplayExecutor:
                 clock.release_gil(self._worker_procs[index])
                 yield BLOCK
                 yield delay(self._wake_s[index])
+                yield from self._kernel_wait(
+                    self._wake_kind[index], self._worker_procs[index], self._wake_s[index]
+                )
                 yield GIL
                 continue
             assert state is not None  # a task was taken
