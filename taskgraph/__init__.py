@@ -42,6 +42,7 @@ from .placement import Placement
 from .replay import (
     CostModel,
     FixedCosts,
+    KernelWaits,
     Link,
     Machine,
     Overheads,
@@ -62,6 +63,7 @@ __all__ = [
     "CopyPolicy",
     "CostModel",
     "FixedCosts",
+    "KernelWaits",
     "Link",
     "Machine",
     "MachineError",
