@@ -22,7 +22,9 @@ Scheduling policy
     oldest first, as ``(name, events, needed)``; ``needed`` is true when a CPU task
     depends on it, so that its completion must be observed on the host;
 ``done``
-    how many tasks of the step have completed;
+    how many tasks of the step have completed (each counted once: a GPU task may be
+    completed by its event's completion callback and again by the control thread's wait
+    on it, and the second is skipped);
 ``released_by``
     per task, the task whose completion (or enqueue) made it ready: what a thread that
     idled before running it was waiting for.
@@ -31,7 +33,8 @@ A dependency from a GPU task to a GPU task is released as soon as the first is e
 (the in-order queue runs them in order); every other dependency is released when its task
 completes. The control thread enqueues every ready GPU task first (synchronisation tasks
 before the others), waits on the device only when a CPU task needs a GPU result (or the
-step has nothing else left), and sleeps otherwise. CPU workers take the ready CPU task of
+step has nothing else left), and sleeps otherwise; with ``wait_first``, it waits on an
+in-flight task a CPU task needs before dispatching further GPU work. CPU workers take the ready CPU task of
 highest priority: the longest remaining path to the end of the step, using the previous
 step's measured durations once there are some (``Task.cost_hint`` before). Steps are
 separated by a barrier.
@@ -109,6 +112,12 @@ class Plan:
         for lst in (*self.on_enqueue.values(), *self.on_complete.values()):
             lst.sort(key=self.order.__getitem__)
         self.gpu_tasks = [n for n in self.names if self.affinity[n] is Affinity.GPU]
+        #: GPU task -> whether a CPU task depends on it (its completion must be seen on
+        #: the host).
+        self.feeds_host = {
+            n: any(self.affinity[s] is Affinity.CPU for s in self.on_complete[n])
+            for n in self.gpu_tasks
+        }
         # Synchronisation tasks (maps, copies) go first among ready GPU tasks: they are
         # cheap to enqueue and the CPU side waits for them.
         self.urgency = {t.name: 0 if t.meta.get("sync") else 1 for t in graph}
@@ -143,12 +152,20 @@ class Plan:
 
 class StepState:
     """The scheduler's state for one step (see the module docstring for each field) and
-    the decisions taken on it."""
+    the decisions taken on it.
 
-    def __init__(self, plan: Plan, step: int, priority: Mapping[str, float]):
+    ``wait_first``: when a CPU task needs an in-flight GPU task, the control thread waits
+    on it before dispatching the ready GPU tasks (default: dispatch first, wait after).
+    """
+
+    def __init__(
+        self, plan: Plan, step: int, priority: Mapping[str, float], wait_first: bool = False
+    ):
         self.plan = plan
         self.step = step
         self.priority = priority
+        self.wait_first = wait_first
+        self.completed_tasks: set[str] = set()
         self.pending = dict(plan.indegree)
         self.ready_gpu: list[tuple[int, float, int, str]] = []
         self.ready_cpu: list[tuple[int, float, int, str]] = []
@@ -187,7 +204,7 @@ class StepState:
         self._release(name, self.plan.on_enqueue[name])
         if not events:
             return self.completed(name)
-        needed = any(self.plan.affinity[s] is Affinity.CPU for s in self.plan.on_complete[name])
+        needed = self.plan.feeds_host[name]
         self.inflight.append((name, events, needed))
         self.needed_inflight += needed
         return 0
@@ -206,7 +223,11 @@ class StepState:
         return taken
 
     def completed(self, name: str) -> int:
-        """A task finished; returns how many CPU tasks became ready."""
+        """A task finished; returns how many CPU tasks became ready (0, and nothing
+        changes, when it was already completed this step)."""
+        if name in self.completed_tasks:
+            return 0
+        self.completed_tasks.add(name)
         self.done += 1
         return self._release(name, self.plan.on_complete[name])
 
@@ -220,7 +241,9 @@ class StepState:
             return False
         if self.needed_inflight:
             return True
-        # Nothing on the host needs it, but nothing else is left in the step either.
+        # Nothing on the host needs it, but nothing else is left in the step either. (A
+        # task completed early by its callback is a needed one, so it is not counted twice
+        # here: needed_inflight is then non-zero.)
         return self.done + len(self.inflight) == len(self.plan.names)
 
     # -- the decisions every executor takes --------------------------------------------
@@ -234,7 +257,11 @@ class StepState:
         urgency and priority; else wait on the in-flight tasks up to the oldest one a
         CPU task needs (all of them when the step has nothing else left); else
         :data:`STEP_DONE` once every task completed; None when it has nothing to do
-        until a CPU task completes."""
+        until a CPU task completes. With ``wait_first``, the wait on a task a CPU task
+        needs comes before the dispatches."""
+        if self.wait_first and self.needed_inflight:
+            taken = tuple(self.pop_inflight())
+            return ControlChoice(AWAIT, taken[-1][0], taken, taken[-1][0])
         if self.ready_gpu:
             name = self.pop_gpu()
             return ControlChoice(DISPATCH, name, (), self.released_by.get(name, ""))

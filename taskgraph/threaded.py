@@ -6,18 +6,33 @@ The control thread enqueues GPU work and blocks on OpenCL events only when
 :meth:`~taskgraph.scheduler.StepState.next_worker` gives them. Threads sleep on two
 conditions of one lock (the control thread's and the workers').
 
+How a GPU task's completion reaches the CPU tasks waiting for it is the executor's
+``release``:
+
+``"callback"`` (the default)
+    an OpenCL completion callback on the task's last event (the queue is in order)
+    completes the task as soon as the device is done and wakes an idle worker, even
+    while the control thread is still dispatching; the control thread's later wait on
+    the task returns at once, records its device spans and completes nothing twice.
+    pyopencl runs the callback on a thread of its own that takes the GIL (not on the
+    driver's thread), so it may take the executor's lock; it calls no OpenCL function.
+``"wait"``
+    only the control thread's wait on the task's events completes it.
+
 ``run(..., stop=event)`` reads the event once per step, before starting one: once set,
 no further step starts and ``run`` returns the number of steps completed.
 
-If a task raises, on either side, the run stops: the failure is recorded once, every
+If a task raises, on either side, or a completion callback does, the run stops: the failure is recorded once, every
 thread is woken, the device queue is drained, the workers are joined within
 ``join_timeout`` seconds, and :class:`TaskFailed` names the task and the step with the
-original exception chained. An exception from an observer's ``on_step_end`` stops the
+original exception chained; the run ends only after every completion callback it set
+has run. An exception from an observer's ``on_step_end`` stops the
 run the same way, at that step boundary, and propagates as it is.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 import warnings
@@ -57,6 +72,11 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+#: The ways a GPU task's completion may release its CPU successors (module docstring).
+RELEASES = ("callback", "wait")
+DEFAULT_RELEASE = "callback"
+
+
 class ThreadedExecutor(DeviceExecutor):
     """One GPU control thread (the calling thread) and ``cpu_workers`` worker threads.
 
@@ -65,7 +85,12 @@ class ThreadedExecutor(DeviceExecutor):
         device: a :class:`~taskgraph.device.Device`; needed when the graph has GPU tasks.
         observer: an observer, or a sequence of them, that receives every span and step
             end (see :mod:`taskgraph.observer`).
-        join_timeout: seconds to wait for each worker after a failure.
+        join_timeout: seconds to wait for each worker (and for the completion callbacks
+            still due) at the run's end.
+        release: how a GPU task's completion releases its CPU successors: ``"callback"``
+            or ``"wait"`` (module docstring).
+        wait_first: the control thread waits on a GPU task a CPU task needs before it
+            dispatches further GPU work (:class:`~taskgraph.scheduler.StepState`).
 
     More workers than :func:`available_cores` is allowed, with an
     :class:`~taskgraph.errors.OversubscriptionWarning`.
@@ -79,8 +104,14 @@ class ThreadedExecutor(DeviceExecutor):
         device: Any = None,
         observer: Observer | Sequence[Observer] | None = None,
         join_timeout: float = 10.0,
+        release: str = DEFAULT_RELEASE,
+        wait_first: bool = False,
     ):
         super().__init__(device, observer)
+        if release not in RELEASES:
+            raise GraphError(f"release must be one of {', '.join(RELEASES)}, got {release!r}")
+        if not isinstance(wait_first, bool):
+            raise GraphError(f"wait_first must be True or False, got {wait_first!r}")
         workers = default_cpu_workers() if cpu_workers is None else cpu_workers
         if not isinstance(workers, int) or workers < 1:
             raise GraphError(f"cpu_workers must be a positive integer, got {cpu_workers!r}")
@@ -93,6 +124,8 @@ class ThreadedExecutor(DeviceExecutor):
             )
         self.cpu_workers = workers
         self.join_timeout = join_timeout
+        self.release = release
+        self.wait_first = wait_first
 
     def _lanes(self) -> Lanes:
         return Lanes.threaded(self.cpu_workers)
@@ -129,6 +162,7 @@ class ThreadedExecutor(DeviceExecutor):
         self._step_start = 0
         self._failure: tuple[str, int, str, BaseException] | None = None
         self._closing = False
+        self._callbacks_due = 0  # completion callbacks set and not yet run
         self._step_bounds: dict[int, tuple[int, int]] = {}
         # Per lane, the last step a worker has reported all its idle time for: bounds of
         # steps every worker has reported are dropped, so the dict stays a few steps long.
@@ -168,7 +202,11 @@ class ThreadedExecutor(DeviceExecutor):
             self._closing = True
             self._work.notify_all()
         self._drain_queue()
-        stuck = []
+        stuck, late = [], ""
+        with self._cond:
+            # A callback still due may yet record a failure, and must not outlive the run.
+            if not self._cond.wait_for(lambda: self._callbacks_due == 0, self.join_timeout):
+                late = f"{self._callbacks_due} completion callback(s)"
         for w in workers[:started]:
             w.join(self.join_timeout)
             if w.is_alive():
@@ -178,9 +216,11 @@ class ThreadedExecutor(DeviceExecutor):
             error = TaskFailed(task, step, lane, cause)
             error.__cause__ = cause
         self._finish(error)
-        if stuck:
+        if stuck or late:
+            what = [f"workers {', '.join(stuck)}"] if stuck else []
             raise ShutdownTimeout(
-                f"workers {', '.join(stuck)} did not stop within {self.join_timeout} s"
+                f"{' and '.join([*what, late] if late else what)} did not stop within "
+                f"{self.join_timeout} s"
             ) from error
         if error is not None:
             if isinstance(error, (TaskFailed, ExecutorError)):
@@ -195,10 +235,11 @@ class ThreadedExecutor(DeviceExecutor):
             except Exception:  # the failure itself is already recorded
                 pass
 
-    def _fail(self, task: str, lane: str, exc: BaseException) -> None:
+    def _fail(self, task: str, lane: str, exc: BaseException, step: int | None = None) -> None:
         with self._cond:
             if self._failure is None:
-                step = self._state.step if self._state is not None else -1
+                if step is None:
+                    step = self._state.step if self._state is not None else -1
                 self._failure = (task, step, lane, exc)
             self._cond.notify_all()
             self._work.notify_all()
@@ -225,7 +266,7 @@ class ThreadedExecutor(DeviceExecutor):
             priority = plan.priorities(self.durations)
             step_start = now_ns()
             with cond:
-                self._state = state = StepState(plan, step, priority)
+                self._state = state = StepState(plan, step, priority, self.wait_first)
                 self._step_start = step_start
                 self._work.notify_all()
             ctx.step = step
@@ -290,6 +331,47 @@ class ThreadedExecutor(DeviceExecutor):
             if woken:
                 self._work.notify(woken)
             if not events and state.finished:
+                self._cond.notify_all()
+        if self.release == "callback" and events and self._plan.feeds_host[name]:
+            self._release_on_completion(state, name, events)
+
+    def _release_on_completion(self, state: StepState, name: str, events: list[Any]) -> None:
+        """Set a completion callback on the last of ``events`` (the queue is in order)
+        that completes ``name`` in ``state`` (:meth:`_completion_callback`)."""
+        import pyopencl as cl
+
+        with self._cond:
+            self._callbacks_due += 1
+        try:
+            plain_events(events)[-1].set_callback(
+                cl.command_execution_status.COMPLETE,
+                functools.partial(self._completion_callback, state, name),
+            )
+        except BaseException:  # no callback: the control thread's wait releases the task
+            self._callback_ran()
+
+    def _completion_callback(self, state: StepState, name: str, status: int) -> None:
+        """On pyopencl's callback thread, once the device is done with ``name`` (``status``
+        is CL_COMPLETE, 0) or the command failed (negative: the control thread's wait
+        raises the failure): complete the task and wake the threads it makes ready. An
+        exception here fails the run."""
+        try:
+            if status >= 0:
+                with self._cond:
+                    woken = state.completed(name)
+                    if woken:
+                        self._work.notify(woken)
+                    if state.control_ready():
+                        self._cond.notify()
+        except BaseException as exc:  # pyopencl would print and drop it
+            self._fail(name, GPU_LANE_NAME, exc, state.step)
+        finally:
+            self._callback_ran()
+
+    def _callback_ran(self) -> None:
+        with self._cond:
+            self._callbacks_due -= 1
+            if self._callbacks_due == 0:
                 self._cond.notify_all()
 
     def _await(
