@@ -85,9 +85,9 @@ class Choices(Observer):
         return [s for s in self.by_lane.get((step, lane), []) if s[0] in kinds]
 
 
-def run_threaded(device):
+def run_threaded(device, release):
     seen = Choices()
-    ex = ThreadedExecutor(1, device, seen)
+    ex = ThreadedExecutor(1, device, seen, release=release)
     assert ex.run(choice_graph(), store(), STEPS) == STEPS
     return seen
 
@@ -121,8 +121,10 @@ CONTROL = [
 WORKER = ["c1", "c2", "c3", "c4"]
 
 
-def test_threaded_serial_and_replay_make_the_same_choices(device):
-    threaded, serial, replay = run_threaded(device), run_serial(device), run_replay()
+@pytest.mark.parametrize("release", ["callback", "wait"])
+def test_threaded_serial_and_replay_make_the_same_choices(device, release):
+    # Whether a callback or the wait completes gA, the control thread still waits on it.
+    threaded, serial, replay = run_threaded(device, release), run_serial(device), run_replay()
     for step in range(STEPS):
         assert replay.of(step, "gpu-control") == CONTROL, step
         assert threaded.of(step, "gpu-control") == CONTROL, step

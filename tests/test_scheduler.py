@@ -296,3 +296,22 @@ def test_a_handle_missing_from_the_store_is_refused_before_any_task_runs(
     with pytest.raises(GraphError, match=message + r".*\(it holds x\)"):
         executor.run(g, handles("x"), steps=1)
     assert ran == []
+
+
+def test_a_task_completed_by_its_callback_and_by_the_wait_completes_once():
+    from taskgraph import scheduler
+
+    g = TaskGraph("once")
+    g.add_task("gA", lambda ctx: None, "gpu", writes=["a"])
+    g.add_task("c", lambda ctx: None, "cpu", reads=["a"], writes=["s"])
+    plan = scheduler.Plan(g)
+    state = scheduler.StepState(plan, 0, plan.priorities({}))
+    assert state.next_control().task == "gA"
+    state.enqueued("gA", ["event"])
+    assert state.completed("gA") == 1  # the callback: c is ready
+    choice = state.next_control()  # the control thread still waits on gA ...
+    assert (choice.action, choice.task) == ("await", "gA")
+    assert state.completed("gA") == 0  # ... and completes nothing twice
+    assert state.done == 1 and state.next_worker() == "c" and state.next_worker() is None
+    state.completed("c")
+    assert state.finished and state.next_control() is scheduler.STEP_DONE

@@ -200,3 +200,150 @@ def test_stop_set_by_a_signal_handler_ends_the_run_cleanly(executor):
     assert stop.is_set() and 4 <= done < 100_000
     assert (data["x"] == done).all()  # every completed step, and only those
     assert not worker_threads()
+
+
+# -- how a GPU task's completion releases its CPU successors -----------------------------
+def test_release_and_wait_first_are_checked():
+    with pytest.raises(GraphError, match="release must be one of callback, wait, got 'poll'"):
+        ThreadedExecutor(1, release="poll")
+    with pytest.raises(GraphError, match="wait_first must be True or False, got 1"):
+        ThreadedExecutor(1, wait_first=1)
+    assert ThreadedExecutor(1).release == "callback"
+
+
+HOLD_S = 0.3  # how long the second dispatch keeps the control thread busy
+
+
+def release_graph(calls=None):
+    """gA (GPU, a marker) feeds the CPU task c; gB, ready at the start too and dispatched
+    after gA, keeps the control thread busy for HOLD_S in its dispatch."""
+
+    def hold(ctx):
+        time.sleep(HOLD_S)
+
+    def c(ctx):
+        if calls is not None:
+            calls.append(ctx.step)
+        ctx["s"][0] += ctx["a"][0] + 1.0
+
+    g = TaskGraph("release")
+    g.add_task("gA", lambda ctx: None, "gpu", writes=["a"], cost_hint=1e-4)
+    g.add_task("gB", hold, "gpu", writes=["b"], cost_hint=1e-4)
+    g.add_task("c", c, "cpu", reads=["a"], writes=["s"], cost_hint=1.0)
+    return g
+
+
+def release_store():
+    return DataStore({n: np.zeros(1) for n in ("a", "b", "s")})
+
+
+def spans_of(rec, step, lane, task, kind):
+    return [
+        e
+        for e in rec.timeline().events
+        if e.step == step and e.lane == lane and e.task == task and e.kind == kind
+    ]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("release", ["callback", "wait"])
+def test_a_callback_releases_cpu_work_while_the_control_thread_dispatches(device, release):
+    rec, calls = Recorder(), []
+    ex = ThreadedExecutor(1, device, rec, release=release)
+    data = release_store()
+    assert ex.run(release_graph(calls), data, steps=2) == 2
+    assert calls == [0, 1] and data["s"][0] == 2.0  # each step ran c once
+    tl = rec.timeline()
+    worker = tl.lanes.index("cpu-worker-0")
+    for step in (0, 1):
+        (held,) = spans_of(rec, step, 0, "gB", "dispatch")
+        (ran,) = spans_of(rec, step, worker, "c", "cpu")
+        # The callback hands c over while gB's dispatch holds the control thread; the wait
+        # only after it.
+        assert (ran.start_ns < held.end_ns) is (release == "callback"), step
+        # The worker's idle time before c names gA, and the control thread still waits on
+        # gA (returning at once when the callback came first): the recording is unchanged.
+        idle = spans_of(rec, step, worker, "c", "idle")
+        assert [e.detail for e in idle] == ["gA"], step
+        assert [e.detail for e in spans_of(rec, step, 0, "gA", "wait")] == ["gA"], step
+    assert not worker_threads()
+
+
+@pytest.mark.timeout(60)
+def test_wait_first_waits_on_what_a_cpu_task_needs_before_dispatching(device):
+    order = []
+
+    class Order(Recorder):
+        def on_span(self, lane, step, task, kind, start_ns, end_ns, detail=""):
+            if lane == 0 and kind.value in ("dispatch", "wait"):
+                order.append((step, kind.value, task))
+            super().on_span(lane, step, task, kind, start_ns, end_ns, detail)
+
+    g = TaskGraph("first")
+    g.add_task("gA", lambda ctx: None, "gpu", writes=["a"], cost_hint=1e-4)
+    g.add_task("gB", lambda ctx: None, "gpu", writes=["b"], cost_hint=1e-4)
+    g.add_task("c", lambda ctx: None, "cpu", reads=["a"], writes=["s"], cost_hint=1.0)
+    for wait_first, expected in [
+        (False, ["dispatch gA", "dispatch gB", "wait gA", "wait gB"]),
+        (True, ["dispatch gA", "wait gA", "dispatch gB", "wait gB"]),
+    ]:
+        order.clear()
+        ThreadedExecutor(1, device, Order(), wait_first=wait_first).run(g, release_store(), 2)
+        for step in (0, 1):
+            assert [f"{k} {t}" for s, k, t in order if s == step] == expected, wait_first
+
+
+@pytest.mark.timeout(60)
+def test_an_exception_in_a_completion_callback_fails_the_run_naming_the_task(
+    device, monkeypatch
+):
+    from taskgraph import TaskFailed, scheduler
+
+    real = scheduler.StepState.completed
+
+    def completed(self, name):
+        # pyopencl runs the callback on a thread of its own (not a Python-started one).
+        if name == "gA" and isinstance(threading.current_thread(), threading._DummyThread):
+            raise RuntimeError("callback broke")
+        return real(self, name)
+
+    monkeypatch.setattr(scheduler.StepState, "completed", completed)
+    g = TaskGraph("fails")
+    g.add_task("gA", lambda ctx: None, "gpu", writes=["a"])
+    g.add_task("c", lambda ctx: None, "cpu", reads=["a"], writes=["s"])
+    rec = Recorder()
+    with pytest.raises(TaskFailed) as info:
+        ThreadedExecutor(1, device, rec, release="callback").run(g, release_store(), steps=50)
+    assert (info.value.task, info.value.lane) == ("gA", "gpu-control")
+    assert isinstance(info.value.__cause__, RuntimeError)
+    assert "callback broke" in str(info.value)
+    assert rec.timeline().error is not None
+    assert not worker_threads()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("release", ["callback", "wait"])
+def test_a_failing_cpu_task_with_callbacks_due_stops_the_run(device, kernels, release):
+    from taskgraph import TaskFailed
+
+    g = mixed_graph(kernels)
+
+    def boom(ctx):
+        if ctx.step == 3:
+            raise ValueError("boom")
+
+    g.add_task("boom", boom, "cpu", reads=["x"])
+    with pytest.raises(TaskFailed, match="task 'boom' failed at step 3"):
+        ThreadedExecutor(2, device, release=release).run(g, store(device), steps=20)
+    assert not worker_threads()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("release", ["callback", "wait"])
+def test_both_releases_give_the_same_results(device, kernels, release):
+    s = store(device)
+    assert ThreadedExecutor(2, device, release=release).run(mixed_graph(kernels), s, 6) == 6
+    reference = fresh_run("serial", device, kernels, 6)
+    for name in ("x", "y"):
+        assert s.read(name).tobytes() == reference.read(name).tobytes()

@@ -1,0 +1,162 @@
+"""The ``latency`` section: the wake-up latency of the paper scene (shared memory) and what
+the threaded executor's ``release`` does to it and to the step.
+
+``paper_repeats`` rounds, each a block of the hand-written numba reference step and then
+one ``paper_steps`` run per release (:data:`RELEASES`, the order rotated each round so
+that the machine's drift hits both alike), each run followed by a reference block. Per
+release: the median step (ms), the wake-up latency (:data:`profiles.kinds.WAKE_UP_CAUSE`)
+per step on the control thread and on the workers, its share of the mean step
+(:func:`latency_of`), and the step over the reference (the in-run ratio rule,
+:func:`sim_tasks.bench.figures.best_ratio`); and the paired ratio of the two releases'
+median steps in the same round (median and range over rounds).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from profiles.stats import median
+
+from ..config import SuiteConfig
+from ..figures import FRACTION_ABS, RATIO_FACTOR, best_ratio, figure, low
+from ..reference import Reference
+from .common import log
+
+#: The releases compared, the executor's default first (taskgraph.threaded.RELEASES).
+RELEASES = ("callback", "wait")
+
+
+@contextmanager
+def threaded_options(**options: Any) -> Iterator[None]:
+    """Run the simulations started inside with ``ThreadedExecutor(..., **options)``
+    (``release``, ``wait_first``): the simulation builds its executor per run, so this
+    swaps the class it builds for one with these keyword arguments."""
+    import sim_tasks.model.simulation as simulation
+
+    saved = simulation.ThreadedExecutor
+    simulation.ThreadedExecutor = functools.partial(saved, **options)  # type: ignore[misc]
+    try:
+        yield
+    finally:
+        simulation.ThreadedExecutor = saved  # type: ignore[misc]
+
+
+def latency_of(timeline, skip: int) -> dict[str, float]:
+    """A recorded run's step and wake-up latency over its steps from ``skip``: ``step_ms``
+    (median), ``mean_ms``, ``control_ms`` and ``workers_ms`` (wake-up latency per step on
+    the control thread, and summed over the workers), ``share`` ((control + workers) /
+    mean step: the lanes' time lost to late wake-ups, as a fraction of the step), and
+    ``steps_ms`` (every step's time, for the in-run ratio)."""
+    from profiles.kinds import WAKE_UP_CAUSE
+    from profiles.stats import idle_by_cause, measured_steps
+
+    steps = [(end - start) * 1e-6 for _, start, end in measured_steps(timeline, skip)]
+    idle = idle_by_cause(timeline, skip)
+    roles = timeline.run.lane_roles
+    control = sum(v.get(WAKE_UP_CAUSE, 0.0) for k, v in idle.items() if roles.get(k) == "control")
+    workers = sum(v.get(WAKE_UP_CAUSE, 0.0) for k, v in idle.items() if roles.get(k) == "worker")
+    mean = sum(steps) / len(steps) if steps else float("nan")
+    return {
+        "step_ms": median(steps),
+        "mean_ms": mean,
+        "control_ms": control,
+        "workers_ms": workers,
+        "share": (control + workers) / mean if steps else float("nan"),
+        "steps_ms": steps,
+    }
+
+
+def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
+    """Wake-up latency and step per release, interleaved with the reference (module
+    docstring)."""
+    from sim_tasks.app.runner import run_scene
+    from sim_tasks.model.scene import load_scene
+
+    scene = load_scene(config.paper_scene)
+    mode = "shared"
+    if device is not None and not device.zero_copy:
+        from taskgraph.memory import shared_refusal
+
+        return {"skipped": shared_refusal(device)}, {}
+    reference = Reference(scene)
+    pocl_threads = device.pocl_threads if device is not None else None
+    log(progress, f"latency: {config.paper_repeats} rounds of {', '.join(RELEASES)}")
+    ref_blocks = [low(reference.sample(config.reference_steps))]
+    runs: dict[str, list[dict[str, float]]] = {r: [] for r in RELEASES}
+    for round_ in range(config.paper_repeats):
+        k = round_ % len(RELEASES)
+        for release in RELEASES[k:] + RELEASES[:k]:
+            with threaded_options(release=release):
+                result = run_scene(
+                    scene,
+                    config.paper_steps,
+                    cpu_workers=config.cpu_workers,
+                    mode=mode,
+                    pocl_threads=pocl_threads,
+                    device_name=device.name if device is not None else None,
+                    progress=False,
+                )
+            runs[release].append(latency_of(result.timeline, result.summary["warmup_steps"]))
+            ref_blocks.append(low(reference.sample(config.reference_steps)))
+    section: dict[str, Any] = {
+        "scene": scene.name,
+        "mode": mode,
+        "rounds": config.paper_repeats,
+        "steps_per_run": config.paper_steps,
+        "reference_blocks_ms": ref_blocks,
+    }
+    figures: dict[str, Any] = {}
+    default = RELEASES[0]
+    for release, measured in runs.items():
+        gate = release == default
+        ratio = best_ratio((low(m["steps_ms"]) for m in measured), ref_blocks)
+        shares = [m["share"] for m in measured]
+        section[release] = {
+            "step_ms": [m["step_ms"] for m in measured],
+            "control_wake_up_ms": [m["control_ms"] for m in measured],
+            "workers_wake_up_ms": [m["workers_ms"] for m in measured],
+            "wake_up_share": shares,
+            "step_per_reference": ratio,
+        }
+        p = f"latency.{release}"
+        figures[f"{p}.wake_up_share"] = figure(
+            median(shares),
+            "1",
+            "fraction" if gate else "info",
+            abs_tol=FRACTION_ABS,
+            note="wake-up latency of every lane per step / mean step (median over runs)",
+        )
+        figures[f"{p}.control_wake_up_ms"] = figure(
+            median(m["control_ms"] for m in measured), "ms", "info"
+        )
+        figures[f"{p}.workers_wake_up_ms"] = figure(
+            median(m["workers_ms"] for m in measured), "ms", "info"
+        )
+        figures[f"{p}.step_ms"] = figure(median(m["step_ms"] for m in measured), "ms", "info")
+        figures[f"{p}.step_per_reference"] = figure(
+            ratio,
+            "1",
+            "ratio" if gate else "info",
+            factor=RATIO_FACTOR,
+            note="best run / best reference block (lower quartiles of their steps)",
+        )
+    other = RELEASES[1]
+    paired = [
+        a["step_ms"] / b["step_ms"] for a, b in zip(runs[default], runs[other], strict=True)
+    ]
+    section[f"{default}_over_{other}"] = {
+        "median": median(paired),
+        "min": min(paired),
+        "max": max(paired),
+    }
+    figures[f"latency.{default}_over_{other}_step"] = figure(
+        median(paired),
+        "1",
+        "info",
+        note=f"median step with release={default} / release={other}, paired per round "
+        f"(range {min(paired):.3f}..{max(paired):.3f})",
+    )
+    return section, figures
