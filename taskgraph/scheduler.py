@@ -34,10 +34,10 @@ A dependency from a GPU task to a GPU task is released as soon as the first is e
 completes. The control thread enqueues every ready GPU task first (synchronisation tasks
 before the others), waits on the device only when a CPU task needs a GPU result (or the
 step has nothing else left), and sleeps otherwise; with ``wait_first``, it waits on an
-in-flight task a CPU task needs before dispatching further GPU work. CPU workers take the ready CPU task of
-highest priority: the longest remaining path to the end of the step, using the previous
-step's measured durations once there are some (``Task.cost_hint`` before). Steps are
-separated by a barrier.
+in-flight task a CPU task needs before dispatching further GPU work. CPU workers take the
+ready CPU task of highest priority: the longest remaining path to the end of the step,
+using the previous step's measured durations once there are some (``Task.cost_hint``
+before). Steps are separated by a barrier.
 """
 
 from __future__ import annotations

@@ -22,12 +22,12 @@ How a GPU task's completion reaches the CPU tasks waiting for it is the executor
 ``run(..., stop=event)`` reads the event once per step, before starting one: once set,
 no further step starts and ``run`` returns the number of steps completed.
 
-If a task raises, on either side, or a completion callback does, the run stops: the failure is recorded once, every
-thread is woken, the device queue is drained, the workers are joined within
-``join_timeout`` seconds, and :class:`TaskFailed` names the task and the step with the
-original exception chained; the run ends only after every completion callback it set
-has run. An exception from an observer's ``on_step_end`` stops the
-run the same way, at that step boundary, and propagates as it is.
+If a task raises, on either side, or a completion callback does, the run stops: the
+failure is recorded once, every thread is woken, the device queue is drained, the
+workers are joined within ``join_timeout`` seconds, and :class:`TaskFailed` names the
+task and the step with the original exception chained; the run ends only after every
+completion callback it set has run. An exception from an observer's ``on_step_end``
+stops the run the same way, at that step boundary, and propagates as it is.
 """
 
 from __future__ import annotations

@@ -25,3 +25,26 @@ def test_paper_section_on_the_paper_scene(device):
     assert figs[f"paper.{mode}.reference_ms"]["value"] > 0
     assert section[mode]["critical_path_of_median_step"]
     assert section[mode]["device"] == device.name  # the device it was given
+
+
+@pytest.mark.slow
+def test_latency_section_compares_the_releases_on_the_paper_scene(device):
+    import sim_tasks.model.simulation as simulation
+    from sim_tasks.bench.sections.latency import RELEASES, bench_latency
+
+    if not device.zero_copy:
+        pytest.skip("the latency section runs the shared mode")
+    executor_class = simulation.ThreadedExecutor
+    config = dataclasses.replace(QUICK, paper_steps=5, paper_repeats=2, reference_steps=2)
+    section, figs = bench_latency(config, device)
+    assert simulation.ThreadedExecutor is executor_class  # the option is undone
+    assert set(RELEASES) == {"callback", "wait"}
+    for release in RELEASES:
+        assert len(section[release]["step_ms"]) == 2  # one run per round
+        share = figs[f"latency.{release}.wake_up_share"]["value"]
+        assert 0 <= share < 1
+        assert figs[f"latency.{release}.step_per_reference"]["value"] > 0
+    assert figs["latency.callback.wake_up_share"]["kind"] == "fraction"  # the default: gated
+    assert figs["latency.wait.wake_up_share"]["kind"] == "info"
+    paired = section["callback_over_wait"]
+    assert paired["min"] <= paired["median"] <= paired["max"]

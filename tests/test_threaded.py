@@ -295,9 +295,7 @@ def test_wait_first_waits_on_what_a_cpu_task_needs_before_dispatching(device):
 
 
 @pytest.mark.timeout(60)
-def test_an_exception_in_a_completion_callback_fails_the_run_naming_the_task(
-    device, monkeypatch
-):
+def test_an_exception_in_a_completion_callback_fails_the_run_naming_the_task(device, monkeypatch):
     from taskgraph import TaskFailed, scheduler
 
     real = scheduler.StepState.completed

@@ -22,6 +22,8 @@ Variants (each leaves the computation untouched):
                   needs before dispatching further GPU work.
 ``pocl-1``        ``callback`` with PoCL confined to one thread (``--pocl-threads 1``).
 ``wait-pocl-1``   ``wait`` with PoCL confined to one thread.
+``pocl-nice``     ``callback`` with PoCL's own threads at nice 10 (``os.setpriority`` per
+                  thread), so that a woken worker or control thread preempts them sooner.
 ``switch-0.2ms``  ``callback`` with ``sys.setswitchinterval(2e-4)`` (default 5 ms).
 ``pinned``        ``callback`` with each CPU worker pinned to one core.
 
@@ -42,16 +44,23 @@ from contextlib import ExitStack, contextmanager
 from typing import Any
 
 #: variant -> (ThreadedExecutor keyword arguments, PoCL threads or None, switch interval
-#: in s or None, pin workers)
-VARIANTS: dict[str, tuple[dict[str, Any], int | None, float | None, bool]] = {
-    "wait": ({"release": "wait"}, None, None, False),
-    "callback": ({"release": "callback"}, None, None, False),
-    "wait-first": ({"release": "wait", "wait_first": True}, None, None, False),
-    "callback-wait-first": ({"release": "callback", "wait_first": True}, None, None, False),
-    "pocl-1": ({"release": "callback"}, 1, None, False),
-    "wait-pocl-1": ({"release": "wait"}, 1, None, False),
-    "switch-0.2ms": ({"release": "callback"}, None, 2e-4, False),
-    "pinned": ({"release": "callback"}, None, None, True),
+#: in s or None, pin workers, nice of PoCL's threads or None)
+VARIANTS: dict[str, tuple[dict[str, Any], int | None, float | None, bool, int | None]] = {
+    "wait": ({"release": "wait"}, None, None, False, None),
+    "callback": ({"release": "callback"}, None, None, False, None),
+    "wait-first": ({"release": "wait", "wait_first": True}, None, None, False, None),
+    "callback-wait-first": (
+        {"release": "callback", "wait_first": True},
+        None,
+        None,
+        False,
+        None,
+    ),
+    "pocl-1": ({"release": "callback"}, 1, None, False, None),
+    "wait-pocl-1": ({"release": "wait"}, 1, None, False, None),
+    "pocl-nice": ({"release": "callback"}, None, None, False, 10),
+    "switch-0.2ms": ({"release": "callback"}, None, 2e-4, False, None),
+    "pinned": ({"release": "callback"}, None, None, True, None),
 }
 DEFAULT_VARIANTS = "wait,callback,wait-first,pocl-1"
 
@@ -75,6 +84,34 @@ def pinned_workers() -> Iterator[None]:
         threaded.ThreadedExecutor._worker = saved  # type: ignore[method-assign]
 
 
+def native_threads() -> set[int]:
+    """The ids of this process's threads that Python did not start."""
+    import threading
+
+    python = {t.native_id for t in threading.enumerate()}
+    return {int(tid) for tid in os.listdir("/proc/self/task")} - python
+
+
+def renice_pocl(nice: int) -> int:
+    """Start PoCL (one small kernel) and give the threads it started ``nice``; return
+    how many. PoCL's pthread device starts its threads once per process."""
+    import pyopencl as cl
+
+    from taskgraph import confine_pocl, open_device
+
+    before = native_threads()
+    confine_pocl(os.cpu_count() or 1)  # what run_scene asks for, so it does not warn
+    device = open_device(pocl_threads=None)
+    prg = cl.Program(device.context, "__kernel void k(__global float *a) { a[0] += 1; }")
+    buf = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4)
+    prg.build().k(device.queue, (1,), None, buf)
+    device.queue.finish()
+    started = native_threads() - before
+    for tid in started:
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+    return len(started)
+
+
 def measure_one(name: str, scene_name: str, mode: str, steps: int, ref_steps: int) -> dict:
     """One run of variant ``name`` in this process, with reference blocks around it."""
     from sim_tasks.app.runner import run_scene
@@ -83,7 +120,9 @@ def measure_one(name: str, scene_name: str, mode: str, steps: int, ref_steps: in
     from sim_tasks.bench.sections.latency import latency_of, threaded_options
     from sim_tasks.model.scene import load_scene
 
-    options, pocl_threads, switch, pin = VARIANTS[name]
+    options, pocl_threads, switch, pin, nice = VARIANTS[name]
+    if nice is not None and not renice_pocl(nice):
+        raise RuntimeError("PoCL started no thread of its own to renice")
     scene = load_scene(scene_name)
     reference = Reference(scene)
     before = low(reference.sample(ref_steps))

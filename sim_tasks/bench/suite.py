@@ -14,17 +14,19 @@ from .environment import LoadMeter, git_info, machine_info, package_versions
 from .figures import targets
 from .results import FORMAT, VERSION
 from .sections.accuracy import bench_accuracy
+from .sections.latency import bench_latency
 from .sections.overhead import bench_overhead
 from .sections.paper import bench_paper
 from .sections.recording import bench_recording
 from .sections.replay import bench_replay
 from .sections.scaling import bench_scaling
 
-SECTIONS = ("paper", "recording", "overhead", "scaling", "accuracy", "replay")
+SECTIONS = ("paper", "latency", "recording", "overhead", "scaling", "accuracy", "replay")
 
 
 SECTION_FUNCTIONS = {
     "paper": bench_paper,
+    "latency": bench_latency,
     "recording": bench_recording,
     "overhead": bench_overhead,
     "scaling": bench_scaling,

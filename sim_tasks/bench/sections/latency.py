@@ -37,14 +37,14 @@ def threaded_options(**options: Any) -> Iterator[None]:
     import sim_tasks.model.simulation as simulation
 
     saved = simulation.ThreadedExecutor
-    simulation.ThreadedExecutor = functools.partial(saved, **options)  # type: ignore[misc]
+    setattr(simulation, "ThreadedExecutor", functools.partial(saved, **options))  # noqa: B010
     try:
         yield
     finally:
-        simulation.ThreadedExecutor = saved  # type: ignore[misc]
+        setattr(simulation, "ThreadedExecutor", saved)  # noqa: B010
 
 
-def latency_of(timeline, skip: int) -> dict[str, float]:
+def latency_of(timeline, skip: int) -> dict[str, Any]:
     """A recorded run's step and wake-up latency over its steps from ``skip``: ``step_ms``
     (median), ``mean_ms``, ``control_ms`` and ``workers_ms`` (wake-up latency per step on
     the control thread, and summed over the workers), ``share`` ((control + workers) /
@@ -85,7 +85,7 @@ def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
     pocl_threads = device.pocl_threads if device is not None else None
     log(progress, f"latency: {config.paper_repeats} rounds of {', '.join(RELEASES)}")
     ref_blocks = [low(reference.sample(config.reference_steps))]
-    runs: dict[str, list[dict[str, float]]] = {r: [] for r in RELEASES}
+    runs: dict[str, list[dict[str, Any]]] = {r: [] for r in RELEASES}
     for round_ in range(config.paper_repeats):
         k = round_ % len(RELEASES)
         for release in RELEASES[k:] + RELEASES[:k]:
@@ -144,9 +144,7 @@ def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
             note="best run / best reference block (lower quartiles of their steps)",
         )
     other = RELEASES[1]
-    paired = [
-        a["step_ms"] / b["step_ms"] for a, b in zip(runs[default], runs[other], strict=True)
-    ]
+    paired = [a["step_ms"] / b["step_ms"] for a, b in zip(runs[default], runs[other], strict=True)]
     section[f"{default}_over_{other}"] = {
         "median": median(paired),
         "min": min(paired),
