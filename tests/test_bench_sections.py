@@ -43,6 +43,7 @@ def test_latency_section_compares_the_releases_on_the_paper_scene(device):
         assert len(section[release]["step_ms"]) == 2  # one run per round
         share = figs[f"latency.{release}.wake_up_share"]["value"]
         assert 0 <= share < 1
+        assert 0 <= figs[f"latency.{release}.path_wake_up_share"]["value"] < 1
         assert figs[f"latency.{release}.step_per_reference"]["value"] > 0
     assert figs["latency.callback.wake_up_share"]["kind"] == "fraction"  # the default: gated
     assert figs["latency.wait.wake_up_share"]["kind"] == "info"

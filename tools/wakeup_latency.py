@@ -8,7 +8,8 @@ reference step (:class:`sim_tasks.bench.reference.Reference`) before and after i
 Printed per variant (medians over rounds, ranges in brackets): the median step (ms); its
 ratio to the baseline's in the same round; the wake-up latency
 (``profiles.kinds.WAKE_UP_CAUSE``) per step on the control thread and on the workers, and
-its share of the mean step (:func:`sim_tasks.bench.sections.latency.latency_of`); the
+its share of the mean step, and the share of the wake-ups on each step's critical path
+(:func:`sim_tasks.bench.sections.latency.latency_of`); the
 step over the reference step measured in the same process (lower quartiles of each).
 
 Variants (each leaves the computation untouched):
@@ -24,6 +25,10 @@ Variants (each leaves the computation untouched):
 ``wait-pocl-1``   ``wait`` with PoCL confined to one thread.
 ``pocl-nice``     ``callback`` with PoCL's own threads at nice 10 (``os.setpriority`` per
                   thread), so that a woken worker or control thread preempts them sooner.
+``short-slice``  ``callback`` with a 0.1 ms scheduler slice (``sched_setattr``'s
+                  ``sched_runtime``, Linux 6.12 and later) for the Python threads (the
+                  control thread, the workers and pyopencl's callback threads; PoCL's keep
+                  the default), so that the kernel's EEVDF scheduler lets them preempt.
 ``switch-0.2ms``  ``callback`` with ``sys.setswitchinterval(2e-4)`` (default 5 ms).
 ``pinned``        ``callback`` with each CPU worker pinned to one core.
 
@@ -41,26 +46,34 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
-from typing import Any
+from typing import Any, NamedTuple
 
-#: variant -> (ThreadedExecutor keyword arguments, PoCL threads or None, switch interval
-#: in s or None, pin workers, nice of PoCL's threads or None)
-VARIANTS: dict[str, tuple[dict[str, Any], int | None, float | None, bool, int | None]] = {
-    "wait": ({"release": "wait"}, None, None, False, None),
-    "callback": ({"release": "callback"}, None, None, False, None),
-    "wait-first": ({"release": "wait", "wait_first": True}, None, None, False, None),
-    "callback-wait-first": (
-        {"release": "callback", "wait_first": True},
-        None,
-        None,
-        False,
-        None,
-    ),
-    "pocl-1": ({"release": "callback"}, 1, None, False, None),
-    "wait-pocl-1": ({"release": "wait"}, 1, None, False, None),
-    "pocl-nice": ({"release": "callback"}, None, None, False, 10),
-    "switch-0.2ms": ({"release": "callback"}, None, 2e-4, False, None),
-    "pinned": ({"release": "callback"}, None, None, True, None),
+
+class Variant(NamedTuple):
+    """How a variant runs: ThreadedExecutor keyword arguments, PoCL's thread cap, the
+    interpreter's switch interval (s), workers pinned, the nice of PoCL's threads, the
+    scheduler slice of this process's Python threads (us)."""
+
+    options: dict[str, Any]
+    pocl_threads: int | None = None
+    switch_s: float | None = None
+    pin: bool = False
+    pocl_nice: int | None = None
+    slice_us: int | None = None
+
+
+CALLBACK = {"release": "callback"}
+VARIANTS: dict[str, Variant] = {
+    "wait": Variant({"release": "wait"}),
+    "callback": Variant(CALLBACK),
+    "wait-first": Variant({"release": "wait", "wait_first": True}),
+    "callback-wait-first": Variant({"release": "callback", "wait_first": True}),
+    "pocl-1": Variant(CALLBACK, pocl_threads=1),
+    "wait-pocl-1": Variant({"release": "wait"}, pocl_threads=1),
+    "pocl-nice": Variant(CALLBACK, pocl_nice=10),
+    "short-slice": Variant(CALLBACK, slice_us=100),
+    "switch-0.2ms": Variant(CALLBACK, switch_s=2e-4),
+    "pinned": Variant(CALLBACK, pin=True),
 }
 DEFAULT_VARIANTS = "wait,callback,wait-first,pocl-1"
 
@@ -92,9 +105,10 @@ def native_threads() -> set[int]:
     return {int(tid) for tid in os.listdir("/proc/self/task")} - python
 
 
-def renice_pocl(nice: int) -> int:
-    """Start PoCL (one small kernel) and give the threads it started ``nice``; return
-    how many. PoCL's pthread device starts its threads once per process."""
+def start_pocl(nice: int | None) -> int:
+    """Start PoCL (one small kernel) and give the threads it started ``nice`` (None:
+    leave them); return how many. PoCL's pthread device starts its threads once per
+    process."""
     import pyopencl as cl
 
     from taskgraph import confine_pocl, open_device
@@ -107,9 +121,38 @@ def renice_pocl(nice: int) -> int:
     prg.build().k(device.queue, (1,), None, buf)
     device.queue.finish()
     started = native_threads() - before
-    for tid in started:
+    for tid in started if nice is not None else ():
         os.setpriority(os.PRIO_PROCESS, tid, nice)
     return len(started)
+
+
+def set_slice(slice_us: int) -> None:
+    """Give the calling thread (and the threads it starts later) a scheduler slice of
+    ``slice_us`` (``sched_setattr``, SCHED_OTHER, its nice kept)."""
+    import ctypes
+
+    class SchedAttr(ctypes.Structure):
+        _fields_ = [
+            ("size", ctypes.c_uint32),
+            ("sched_policy", ctypes.c_uint32),
+            ("sched_flags", ctypes.c_uint64),
+            ("sched_nice", ctypes.c_int32),
+            ("sched_priority", ctypes.c_uint32),
+            ("sched_runtime", ctypes.c_uint64),
+            ("sched_deadline", ctypes.c_uint64),
+            ("sched_period", ctypes.c_uint64),
+            ("sched_util_min", ctypes.c_uint32),
+            ("sched_util_max", ctypes.c_uint32),
+        ]
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    attr = SchedAttr(
+        size=ctypes.sizeof(SchedAttr),
+        sched_nice=os.getpriority(os.PRIO_PROCESS, 0),
+        sched_runtime=slice_us * 1000,
+    )
+    if libc.syscall(314, 0, ctypes.byref(attr), 0):  # SYS_sched_setattr on x86-64
+        raise OSError(ctypes.get_errno(), "sched_setattr")
 
 
 def measure_one(name: str, scene_name: str, mode: str, steps: int, ref_steps: int) -> dict:
@@ -120,21 +163,23 @@ def measure_one(name: str, scene_name: str, mode: str, steps: int, ref_steps: in
     from sim_tasks.bench.sections.latency import latency_of, threaded_options
     from sim_tasks.model.scene import load_scene
 
-    options, pocl_threads, switch, pin, nice = VARIANTS[name]
-    if nice is not None and not renice_pocl(nice):
-        raise RuntimeError("PoCL started no thread of its own to renice")
+    v = VARIANTS[name]
+    if (v.pocl_nice is not None or v.slice_us is not None) and not start_pocl(v.pocl_nice):
+        raise RuntimeError("PoCL started no thread of its own")
     scene = load_scene(scene_name)
-    reference = Reference(scene)
+    reference = Reference(scene)  # numba's threads start here, before the slice is set
+    if v.slice_us is not None:
+        set_slice(v.slice_us)
     before = low(reference.sample(ref_steps))
     with ExitStack() as stack:
-        stack.enter_context(threaded_options(**options))
-        if pin:
+        stack.enter_context(threaded_options(**v.options))
+        if v.pin:
             stack.enter_context(pinned_workers())
-        if switch is not None:
+        if v.switch_s is not None:
             saved = sys.getswitchinterval()
-            sys.setswitchinterval(switch)
+            sys.setswitchinterval(v.switch_s)
             stack.callback(sys.setswitchinterval, saved)
-        result = run_scene(scene, steps, mode=mode, pocl_threads=pocl_threads, progress=False)
+        result = run_scene(scene, steps, mode=mode, pocl_threads=v.pocl_threads, progress=False)
     after = low(reference.sample(ref_steps))
     out = latency_of(result.timeline, result.summary["warmup_steps"])
     out["step_low_ms"] = low(out.pop("steps_ms"))
@@ -187,7 +232,8 @@ def main() -> None:
     print(f"{args.scene} / {args.mode}, {args.steps} steps, {args.rounds} rounds interleaved")
     print(
         f"{'variant':20} {'median step ms':>22} {f'/ {base} (same round)':>24} "
-        f"{'wake ctl ms':>11} {'wake wkr ms':>11} {'wake share':>22} {'step / numba':>22}"
+        f"{'wake ctl ms':>11} {'wake wkr ms':>11} {'wake share':>22} "
+        f"{'on critical path':>22} {'step / numba':>22}"
     )
     for name in names:
         runs = results[name]
@@ -198,6 +244,7 @@ def main() -> None:
             f"{statistics.median(m['control_ms'] for m in runs):11.3f} "
             f"{statistics.median(m['workers_ms'] for m in runs):11.3f} "
             f"{spread([m['share'] for m in runs], '.1%'):>22} "
+            f"{spread([m.get('path_share', float('nan')) for m in runs], '.1%'):>22} "
             f"{spread([m['step_per_reference'] for m in runs], '.2f'):>22}"
         )
 

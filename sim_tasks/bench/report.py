@@ -187,6 +187,22 @@ def format_results(results: dict[str, Any]) -> str:
                     f"{t} {p['median']:.3f} [{p['p10']:.2f}, {p['p90']:.2f}]" for t, p in top
                 )
             )
+    lat = results.get("latency")
+    if lat and "skipped" not in lat:
+        pair = lat["callback_over_wait"]
+        lines += ["", f"wake-up latency, paper scene, shared ({lat['rounds']} rounds):"]
+        for release in ("callback", "wait"):
+            f = f"latency.{release}"
+            lines.append(
+                f"  release={release:<8} step {figs[f + '.step_ms']['value']:.3f} ms "
+                f"(/ numba {figs[f + '.step_per_reference']['value']:.2f}); wake-up "
+                f"{figs[f + '.wake_up_share']['value']:.0%} of the step, "
+                f"{figs[f + '.path_wake_up_share']['value']:.0%} on the critical path"
+            )
+        lines.append(
+            f"  callback / wait step {pair['median']:.3f} "
+            f"(range {pair['min']:.3f}..{pair['max']:.3f})"
+        )
     rec = results.get("recording")
     if rec:
         lines += [

@@ -5,10 +5,11 @@ the threaded executor's ``release`` does to it and to the step.
 one ``paper_steps`` run per release (:data:`RELEASES`, the order rotated each round so
 that the machine's drift hits both alike), each run followed by a reference block. Per
 release: the median step (ms), the wake-up latency (:data:`profiles.kinds.WAKE_UP_CAUSE`)
-per step on the control thread and on the workers, its share of the mean step
-(:func:`latency_of`), and the step over the reference (the in-run ratio rule,
-:func:`sim_tasks.bench.figures.best_ratio`); and the paired ratio of the two releases'
-median steps in the same round (median and range over rounds).
+per step on the control thread and on the workers, its share of the mean step and the
+share of the wake-ups on the steps' critical paths (:func:`latency_of`), and the step
+over the reference (the in-run ratio rule, :func:`sim_tasks.bench.figures.best_ratio`);
+and the paired ratio of the two releases' median steps in the same round (median and
+range over rounds).
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ from ..config import SuiteConfig
 from ..figures import FRACTION_ABS, RATIO_FACTOR, best_ratio, figure, low
 from ..reference import Reference
 from .common import log
+
+#: The critical path's causes (profiles.stats.PATH_CAUSES) that are wake-up latency.
+PATH_WAKE_UPS = ("worker wake-up", "control-thread wake-up")
 
 #: The releases compared, the executor's default first (taskgraph.threaded.RELEASES).
 RELEASES = ("callback", "wait")
@@ -48,10 +52,13 @@ def latency_of(timeline, skip: int) -> dict[str, Any]:
     """A recorded run's step and wake-up latency over its steps from ``skip``: ``step_ms``
     (median), ``mean_ms``, ``control_ms`` and ``workers_ms`` (wake-up latency per step on
     the control thread, and summed over the workers), ``share`` ((control + workers) /
-    mean step: the lanes' time lost to late wake-ups, as a fraction of the step), and
+    mean step: the lanes' time lost to late wake-ups, as a fraction of the step),
+    ``path_ms`` and ``path_share`` (the worker and control-thread wake-ups on each
+    step's complete critical path, :func:`profiles.stats.complete_critical_path`: mean
+    ms per step, and over the mean step: what the wake-ups cost the step itself), and
     ``steps_ms`` (every step's time, for the in-run ratio)."""
     from profiles.kinds import WAKE_UP_CAUSE
-    from profiles.stats import idle_by_cause, measured_steps
+    from profiles.stats import complete_critical_path, idle_by_cause, measured_steps
 
     steps = [(end - start) * 1e-6 for _, start, end in measured_steps(timeline, skip)]
     idle = idle_by_cause(timeline, skip)
@@ -59,12 +66,19 @@ def latency_of(timeline, skip: int) -> dict[str, Any]:
     control = sum(v.get(WAKE_UP_CAUSE, 0.0) for k, v in idle.items() if roles.get(k) == "control")
     workers = sum(v.get(WAKE_UP_CAUSE, 0.0) for k, v in idle.items() if roles.get(k) == "worker")
     mean = sum(steps) / len(steps) if steps else float("nan")
+    on_path = []
+    for step, _, _ in measured_steps(timeline, skip):
+        by_cause = complete_critical_path(timeline, step)["ms_by_cause"]
+        on_path.append(sum(by_cause.get(c, 0.0) for c in PATH_WAKE_UPS))
+    path = sum(on_path) / len(on_path) if on_path else float("nan")
     return {
         "step_ms": median(steps),
         "mean_ms": mean,
         "control_ms": control,
         "workers_ms": workers,
         "share": (control + workers) / mean if steps else float("nan"),
+        "path_ms": path,
+        "path_share": path / mean if steps else float("nan"),
         "steps_ms": steps,
     }
 
@@ -119,6 +133,7 @@ def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
             "control_wake_up_ms": [m["control_ms"] for m in measured],
             "workers_wake_up_ms": [m["workers_ms"] for m in measured],
             "wake_up_share": shares,
+            "path_wake_up_share": [m["path_share"] for m in measured],
             "step_per_reference": ratio,
         }
         p = f"latency.{release}"
@@ -128,6 +143,13 @@ def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
             "fraction" if gate else "info",
             abs_tol=FRACTION_ABS,
             note="wake-up latency of every lane per step / mean step (median over runs)",
+        )
+        figures[f"{p}.path_wake_up_share"] = figure(
+            median(m["path_share"] for m in measured),
+            "1",
+            "fraction" if gate else "info",
+            abs_tol=FRACTION_ABS,
+            note="wake-ups on each step's critical path / mean step (median over runs)",
         )
         figures[f"{p}.control_wake_up_ms"] = figure(
             median(m["control_ms"] for m in measured), "ms", "info"
