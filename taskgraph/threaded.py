@@ -9,15 +9,23 @@ conditions of one lock (the control thread's and the workers').
 How a GPU task's completion reaches the CPU tasks waiting for it is the executor's
 ``release``:
 
-``"callback"`` (the default)
+``"callback"``
     an OpenCL completion callback on the task's last event (the queue is in order)
     completes the task as soon as the device is done and wakes an idle worker, even
     while the control thread is still dispatching; the control thread's later wait on
     the task returns at once, records its device spans and completes nothing twice.
     pyopencl runs the callback on a thread of its own that takes the GIL (not on the
     driver's thread), so it may take the executor's lock; it calls no OpenCL function.
-``"wait"``
+``"waiter"``
+    the same, from a helper thread of the run's own (``gpu-waiter``) that blocks on the
+    task's events while the control thread goes on dispatching (no thread is started
+    per event, as pyopencl's ``set_callback`` does);
+``"wait"`` (the default)
     only the control thread's wait on the task's events completes it.
+
+On the 2-core development machine the early releases cut the workers' wake-up latency
+by a third to a half but not the paper scene's step, which they made 2-4 % slower: the
+threads they wake compete with PoCL's for the two cores (``docs/timelines.md``).
 
 ``run(..., stop=event)`` reads the event once per step, before starting one: once set,
 no further step starts and ``run`` returns the number of steps completed.
@@ -34,6 +42,7 @@ from __future__ import annotations
 
 import functools
 import os
+import queue
 import threading
 import warnings
 from collections.abc import Mapping, Sequence
@@ -73,8 +82,8 @@ def available_cores() -> int:
 
 
 #: The ways a GPU task's completion may release its CPU successors (module docstring).
-RELEASES = ("callback", "wait")
-DEFAULT_RELEASE = "callback"
+RELEASES = ("callback", "waiter", "wait")
+DEFAULT_RELEASE = "wait"
 
 
 class ThreadedExecutor(DeviceExecutor):
@@ -192,6 +201,17 @@ class ThreadedExecutor(DeviceExecutor):
             error.__cause__ = exc
         except BaseException as exc:  # KeyboardInterrupt while starting
             error = exc
+        waiter = None
+        self._waits: queue.SimpleQueue | None = None
+        if error is None and self.release == "waiter" and plan.gpu_tasks:
+            self._waits = queue.SimpleQueue()
+            waiter = threading.Thread(
+                target=self._waiter, args=(self._waits,), name="gpu-waiter", daemon=True
+            )
+            try:
+                waiter.start()
+            except BaseException as exc:  # as for the workers above
+                waiter, error = None, exc
         completed = 0
         if error is None:
             try:
@@ -207,6 +227,11 @@ class ThreadedExecutor(DeviceExecutor):
             # A callback still due may yet record a failure, and must not outlive the run.
             if not self._cond.wait_for(lambda: self._callbacks_due == 0, self.join_timeout):
                 late = f"{self._callbacks_due} completion callback(s)"
+        if waiter is not None:
+            assert self._waits is not None  # made with the waiter
+            self._waits.put(None)
+            workers.append(waiter)
+            started += 1
         for w in workers[:started]:
             w.join(self.join_timeout)
             if w.is_alive():
@@ -332,8 +357,27 @@ class ThreadedExecutor(DeviceExecutor):
                 self._work.notify(woken)
             if not events and state.finished:
                 self._cond.notify_all()
-        if self.release == "callback" and events and self._plan.feeds_host[name]:
-            self._release_on_completion(state, name, events)
+        if events and self._plan.feeds_host[name]:
+            if self.release == "callback":
+                self._release_on_completion(state, name, events)
+            elif self._waits is not None:  # release == "waiter"
+                with self._cond:
+                    self._callbacks_due += 1
+                self._waits.put((state, name, events))
+
+    def _waiter(self, waits: queue.SimpleQueue) -> None:
+        """The ``gpu-waiter`` thread: block on each queued task's events, then complete it
+        as a completion callback would; None ends it."""
+        import pyopencl as cl
+
+        while (item := waits.get()) is not None:
+            state, name, events = item
+            try:
+                cl.wait_for_events(plain_events(events))
+            except Exception:  # a failed command: the control thread's wait raises it
+                self._callback_ran()
+                continue
+            self._completion_callback(state, name, 0)
 
     def _release_on_completion(self, state: StepState, name: str, events: list[Any]) -> None:
         """Set a completion callback on the last of ``events`` (the queue is in order)
@@ -351,10 +395,10 @@ class ThreadedExecutor(DeviceExecutor):
             self._callback_ran()
 
     def _completion_callback(self, state: StepState, name: str, status: int) -> None:
-        """On pyopencl's callback thread, once the device is done with ``name`` (``status``
-        is CL_COMPLETE, 0) or the command failed (negative: the control thread's wait
-        raises the failure): complete the task and wake the threads it makes ready. An
-        exception here fails the run."""
+        """On pyopencl's callback thread (or the waiter), once the device is done with
+        ``name`` (``status`` is CL_COMPLETE, 0) or the command failed (negative: the
+        control thread's wait raises the failure): complete the task and wake the threads
+        it makes ready. An exception here fails the run."""
         try:
             if status >= 0:
                 with self._cond:

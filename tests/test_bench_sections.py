@@ -38,14 +38,15 @@ def test_latency_section_compares_the_releases_on_the_paper_scene(device):
     config = dataclasses.replace(QUICK, paper_steps=5, paper_repeats=2, reference_steps=2)
     section, figs = bench_latency(config, device)
     assert simulation.ThreadedExecutor is executor_class  # the option is undone
-    assert set(RELEASES) == {"callback", "wait"}
+    assert RELEASES == ("wait", "callback", "waiter")  # the executor's default first
     for release in RELEASES:
         assert len(section[release]["step_ms"]) == 2  # one run per round
         share = figs[f"latency.{release}.wake_up_share"]["value"]
         assert 0 <= share < 1
         assert 0 <= figs[f"latency.{release}.path_wake_up_share"]["value"] < 1
         assert figs[f"latency.{release}.step_per_reference"]["value"] > 0
-    assert figs["latency.callback.wake_up_share"]["kind"] == "fraction"  # the default: gated
-    assert figs["latency.wait.wake_up_share"]["kind"] == "info"
-    paired = section["callback_over_wait"]
-    assert paired["min"] <= paired["median"] <= paired["max"]
+    assert figs["latency.wait.wake_up_share"]["kind"] == "fraction"  # the default: gated
+    assert figs["latency.callback.wake_up_share"]["kind"] == "info"
+    for release in ("callback", "waiter"):
+        paired = section[f"{release}_over_wait"]
+        assert paired["min"] <= paired["median"] <= paired["max"]

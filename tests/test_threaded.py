@@ -204,11 +204,13 @@ def test_stop_set_by_a_signal_handler_ends_the_run_cleanly(executor):
 
 # -- how a GPU task's completion releases its CPU successors -----------------------------
 def test_release_and_wait_first_are_checked():
-    with pytest.raises(GraphError, match="release must be one of callback, wait, got 'poll'"):
+    with pytest.raises(
+        GraphError, match="release must be one of callback, waiter, wait, got .poll."
+    ):
         ThreadedExecutor(1, release="poll")
     with pytest.raises(GraphError, match="wait_first must be True or False, got 1"):
         ThreadedExecutor(1, wait_first=1)
-    assert ThreadedExecutor(1).release == "callback"
+    assert ThreadedExecutor(1).release == "wait"
 
 
 HOLD_S = 0.3  # how long the second dispatch keeps the control thread busy
@@ -247,7 +249,7 @@ def spans_of(rec, step, lane, task, kind):
 
 @pytest.mark.slow
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("release", ["callback", "wait"])
+@pytest.mark.parametrize("release", ["callback", "waiter", "wait"])
 def test_a_callback_releases_cpu_work_while_the_control_thread_dispatches(device, release):
     rec, calls = Recorder(), []
     ex = ThreadedExecutor(1, device, rec, release=release)
@@ -261,13 +263,14 @@ def test_a_callback_releases_cpu_work_while_the_control_thread_dispatches(device
         (ran,) = spans_of(rec, step, worker, "c", "cpu")
         # The callback hands c over while gB's dispatch holds the control thread; the wait
         # only after it.
-        assert (ran.start_ns < held.end_ns) is (release == "callback"), step
+        assert (ran.start_ns < held.end_ns) is (release != "wait"), step
         # The worker's idle time before c names gA, and the control thread still waits on
         # gA (returning at once when the callback came first): the recording is unchanged.
         idle = spans_of(rec, step, worker, "c", "idle")
         assert [e.detail for e in idle] == ["gA"], step
         assert [e.detail for e in spans_of(rec, step, 0, "gA", "wait")] == ["gA"], step
     assert not worker_threads()
+    assert not [t for t in threading.enumerate() if t.name == "gpu-waiter"]
 
 
 @pytest.mark.timeout(60)
@@ -295,14 +298,20 @@ def test_wait_first_waits_on_what_a_cpu_task_needs_before_dispatching(device):
 
 
 @pytest.mark.timeout(60)
-def test_an_exception_in_a_completion_callback_fails_the_run_naming_the_task(device, monkeypatch):
+@pytest.mark.parametrize("release", ["callback", "waiter"])
+def test_an_exception_in_a_completion_callback_fails_the_run_naming_the_task(
+    device, monkeypatch, release
+):
     from taskgraph import TaskFailed, scheduler
 
     real = scheduler.StepState.completed
 
     def completed(self, name):
         # pyopencl runs the callback on a thread of its own (not a Python-started one).
-        if name == "gA" and isinstance(threading.current_thread(), threading._DummyThread):
+        thread = threading.current_thread()
+        if name == "gA" and (
+            isinstance(thread, threading._DummyThread) or thread.name == "gpu-waiter"
+        ):
             raise RuntimeError("callback broke")
         return real(self, name)
 
@@ -312,7 +321,7 @@ def test_an_exception_in_a_completion_callback_fails_the_run_naming_the_task(dev
     g.add_task("c", lambda ctx: None, "cpu", reads=["a"], writes=["s"])
     rec = Recorder()
     with pytest.raises(TaskFailed) as info:
-        ThreadedExecutor(1, device, rec, release="callback").run(g, release_store(), steps=50)
+        ThreadedExecutor(1, device, rec, release=release).run(g, release_store(), steps=50)
     assert (info.value.task, info.value.lane) == ("gA", "gpu-control")
     assert isinstance(info.value.__cause__, RuntimeError)
     assert "callback broke" in str(info.value)
@@ -321,7 +330,7 @@ def test_an_exception_in_a_completion_callback_fails_the_run_naming_the_task(dev
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("release", ["callback", "wait"])
+@pytest.mark.parametrize("release", ["callback", "waiter", "wait"])
 def test_a_failing_cpu_task_with_callbacks_due_stops_the_run(device, kernels, release):
     from taskgraph import TaskFailed
 
@@ -338,8 +347,8 @@ def test_a_failing_cpu_task_with_callbacks_due_stops_the_run(device, kernels, re
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("release", ["callback", "wait"])
-def test_both_releases_give_the_same_results(device, kernels, release):
+@pytest.mark.parametrize("release", ["callback", "waiter", "wait"])
+def test_every_release_give_the_same_results(device, kernels, release):
     s = store(device)
     assert ThreadedExecutor(2, device, release=release).run(mixed_graph(kernels), s, 6) == 6
     reference = fresh_run("serial", device, kernels, 6)

@@ -17,6 +17,7 @@ Variants (each leaves the computation untouched):
 ``wait``          ``ThreadedExecutor(release="wait")``: only the control thread's wait on
                   a GPU task's events releases its CPU successors (the baseline).
 ``callback``      ``release="callback"``: an OpenCL completion callback releases them.
+``waiter``        ``release="waiter"``: a helper thread blocked on the events releases them.
 ``wait-first``,
 ``callback-wait-first``
                   ``wait_first=True``: the control thread waits on a GPU task a CPU task
@@ -66,6 +67,7 @@ CALLBACK = {"release": "callback"}
 VARIANTS: dict[str, Variant] = {
     "wait": Variant({"release": "wait"}),
     "callback": Variant(CALLBACK),
+    "waiter": Variant({"release": "waiter"}),
     "wait-first": Variant({"release": "wait", "wait_first": True}),
     "callback-wait-first": Variant({"release": "callback", "wait_first": True}),
     "pocl-1": Variant(CALLBACK, pocl_threads=1),

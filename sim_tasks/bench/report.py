@@ -189,9 +189,9 @@ def format_results(results: dict[str, Any]) -> str:
             )
     lat = results.get("latency")
     if lat and "skipped" not in lat:
-        pair = lat["callback_over_wait"]
         lines += ["", f"wake-up latency, paper scene, shared ({lat['rounds']} rounds):"]
-        for release in ("callback", "wait"):
+        releases = [r for r in ("wait", "callback", "waiter") if r in lat]
+        for release in releases:
             f = f"latency.{release}"
             lines.append(
                 f"  release={release:<8} step {figs[f + '.step_ms']['value']:.3f} ms "
@@ -199,10 +199,12 @@ def format_results(results: dict[str, Any]) -> str:
                 f"{figs[f + '.wake_up_share']['value']:.0%} of the step, "
                 f"{figs[f + '.path_wake_up_share']['value']:.0%} on the critical path"
             )
-        lines.append(
-            f"  callback / wait step {pair['median']:.3f} "
-            f"(range {pair['min']:.3f}..{pair['max']:.3f})"
-        )
+        for release in releases[1:]:
+            pair = lat[f"{release}_over_wait"]
+            lines.append(
+                f"  {release} / wait step {pair['median']:.3f} "
+                f"(range {pair['min']:.3f}..{pair['max']:.3f})"
+            )
     rec = results.get("recording")
     if rec:
         lines += [

@@ -8,8 +8,8 @@ release: the median step (ms), the wake-up latency (:data:`profiles.kinds.WAKE_U
 per step on the control thread and on the workers, its share of the mean step and the
 share of the wake-ups on the steps' critical paths (:func:`latency_of`), and the step
 over the reference (the in-run ratio rule, :func:`sim_tasks.bench.figures.best_ratio`);
-and the paired ratio of the two releases' median steps in the same round (median and
-range over rounds).
+and each early release's median step over the default's (``wait``) in the same round
+(median and range over rounds).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from .common import log
 PATH_WAKE_UPS = ("worker wake-up", "control-thread wake-up")
 
 #: The releases compared, the executor's default first (taskgraph.threaded.RELEASES).
-RELEASES = ("callback", "wait")
+RELEASES = ("wait", "callback", "waiter")
 
 
 @contextmanager
@@ -165,18 +165,20 @@ def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
             factor=RATIO_FACTOR,
             note="best run / best reference block (lower quartiles of their steps)",
         )
-    other = RELEASES[1]
-    paired = [a["step_ms"] / b["step_ms"] for a, b in zip(runs[default], runs[other], strict=True)]
-    section[f"{default}_over_{other}"] = {
-        "median": median(paired),
-        "min": min(paired),
-        "max": max(paired),
-    }
-    figures[f"latency.{default}_over_{other}_step"] = figure(
-        median(paired),
-        "1",
-        "info",
-        note=f"median step with release={default} / release={other}, paired per round "
-        f"(range {min(paired):.3f}..{max(paired):.3f})",
-    )
+    for other in RELEASES[1:]:
+        paired = [
+            a["step_ms"] / b["step_ms"] for a, b in zip(runs[other], runs[default], strict=True)
+        ]
+        section[f"{other}_over_{default}"] = {
+            "median": median(paired),
+            "min": min(paired),
+            "max": max(paired),
+        }
+        figures[f"latency.{other}_over_{default}_step"] = figure(
+            median(paired),
+            "1",
+            "info",
+            note=f"median step with release={other} / release={default}, paired per round "
+            f"(range {min(paired):.3f}..{max(paired):.3f})",
+        )
     return section, figures
