@@ -96,8 +96,8 @@ class ThreadedExecutor(DeviceExecutor):
             end (see :mod:`taskgraph.observer`).
         join_timeout: seconds to wait for each worker (and for the completion callbacks
             still due) at the run's end.
-        release: how a GPU task's completion releases its CPU successors: ``"callback"``
-            or ``"wait"`` (module docstring).
+        release: how a GPU task's completion releases its CPU successors:
+            ``"callback"``, ``"waiter"`` or ``"wait"`` (module docstring).
         wait_first: the control thread waits on a GPU task a CPU task needs before it
             dispatches further GPU work (:class:`~taskgraph.scheduler.StepState`).
 
@@ -210,7 +210,11 @@ class ThreadedExecutor(DeviceExecutor):
             )
             try:
                 waiter.start()
-            except BaseException as exc:  # as for the workers above
+            except RuntimeError as exc:  # as for the workers above
+                waiter = None
+                error = ExecutorError(f"the system refused the gpu-waiter thread ({exc})")
+                error.__cause__ = exc
+            except BaseException as exc:
                 waiter, error = None, exc
         completed = 0
         if error is None:
@@ -227,12 +231,12 @@ class ThreadedExecutor(DeviceExecutor):
             # A callback still due may yet record a failure, and must not outlive the run.
             if not self._cond.wait_for(lambda: self._callbacks_due == 0, self.join_timeout):
                 late = f"{self._callbacks_due} completion callback(s)"
+        threads = workers[:started]
         if waiter is not None:
             assert self._waits is not None  # made with the waiter
             self._waits.put(None)
-            workers.append(waiter)
-            started += 1
-        for w in workers[:started]:
+            threads.append(waiter)
+        for w in threads:
             w.join(self.join_timeout)
             if w.is_alive():
                 stuck.append(w.name)

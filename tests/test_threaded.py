@@ -354,3 +354,22 @@ def test_every_release_give_the_same_results(device, kernels, release):
     reference = fresh_run("serial", device, kernels, 6)
     for name in ("x", "y"):
         assert s.read(name).tobytes() == reference.read(name).tobytes()
+
+
+@pytest.mark.timeout(30)
+def test_a_refused_waiter_thread_stops_the_run_before_any_step(device, monkeypatch):
+    from taskgraph import ExecutorError
+
+    real_start = threading.Thread.start
+
+    def start(thread):
+        if thread.name == "gpu-waiter":
+            raise RuntimeError("can't start new thread")
+        real_start(thread)
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    calls = []
+    with pytest.raises(ExecutorError, match=r"refused the gpu-waiter thread \(can't start"):
+        ThreadedExecutor(1, device, release="waiter").run(release_graph(calls), release_store())
+    monkeypatch.undo()
+    assert calls == [] and not worker_threads()
