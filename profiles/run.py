@@ -71,6 +71,8 @@ class RunDescription:
         replay: what the replay took from the recording (predicted runs).
         placement: the side of each ``any`` task (``taskgraph.Placement.as_dict()``;
             None: the graph had none).
+        release, wait_first: how the threaded executor handed GPU results to CPU tasks
+            (``taskgraph.ThreadedExecutor``; None: another executor).
         extra: any other fact given at the run's start, by name.
     """
 
@@ -94,6 +96,8 @@ class RunDescription:
     machine: dict[str, Any] | None = None
     replay: dict[str, Any] | None = None
     placement: dict[str, str] | None = None
+    release: str | None = None
+    wait_first: bool | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -155,9 +159,10 @@ class RunDescription:
             if not isinstance(value, types) or isinstance(value, bool) and bool not in types:
                 raise ValueError(f"run description: {name} is {value!r}")
 
-        for name in ("scene", "mode", "memory", "device", "precision"):
+        for name in ("scene", "mode", "memory", "device", "precision", "release"):
             check(name, str)
         check("zero_copy", bool)
+        check("wait_first", bool)
         check("predicted", bool)
         check("cpu_workers", int)
         check("dt_s", int, float)

@@ -112,6 +112,10 @@ class DeviceExecutor:
     def _lanes(self) -> Lanes:
         raise NotImplementedError
 
+    def run_facts(self) -> dict[str, Any]:
+        """The executor's own settings a run record keeps (none by default)."""
+        return {}
+
     def _prepare(
         self, graph: TaskGraph, data: DataStore, meta: Mapping[str, Any] | None
     ) -> tuple[Plan, Lanes]:
@@ -145,7 +149,7 @@ class DeviceExecutor:
             if self.device is not None and hasattr(self.device, "facts"):
                 defaults["device_memory"] = self.device.facts()
             # The graph as given (before the memory plan), whatever the caller's meta says.
-            facts: dict[str, Any] = {"graph": described}
+            facts: dict[str, Any] = {"graph": described, **self.run_facts()}
             if self.device is not None and plan.gpu_tasks and self.observer.wants_device_times:
                 # Calibrated again at the run's end (on_clock) to correct the drift.
                 facts["clock"] = self.device.calibrate_clock().as_dict()
