@@ -136,10 +136,10 @@ class ThreadedExecutor(DeviceExecutor):
         self.release = release
         self.wait_first = wait_first
 
-
     def run_facts(self) -> dict[str, Any]:
         """How GPU results reach CPU tasks (``release``, ``wait_first``), for the record."""
         return {"release": self.release, "wait_first": self.wait_first}
+
     def _lanes(self) -> Lanes:
         return Lanes.threaded(self.cpu_workers)
 
