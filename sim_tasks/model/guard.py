@@ -230,7 +230,8 @@ def check_state(
             raise GuardError(step, "small", -1, "overlap", depth, limit, disc=disc)
     if s.n_large:
         check("large", arrays["pos_L"], arrays["vel_L"], arrays["rad_L"])
-        deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"][0]))
+        # deepest_ll: one value per disc (the GPU's collide_ll) or element 0 (the CPU's)
+        deepest = max(float(arrays["deepest_ls"].max()), float(arrays["deepest_ll"].max()))
         if deepest > limit * r:
             raise GuardError(step, "large", -1, "overlap", deepest / r, limit)
     if energy or (step + 1) % ENERGY_CHECK_EVERY == 0:

@@ -50,6 +50,7 @@ from .state import STATE_HANDLES
 from .stepgraph import (
     LOW_PART_SWAP,
     NEAREST_CHUNK,
+    PLACEABLE_PHASES,
     SMALL_STATE_SWAPS,
     DeviceLayout,
     KernelCall,
@@ -120,7 +121,8 @@ class Simulation:
         if mode is not None and mode not in MODES:
             raise GraphError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         workers = checked_workers(cpu_workers)
-        if device is None and scene.n_small:
+        # A placement may put the large-disc phases on the device: one is opened for it.
+        if device is None and (scene.n_small or placement is not None):
             device = open_device()
         self.device = device
         if device is not None and scene.precision == "float64" and not device.fp64:
@@ -129,8 +131,9 @@ class Simulation:
                 "use float32, or another device ('hetsim devices' lists them)"
             )
         self.mode, self.mode_reason = resolve_mode(mode, device)
-        placeable = placement is not None
-        steps = StepGraph(scene, workers, compensate, DeviceLayout.of(device), placeable)
+        steps = StepGraph(
+            scene, workers, compensate, DeviceLayout.of(device), _placeable(placement)
+        )
         self.step_graph = steps
         if placement == "hand":
             placement = steps.hand_placement()
@@ -313,13 +316,28 @@ def bind_kernels(steps: StepGraph, device: Any) -> TaskGraph:
     return bound
 
 
-def _program(steps: StepGraph, device: Any):
+def _placeable(placement: Any) -> bool | frozenset[str]:
+    """The phases a run with ``placement`` declares ``any``: all for ``"hand"``, the
+    placeable ones a ``Placement`` names (a file written before a phase was placeable
+    keeps that phase pinned, and repeats its run), none for None."""
+    if placement is None:
+        return False
+    if isinstance(placement, Placement):
+        return frozenset(placement.as_dict()) & frozenset(PLACEABLE_PHASES)
+    return True
+
+
+def _program(steps: StepGraph, device: Any, program: str = "small"):
+    """The built program ``program`` (``small``: the small discs' kernels, ``large``:
+    large.cl's) for the run's precision, shear and compensation, cached on ``device``."""
     real = "float" if steps.real == np.float32 else "double"
     shear = steps.scene.material.shear > 0
     comp = steps.compensated
+    build = cl_kernels.build_large_program if program == "large" else cl_kernels.build_program
+    name = "hetsim-large" if program == "large" else "hetsim"
     return device.program(
-        ("hetsim", real, shear, comp),
-        lambda ctx: cl_kernels.build_program(ctx, real=real, shear=shear, compensated=comp),
+        (name, real, shear, comp),
+        lambda ctx: build(ctx, real=real, shear=shear, compensated=comp),
     )
 
 
@@ -342,7 +360,7 @@ class _Launch:
 
         self.name = call.kernel
         self.args = tuple(a.handle if isinstance(a, HandleArg) else a for a in call.args)
-        self.kernel = cl.Kernel(_program(steps, device), call.kernel)
+        self.kernel = cl.Kernel(_program(steps, device, call.program), call.kernel)
         local = call.local
         if call.groups is not None:
             local = steps.layout.group

@@ -2,8 +2,8 @@
 
 The handles' shapes and dtypes are declared once, in ``StepGraph.handles``
 (``sim_tasks.model.stepgraph``); this module fills them: from the scene for the state
-(positions, velocities, slot order, large-disc radii and masses), else with each
-handle's fill value.
+(positions, velocities, slot order, large-disc radii and masses, and their copies in the
+run's precision for the large-disc kernels), else with each handle's fill value.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from kernels import zorder
+from kernels.opencl import split_real
 from taskgraph import DataStore, GraphError
 
 from ..errors import CheckpointError
@@ -62,6 +63,11 @@ def initial_data(steps: StepGraph) -> DataStore:
         "rad_L": s.large_radii.astype(specs["rad_L"].dtype),
         "mass_L": s.large_masses.astype(specs["mass_L"].dtype),
     }
+    if "rad_L_real" in specs:
+        # The large-disc kernels' copies (compensated: float64 radii and masses kept on
+        # the CPU): the radius as a float pair, the mass rounded.
+        from_scene["rad_L_real"], from_scene["rad_L_lo"] = split_real(s.large_radii, real)
+        from_scene["mass_L_real"] = s.large_masses.astype(real)
     arrays = {}
     for name, spec in specs.items():
         array = from_scene.get(name)

@@ -29,6 +29,7 @@ the graph is the scan's shape (:class:`DeviceLayout`), which sets the length of
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,8 +61,18 @@ from .guard import check_state, energy_budget, guard_reads
 from .scene import Scene
 
 #: The phases with a second implementation, declared ``any`` when placement is asked
-#: for, and the side the seed puts each on.
-PLACEABLE_PHASES = {"build_grid": "gpu", "collide_ss": "gpu", "integrate_small": "gpu"}
+#: for, and the side the seed puts each on, in graph order: the small discs' on the GPU
+#: (numba versions in ``kernels.small_cpu``), the large discs' on the CPU (OpenCL
+#: versions in ``kernels/opencl/large.cl``).
+PLACEABLE_PHASES = {
+    "build_grid": "gpu",
+    "collide_ll": "cpu",
+    "collide_ss": "gpu",
+    "integrate_small": "gpu",
+    "integrate_large": "cpu",
+}
+#: The small-disc phases of :data:`PLACEABLE_PHASES` (all but the large discs').
+SMALL_PHASES = ("build_grid", "collide_ss", "integrate_small")
 
 NEAREST_CHUNK = 1024  # discs per work-group of the guard's nearest-distance reduction
 
@@ -124,13 +135,16 @@ class KernelCall:
     (``taskgraph.In``/``Out``/``InOut``/``Unused`` for buffers, numpy scalars), and its
     size: ``items`` work items in groups of the kernel's preferred size (element-wise),
     ``groups`` work-groups of ``DeviceLayout.group`` items, or ``items`` items in groups
-    of ``local`` (the chunked kernels)."""
+    of ``local`` (the chunked kernels), from the program ``program`` names."""
 
     kernel: str
     args: tuple[Any, ...]
     items: int = 0
     groups: int | None = None
     local: int | None = None
+    #: which program holds the kernel: ``small`` (``kernels.opencl.build_program``) or
+    #: ``large`` (``build_large_program``)
+    program: str = "small"
 
 
 def _unbound(ctx: Any) -> None:
@@ -149,7 +163,8 @@ class StepGraph:
         layout: the device's cut of the scan (:class:`DeviceLayout`); None: no device.
         placeable: declare the phases that have a second implementation
             (:data:`PLACEABLE_PHASES`) as ``any`` tasks, for a ``taskgraph.Placement`` to
-            pin; False (default): the seed's hand placement, pinned as ever.
+            pin: True for all of them, or a collection of their names (the others stay
+            pinned); False (default): the seed's hand placement, pinned as ever.
 
     Attributes:
         graph: the ``TaskGraph``; its GPU tasks' functions refuse to run until bound.
@@ -167,10 +182,10 @@ class StepGraph:
         cpu_workers: int | None = None,
         compensate: bool = True,
         layout: DeviceLayout | None = None,
-        placeable: bool = False,
+        placeable: bool | Collection[str] = False,
     ):
         workers = checked_workers(cpu_workers)
-        self.placeable = bool(placeable)
+        self.placeable = placeable_phases(placeable)
         self.scene, self.cpu_workers = scene, workers
         self.layout = layout or DeviceLayout()
         self.real = np.dtype(np.float32 if scene.precision == "float32" else np.float64)
@@ -202,6 +217,9 @@ class StepGraph:
         # float32 radius alone is off by 1.9e-10 m at 4 mm, 0.2% of a stiff resting
         # overlap.
         body = np.dtype(np.float64) if self.compensated else real
+        # The large-disc kernels take them in the run's precision, the radius as a pair
+        # (large.cl): device-side copies, only where a large phase may run there.
+        device_body = self.compensated and bool(self.placeable & {"collide_ll", "integrate_large"})
         # 3 radii: "no neighbour closer", what the collision kernel writes for none.
         far, chunks = 3.0 * s.small_radius, -(-n // NEAREST_CHUNK)
         shapes: dict[str, tuple[tuple[int, ...], np.dtype]] = {
@@ -236,10 +254,15 @@ class StepGraph:
             "force_LL": ((n_l, 2), real),
             "force_LS_L": ((n_l, 2), real),
             "deepest_ls": ((groups,), np.dtype(np.float64)),
-            "deepest_ll": ((1,), np.dtype(np.float64)),
+            # per large disc on the GPU, in element 0 on the CPU: the guard takes the max
+            "deepest_ll": ((max(n_l, 1),), real),
         }
         if self.compensated:
             shapes["pos_s_lo_next"] = ((n, 2), real)
+        if device_body:
+            shapes.update(
+                rad_L_real=((n_l,), real), rad_L_lo=((n_l,), real), mass_L_real=((n_l,), real)
+            )
         fills = {"nearest_s": far, "nearest_min": far}
         return {k: HandleSpec(shape, dt, fills.get(k, 0.0)) for k, (shape, dt) in shapes.items()}
 
@@ -289,17 +312,47 @@ class StepGraph:
     def _add_gpu(self, name: str, calls: list[KernelCall], cost_hint: float) -> None:
         reads, writes = kernel_access(c.args for c in calls)
         self.kernels[name] = tuple(calls)
-        cpu = self._cpu_version(name, calls) if self.placeable else None
+        cpu = self._cpu_version(name, calls) if name in self.placeable else None
         if cpu is None:
             self.graph.add_task(name, _unbound, "gpu", reads, writes, cost_hint=cost_hint)
             return
         impls = {"gpu": _unbound, "cpu": cpu}
         self.graph.add_task(name, None, "any", reads, writes, cost_hint=cost_hint, impls=impls)
 
+    def _add_cpu(
+        self,
+        name: str,
+        fn: Any,
+        reads: list[str],
+        writes: list[str],
+        calls: list[KernelCall],
+        cost_hint: float,
+    ) -> None:
+        """CPU task ``name``, or an ``any`` task with ``calls`` as its GPU version when
+        ``name`` is placeable: its reads and writes those of both versions (a radius's
+        float64 copy and its float32 pair, say), so that both sides declare the same."""
+        if name not in self.placeable:
+            self.graph.add_task(name, fn, "cpu", reads, writes, cost_hint=cost_hint)
+            return
+        gpu_reads, gpu_writes = kernel_access(c.args for c in calls)
+        self.kernels[name] = tuple(calls)
+        reads = list(dict.fromkeys([*reads, *gpu_reads]))
+        writes = list(dict.fromkeys([*writes, *gpu_writes]))
+        impls = {"gpu": _unbound, "cpu": fn}
+        self.graph.add_task(name, None, "any", reads, writes, cost_hint=cost_hint, impls=impls)
+
     def hand_placement(self) -> Placement:
         """The seed's placement of the ``any`` tasks (each on the side it is pinned to
         without ``placeable``): the default a placed run starts from."""
         return Placement.of({name: PLACEABLE_PHASES[name] for name in self.graph.unplaced()})
+
+    def _large_body(self) -> tuple[In, In | Unused, In]:
+        """The large-disc kernels' radius, radius low part and mass arguments: the
+        device-side copies when compensated, else the CPU's own arrays (already in the
+        run's precision; the low part then ignored)."""
+        if self.compensated:
+            return In("rad_L_real"), In("rad_L_lo"), In("mass_L_real")
+        return In("rad_L"), Unused("rad_L"), In("mass_L")
 
     def _cpu_version(self, name: str, calls: list[KernelCall]) -> Any:
         """The numba implementation (``kernels.small_cpu``) of GPU task ``name``, taking
@@ -513,11 +566,14 @@ class StepGraph:
             self.graph.add_task(f"collide_ls[{grp}]", collide, "cpu", reads, writes, cost_hint=1e-3)
 
     def _add_large_large(self) -> None:
-        s = self.scene
+        s, r = self.scene, self.real.type
         k, kt, zeta = s.material.stiffness, s.material.shear, self.zeta
 
         def collide(ctx):
-            ctx["deepest_ll"][0] = large_k.collide_large_large(
+            deepest = ctx["deepest_ll"]
+            # the GPU version writes one value per disc: the rest zero, whoever ran before
+            deepest[1:] = 0
+            deepest[0] = large_k.collide_large_large(
                 ctx["pos_L"],
                 ctx["pos_L_lo"],
                 ctx["vel_L"],
@@ -531,7 +587,11 @@ class StepGraph:
 
         reads = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L", "rad_L", "mass_L"]
         writes = ["force_LL", "deepest_ll"]
-        self.graph.add_task("collide_ll", collide, "cpu", reads, writes, cost_hint=2e-4)
+        rad, rad_lo, mass = self._large_body()
+        args: tuple[Any, ...] = (In("pos_L"), self._low("pos_L_lo"), In("vel_L"), rad, rad_lo, mass)
+        args += (np.int32(s.n_large), r(k), r(zeta), r(kt), Out("force_LL"), Out("deepest_ll"))
+        calls = [KernelCall("collide_large_large", args, s.n_large, program="large")]
+        self._add_cpu("collide_ll", collide, reads, writes, calls, 2e-4)
 
     def _add_merge(self) -> None:
         n, slices = self.scene.n_small, self.slices
@@ -573,4 +633,33 @@ class StepGraph:
         reads += ["force_LL"] if s.n_large >= 2 else []
         reads += ["force_LS_L"] if s.n_small > 0 else []
         writes = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L"]
-        self.graph.add_task("integrate_large", integrate, "cpu", reads, writes, cost_hint=5e-5)
+        r = self.real.type
+        rad, rad_lo, mass = self._large_body()
+        (box_w, box_h), (box_w_lo, box_h_lo) = cl_kernels.split_real((bw, bh), self.real)
+        if not compensate:
+            box_w_lo = box_h_lo = r(0.0)
+        low = InOut("pos_L_lo") if compensate else Unused("pos_L_lo")
+        # A force no task writes (no large-large pairs, no small discs) stays zero.
+        args: tuple[Any, ...] = (InOut("pos_L"), low, InOut("vel_L"), In("force_LL"))
+        args += (In("force_LS_L"), mass, rad, rad_lo, np.int32(s.n_large), r(dt), r(gx), r(gy))
+        args += (box_w, box_h, box_w_lo, box_h_lo, r(k), r(zeta))
+        calls = [KernelCall("integrate_large", args, s.n_large, program="large")]
+        self._add_cpu("integrate_large", integrate, reads, writes, calls, 5e-5)
+
+
+def placeable_phases(placeable: bool | Collection[str]) -> frozenset[str]:
+    """The phases ``StepGraph(placeable=...)`` declares ``any``: all of
+    :data:`PLACEABLE_PHASES` for True, none for False, else the names given; raises
+    ``GraphError`` naming one that has no second implementation."""
+    if isinstance(placeable, bool):
+        return frozenset(PLACEABLE_PHASES) if placeable else frozenset()
+    if isinstance(placeable, str):
+        placeable = [placeable]
+    names = frozenset(placeable)
+    for name in sorted(names):
+        if name not in PLACEABLE_PHASES:
+            raise GraphError(
+                f"phase {name!r} has no second implementation (placeable phases: "
+                f"{', '.join(PLACEABLE_PHASES)})"
+            )
+    return names
