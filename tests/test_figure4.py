@@ -121,3 +121,42 @@ def test_a_bad_step_choice_is_one_line(tmp_path, capsys):
     assert main(["figure4", "--step", "fastest", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "median, typical, p90, max" in err and "fastest" in err
+
+
+@pytest.mark.timeout(300)
+def test_figure4_auto_placement_draws_the_chosen_beside_the_hand_placement(tmp_path):
+    summary = run_figure4(
+        load_scene("pile"), tmp_path, steps=6, cpu_workers=2, progress=False, placement="auto"
+    )
+    record = summary["placement"]
+    assert record["given"] == "auto" and record["hand"]["collide_ll"] == "cpu"
+    for mode in ("shared", "copy"):
+        chosen = record["chosen"][mode]
+        assert set(chosen["placement"]) == set(record["hand"]) and chosen["reason"]
+        assert chosen["search"]["chosen"]["placement"] == chosen["placement"]
+        # each placement's run, recorded with the placement it ran
+        hand_tl = Timeline.load(tmp_path / mode / "timeline.json")
+        placed_tl = Timeline.load(tmp_path / f"{mode}-placed" / "timeline.json")
+        assert len(placed_tl.steps) == 6 and placed_tl.run.mode == mode
+        assert summary["modes"][mode]["placed"]["step_ms"]["median"] > 0
+        ratio = summary["placed_over_hand"][mode]
+        assert ratio["median"] == pytest.approx(ratio["repeats"][0]["ratio"])
+        assert hand_tl is not placed_tl
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert (
+        on_disk["placement"]["chosen"]["copy"]["placement"] == record["chosen"]["copy"]["placement"]
+    )
+    text = (tmp_path / "figure4.html").read_text()
+    assert "(b) shared memory, chosen placement" in text and "(d) copy memory, chosen" in text
+    assert "chosen against hand placement" in text
+    # the copy panels compared with each other, the shared ones by the page itself
+    assert "(d) copy memory, chosen placement against (c) copy memory, hand placement" in text
+    assert "(b) shared memory, chosen placement against (a) shared memory, hand" in text
+
+
+def test_a_bad_figure4_placement_file_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "p.json"
+    bad.write_text("{}")
+    argv = ["figure4", "--scene", "pile", "--steps", "4", "--placement", str(bad)]
+    assert main([*argv, "--out", str(tmp_path / "f")]) == 2
+    assert "--placement: placement file" in capsys.readouterr().err

@@ -142,7 +142,8 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
 
 
 PLACEMENT_HELP = (
-    "declare the placeable phases (build_grid, collide_ss, integrate_small) with both "
+    "declare the placeable phases (build_grid, collide_ss, integrate_small, collide_ll, "
+    "integrate_large) with both "
     "implementations and pin them: 'hand' (the seed's sides), 'auto' (calibrate and choose "
     "now: hetsim place) or a placement.json / summary.json to repeat a run bit for bit "
     "(default: the seed's pinned graph)"
@@ -171,7 +172,20 @@ def add_place_parser(subparsers) -> argparse.ArgumentParser:
         "--no-measure", dest="measure", action="store_false", help="predict only, measure nothing"
     )
     place.add_argument("--out", default=None, help="write placement.json and place.json here")
+    add_phases_argument(place)
     return place
+
+
+def add_phases_argument(parser: argparse.ArgumentParser) -> None:
+    """``--phases all|small``: which placeable phases a search may move."""
+    parser.add_argument(
+        "--phases",
+        choices=["all", "small"],
+        default="all",
+        help="the phases the search may move: all placeable ones (default), or only the "
+        "small discs' (build_grid, collide_ss, integrate_small; the large discs' stay on "
+        "the CPU)",
+    )
 
 
 def add_replay_parser(subparsers) -> argparse.ArgumentParser:
@@ -354,6 +368,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="MACHINE",
         help="add timelines predicted on a machine preset or .json/.toml file (repeatable)",
+    )
+    fig.add_argument(
+        "--placement",
+        default=None,
+        metavar="auto|hand|FILE",
+        help="run the modes with this placement of the placeable phases: 'hand' (the "
+        "seed's sides), a placement.json, or 'auto': each mode's placement chosen by cost "
+        "(as hetsim place) drawn beside the hand placement's (default: the seed's pinned "
+        "graph)",
     )
 
     sw = sub.add_parser("sweep", help="speed against error over a grid of settings")

@@ -91,17 +91,17 @@ def _step_arg(value: str):
 
 
 def cmd_figure4(args) -> int:
-    from ..studies.figure4 import MODES as FIGURE4_MODES
-    from ..studies.figure4 import check_step, format_figure4, run_figure4
+    from ..studies.figure4 import check_step, format_figure4, placement_folders, run_figure4
 
     _check_extent(args.extent_ms)
     step = _step_arg(args.step)
     check_step(step, args.steps)  # before any folder is made
-    for mode in FIGURE4_MODES:  # each mode's run has a folder of its own
-        prepare_out(Path(args.out) / mode, force=args.force)
+    folders = placement_folders(args.placement)
+    for name in folders:  # each run has a folder of its own
+        prepare_out(Path(args.out) / name, force=args.force)
     for r in range(2, args.repeat + 1):
-        for mode in FIGURE4_MODES:
-            prepare_out(Path(args.out) / f"repeat-{r}" / mode, force=args.force)
+        for name in folders:
+            prepare_out(Path(args.out) / f"repeat-{r}" / name, force=args.force)
     summary = run_figure4(
         load_scene(args.scene),
         args.out,
@@ -112,6 +112,7 @@ def cmd_figure4(args) -> int:
         extent_ms=args.extent_ms,
         progress=False if args.no_progress else None,
         repeat=args.repeat,
+        placement=args.placement,
     )
     print(format_figure4(summary))
     if args.predict:

@@ -36,10 +36,20 @@ from taskgraph.replay import replay_memory
 
 from ..model.scene import Scene, load_scene
 from ..model.simulation import Simulation
+from ..model.stepgraph import PLACEABLE_PHASES, SMALL_PHASES, StepGraph
 from .prediction import THIS_MACHINE_LINK, fit_timeline, load_machine, presets
 
 #: The replay presets ``hetsim place`` shows the best placement on, besides this machine.
 LINK_PRESETS = ("apu", "pcie2-x16", "pcie4-x16")
+#: ``--phases``: which placeable phases the search may move.
+PHASE_SETS = {"all": tuple(PLACEABLE_PHASES), "small": SMALL_PHASES}
+
+
+def hand_placement(scene: Scene, phases: str = "all") -> Placement:
+    """The seed's sides of the placeable phases of ``phases`` (:data:`PHASE_SETS`) that
+    ``scene``'s step has."""
+    steps = StepGraph(scene, 1, placeable=PHASE_SETS[phases])
+    return steps.hand_placement()
 
 
 @dataclass
@@ -58,11 +68,15 @@ class Calibration:
 
 
 def calibrate_scene(
-    scene: Scene, mode: str | None, cpu_workers: int, steps: int = CALIBRATION_STEPS
+    scene: Scene,
+    mode: str | None,
+    cpu_workers: int,
+    steps: int = CALIBRATION_STEPS,
+    phases: str = "all",
 ) -> Calibration:
-    """Run the hand placement and its flip ``steps`` steps each on scratch simulations,
-    recording both; fit the hand run."""
-    probe = Simulation(scene, cpu_workers, mode=mode, placement="hand")
+    """Run the hand placement of ``phases`` (:data:`PHASE_SETS`) and its flip ``steps``
+    steps each on scratch simulations, recording both; fit the hand run."""
+    probe = Simulation(scene, cpu_workers, mode=mode, placement=hand_placement(scene, phases))
     hand = probe.step_graph.hand_placement()
     graph = probe.bound_graph
     recorded: list[Any] = []
@@ -168,7 +182,7 @@ def cmd_place(args: argparse.Namespace) -> int:
     """``hetsim place``: the search on this machine (or ``--machine``) and the link presets."""
     scene = load_scene(args.scene)
     workers = args.workers or 2
-    cal = calibrate_scene(scene, args.mode, workers)
+    cal = calibrate_scene(scene, args.mode, workers, phases=args.phases)
     machines: list[tuple[str, Machine]] = [
         ("this-machine", load_machine(args.machine or "this-machine"))
     ]
@@ -217,7 +231,9 @@ def cmd_place(args: argparse.Namespace) -> int:
     return 0
 
 
-def resolve_placement(value: str | None, scene: Scene, mode: str | None, workers: int):
+def resolve_placement(
+    value: str | None, scene: Scene, mode: str | None, workers: int, phases: str = "all"
+):
     """``--placement``: None (the seed's pinned graph), ``hand``, ``auto`` (calibrate and
     search on this machine now) or a placement file."""
     if value is None:
@@ -225,7 +241,7 @@ def resolve_placement(value: str | None, scene: Scene, mode: str | None, workers
     if value == "hand":
         return "hand", None
     if value == "auto":
-        cal = calibrate_scene(scene, mode, workers)
+        cal = calibrate_scene(scene, mode, workers, phases=phases)
         choice = search(cal, load_machine("this-machine"))
         return choice.chosen.placement, choice
     return Placement.load(value), None
