@@ -87,6 +87,10 @@ TARGET_SCHED_FRACTION = 0.10
 TARGET_SMALL_RATIO = 1.5
 
 
+#: The paper scene's shared-mode step with the chosen placement over the numba step.
+TARGET_PLACED_RATIO = 1.2
+
+
 # -- the in-run ratio ------------------------------------------------------------------
 #: An in-run ratio divides the best block of one side by the best block of the other, a
 #: block's figure being the lower quartile of its per-step times. The machine's load comes
@@ -239,4 +243,15 @@ def targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     enq = value("paper.shared.launches.enqueue_kernels_ms")
     out[3]["enqueue_ms_per_step"] = enq
     out[3]["enqueue_us_per_kernel"] = value("paper.shared.launches.enqueue_us_per_kernel")
+    placed = value("paper.shared.placed_step_per_reference")
+    out.append(
+        {
+            "target": "paper scene, shared memory, chosen placement / hand-written numba step",
+            "figure": "paper.shared.placed_step_per_reference",
+            "value": placed,
+            "limit": TARGET_PLACED_RATIO,
+            "unit": "1",
+            "met": None if placed is None else bool(placed <= TARGET_PLACED_RATIO),
+        }
+    )
     return out

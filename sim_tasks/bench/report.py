@@ -10,6 +10,7 @@ from typing import Any
 
 from .environment import BUSY_CORES
 from .results import MACHINE_KEYS, Comparison
+from .sections.placement import format_placement
 from .sections.replay import REPLAY_PREDICTIONS
 
 #: Figures the comparison table always lists (besides every regression and improvement).
@@ -187,6 +188,7 @@ def format_results(results: dict[str, Any]) -> str:
                     f"{t} {p['median']:.3f} [{p['p10']:.2f}, {p['p90']:.2f}]" for t, p in top
                 )
             )
+    lines += format_placement(results)
     rec = results.get("recording")
     if rec:
         lines += [

@@ -16,15 +16,17 @@ from .results import FORMAT, VERSION
 from .sections.accuracy import bench_accuracy
 from .sections.overhead import bench_overhead
 from .sections.paper import bench_paper
+from .sections.placement import bench_placement
 from .sections.recording import bench_recording
 from .sections.replay import bench_replay
 from .sections.scaling import bench_scaling
 
-SECTIONS = ("paper", "recording", "overhead", "scaling", "accuracy", "replay")
+SECTIONS = ("paper", "placement", "recording", "overhead", "scaling", "accuracy", "replay")
 
 
 SECTION_FUNCTIONS = {
     "paper": bench_paper,
+    "placement": bench_placement,
     "recording": bench_recording,
     "overhead": bench_overhead,
     "scaling": bench_scaling,

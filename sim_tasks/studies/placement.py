@@ -73,10 +73,13 @@ def calibrate_scene(
     cpu_workers: int,
     steps: int = CALIBRATION_STEPS,
     phases: str = "all",
+    device: Any = None,
 ) -> Calibration:
     """Run the hand placement of ``phases`` (:data:`PHASE_SETS`) and its flip ``steps``
-    steps each on scratch simulations, recording both; fit the hand run."""
-    probe = Simulation(scene, cpu_workers, mode=mode, placement=hand_placement(scene, phases))
+    steps each on scratch simulations (on ``device``, default the one ``Simulation``
+    opens), recording both; fit the hand run."""
+    hand_sides = hand_placement(scene, phases)
+    probe = Simulation(scene, cpu_workers, device, mode, placement=hand_sides)
     hand = probe.step_graph.hand_placement()
     graph = probe.bound_graph
     recorded: list[Any] = []
