@@ -11,7 +11,7 @@ from sim_tasks.bench.figures import TARGET_PLACED_RATIO
 from sim_tasks.bench.report import format_results
 from sim_tasks.bench.sections.placement import PLACED_FACTOR
 from sim_tasks.bench.suite import SECTIONS, run_suite
-from sim_tasks.model.stepgraph import PLACEABLE_PHASES
+from sim_tasks.model.phases import PLACEABLE_PHASES
 
 pytestmark = pytest.mark.timeout(300)
 

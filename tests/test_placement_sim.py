@@ -18,9 +18,10 @@ import pytest
 from simscenes import dense_scene
 
 from kernels import opencl as cl_kernels
+from sim_tasks.model.phases import PLACEABLE_PHASES, SMALL_PHASES
 from sim_tasks.model.scene import scene_from_dict
 from sim_tasks.model.simulation import Simulation
-from sim_tasks.model.stepgraph import PLACEABLE_PHASES, SMALL_PHASES, StepGraph
+from sim_tasks.model.stepgraph import StepGraph
 from taskgraph import GraphError, In, InOut, Out, Placement, Unused
 from taskgraph.transfers import plan_copies
 

@@ -127,9 +127,10 @@ def footprint(size: SceneSize, cpu_workers: int | None = None) -> dict[str, int]
     # the device chooses (kernels.opencl.chunk_plan, n_scan_blocks) and never over c.
     per_cell = 4 * c + 4 * (c + 1) + 4 * c
     # pos_L, pos_L_lo, vel_L, force_LL, force_LS_L (n_l, 2); rad_L, mass_L (n_l,), in
-    # float64 when compensated; deepest_*.
+    # float64 when compensated; deepest_ls (groups,) float64, deepest_ll one real per
+    # large disc (at least one).
     body = 8 if compensated else real
-    large_discs = n_l * (5 * 2 * real + 2 * body) + 8 * groups + 8
+    large_discs = n_l * (5 * 2 * real + 2 * body) + 8 * groups + real * max(n_l, 1)
     alignment = (SIMULATION_ARRAYS + compensated) * HOST_ALIGNMENT
     simulation = per_disc + double_buffers + local_buffers + per_cell + large_discs + alignment
     # The arrays once more before the store copies them; the sort's float64 copies of

@@ -45,12 +45,12 @@ from taskgraph.task import HandleArg
 
 from . import state
 from .guard import GuardError, check_state, guard_reads
+from .phases import PLACEABLE_PHASES
 from .scene import Scene, SceneError
 from .state import STATE_HANDLES
 from .stepgraph import (
     LOW_PART_SWAP,
     NEAREST_CHUNK,
-    PLACEABLE_PHASES,
     SMALL_STATE_SWAPS,
     DeviceLayout,
     KernelCall,

@@ -37,7 +37,7 @@ import numpy as np
 
 from kernels import large as large_k
 from kernels import opencl as cl_kernels
-from kernels import small_cpu, zorder
+from kernels import zorder
 from kernels.grid_cpu import cell_side, grid_dims
 from taskgraph import (
     DataStore,
@@ -54,25 +54,16 @@ from taskgraph import (
     part_range,
 )
 from taskgraph.scheduler import describe_graph
-from taskgraph.task import HandleArg
 
 from .contact import time_step
 from .guard import check_state, energy_budget, guard_reads
+from .phases import (
+    PLACEABLE_PHASES,
+    large_body,
+    placeable_phases,
+    small_cpu_version,
+)
 from .scene import Scene
-
-#: The phases with a second implementation, declared ``any`` when placement is asked
-#: for, and the side the seed puts each on, in graph order: the small discs' on the GPU
-#: (numba versions in ``kernels.small_cpu``), the large discs' on the CPU (OpenCL
-#: versions in ``kernels/opencl/large.cl``).
-PLACEABLE_PHASES = {
-    "build_grid": "gpu",
-    "collide_ll": "cpu",
-    "collide_ss": "gpu",
-    "integrate_small": "gpu",
-    "integrate_large": "cpu",
-}
-#: The small-disc phases of :data:`PLACEABLE_PHASES` (all but the large discs').
-SMALL_PHASES = ("build_grid", "collide_ss", "integrate_small")
 
 NEAREST_CHUNK = 1024  # discs per work-group of the guard's nearest-distance reduction
 
@@ -312,7 +303,7 @@ class StepGraph:
     def _add_gpu(self, name: str, calls: list[KernelCall], cost_hint: float) -> None:
         reads, writes = kernel_access(c.args for c in calls)
         self.kernels[name] = tuple(calls)
-        cpu = self._cpu_version(name, calls) if name in self.placeable else None
+        cpu = small_cpu_version(self, name, calls) if name in self.placeable else None
         if cpu is None:
             self.graph.add_task(name, _unbound, "gpu", reads, writes, cost_hint=cost_hint)
             return
@@ -345,45 +336,6 @@ class StepGraph:
         """The seed's placement of the ``any`` tasks (each on the side it is pinned to
         without ``placeable``): the default a placed run starts from."""
         return Placement.of({name: PLACEABLE_PHASES[name] for name in self.graph.unplaced()})
-
-    def _large_body(self) -> tuple[In, In | Unused, In]:
-        """The large-disc kernels' radius, radius low part and mass arguments: the
-        device-side copies when compensated, else the CPU's own arrays (already in the
-        run's precision; the low part then ignored)."""
-        if self.compensated:
-            return In("rad_L_real"), In("rad_L_lo"), In("mass_L_real")
-        return In("rad_L"), Unused("rad_L"), In("mass_L")
-
-    def _cpu_version(self, name: str, calls: list[KernelCall]) -> Any:
-        """The numba implementation (``kernels.small_cpu``) of GPU task ``name``, taking
-        the kernel's own arguments (handles as host arrays), or None when it has none."""
-        if name == "build_grid":
-            inv_cell = self.real.type(1.0 / self.cell)
-            w, h = int(self.grid_w), int(self.grid_h)
-
-            def grid(ctx):
-                small_cpu.build_grid(
-                    ctx["pos_s"], inv_cell, w, h, ctx["cell_of"], ctx["cell_count"],
-                    ctx["cell_start"], ctx["sorted_idx"],
-                )  # fmt: skip
-
-            return grid
-        if name not in ("collide_ss", "integrate_small"):
-            return None
-        (call,) = calls
-        n, compensated = self.scene.n_small, self.compensated
-        # The numba functions take the kernel's arguments without the disc count (a
-        # range [lo, hi) instead) and with the COMPENSATED switch before the outputs.
-        count_at, outputs = (3, 2) if name == "collide_ss" else (6, 5)
-        args = list(call.args)
-        del args[count_at]
-        args.insert(len(args) - outputs, compensated)
-        fn = small_cpu.collide_small if name == "collide_ss" else small_cpu.integrate_small
-
-        def phase(ctx):
-            fn(0, n, *[ctx[a.handle] if isinstance(a, HandleArg) else a for a in args])
-
-        return phase
 
     def _low(self, handle: str) -> In | Unused:
         """The positions' low part ``handle``: read when compensated, else ignored."""
@@ -587,7 +539,7 @@ class StepGraph:
 
         reads = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L", "rad_L", "mass_L"]
         writes = ["force_LL", "deepest_ll"]
-        rad, rad_lo, mass = self._large_body()
+        rad, rad_lo, mass = large_body(self.compensated)
         args: tuple[Any, ...] = (In("pos_L"), self._low("pos_L_lo"), In("vel_L"), rad, rad_lo, mass)
         args += (np.int32(s.n_large), r(k), r(zeta), r(kt), Out("force_LL"), Out("deepest_ll"))
         calls = [KernelCall("collide_large_large", args, s.n_large, program="large")]
@@ -634,7 +586,7 @@ class StepGraph:
         reads += ["force_LS_L"] if s.n_small > 0 else []
         writes = ["pos_L", *self._low_parts("pos_L_lo"), "vel_L"]
         r = self.real.type
-        rad, rad_lo, mass = self._large_body()
+        rad, rad_lo, mass = large_body(self.compensated)
         (box_w, box_h), (box_w_lo, box_h_lo) = cl_kernels.split_real((bw, bh), self.real)
         if not compensate:
             box_w_lo = box_h_lo = r(0.0)
@@ -645,21 +597,3 @@ class StepGraph:
         args += (box_w, box_h, box_w_lo, box_h_lo, r(k), r(zeta))
         calls = [KernelCall("integrate_large", args, s.n_large, program="large")]
         self._add_cpu("integrate_large", integrate, reads, writes, calls, 5e-5)
-
-
-def placeable_phases(placeable: bool | Collection[str]) -> frozenset[str]:
-    """The phases ``StepGraph(placeable=...)`` declares ``any``: all of
-    :data:`PLACEABLE_PHASES` for True, none for False, else the names given; raises
-    ``GraphError`` naming one that has no second implementation."""
-    if isinstance(placeable, bool):
-        return frozenset(PLACEABLE_PHASES) if placeable else frozenset()
-    if isinstance(placeable, str):
-        placeable = [placeable]
-    names = frozenset(placeable)
-    for name in sorted(names):
-        if name not in PLACEABLE_PHASES:
-            raise GraphError(
-                f"phase {name!r} has no second implementation (placeable phases: "
-                f"{', '.join(PLACEABLE_PHASES)})"
-            )
-    return names

@@ -1,7 +1,7 @@
 """``hetsim place``: choose where the simulation's placeable phases run, predict it on the
 replay presets, and measure the chosen placement against the seed's on this machine.
 
-The phases with a second implementation (``sim_tasks.model.stepgraph.PLACEABLE_PHASES``)
+The phases with a second implementation (``sim_tasks.model.phases.PLACEABLE_PHASES``)
 are calibrated on scratch simulations (``taskgraph.placement.calibrate``: the hand
 placement and its flip, ``CALIBRATION_STEPS`` steps each), the hand run's recording fitted
 (``profiles.costmodel.fit_costs``) for the pinned tasks and the scheduling overheads, and
@@ -34,9 +34,10 @@ from taskgraph.placement import (
 )
 from taskgraph.replay import replay_memory
 
+from ..model.phases import PLACEABLE_PHASES, SMALL_PHASES
 from ..model.scene import Scene, load_scene
 from ..model.simulation import Simulation
-from ..model.stepgraph import PLACEABLE_PHASES, SMALL_PHASES, StepGraph
+from ..model.stepgraph import StepGraph
 from .prediction import THIS_MACHINE_LINK, fit_timeline, load_machine, presets
 
 #: The replay presets ``hetsim place`` shows the best placement on, besides this machine.
