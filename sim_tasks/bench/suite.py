@@ -17,15 +17,26 @@ from .sections.accuracy import bench_accuracy
 from .sections.latency import bench_latency
 from .sections.overhead import bench_overhead
 from .sections.paper import bench_paper
+from .sections.placement import bench_placement
 from .sections.recording import bench_recording
 from .sections.replay import bench_replay
 from .sections.scaling import bench_scaling
 
-SECTIONS = ("paper", "latency", "recording", "overhead", "scaling", "accuracy", "replay")
+SECTIONS = (
+    "paper",
+    "placement",
+    "latency",
+    "recording",
+    "overhead",
+    "scaling",
+    "accuracy",
+    "replay",
+)
 
 
 SECTION_FUNCTIONS = {
     "paper": bench_paper,
+    "placement": bench_placement,
     "latency": bench_latency,
     "recording": bench_recording,
     "overhead": bench_overhead,

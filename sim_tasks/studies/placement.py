@@ -1,7 +1,7 @@
 """``hetsim place``: choose where the simulation's placeable phases run, predict it on the
 replay presets, and measure the chosen placement against the seed's on this machine.
 
-The phases with a second implementation (``sim_tasks.model.stepgraph.PLACEABLE_PHASES``)
+The phases with a second implementation (``sim_tasks.model.phases.PLACEABLE_PHASES``)
 are calibrated on scratch simulations (``taskgraph.placement.calibrate``: the hand
 placement and its flip, ``CALIBRATION_STEPS`` steps each), the hand run's recording fitted
 (``profiles.costmodel.fit_costs``) for the pinned tasks and the scheduling overheads, and
@@ -34,12 +34,23 @@ from taskgraph.placement import (
 )
 from taskgraph.replay import replay_memory
 
+from ..model.phases import PLACEABLE_PHASES, SMALL_PHASES
 from ..model.scene import Scene, load_scene
 from ..model.simulation import Simulation
+from ..model.stepgraph import StepGraph
 from .prediction import THIS_MACHINE_LINK, fit_timeline, load_machine, presets
 
 #: The replay presets ``hetsim place`` shows the best placement on, besides this machine.
 LINK_PRESETS = ("apu", "pcie2-x16", "pcie4-x16")
+#: ``--phases``: which placeable phases the search may move.
+PHASE_SETS = {"all": tuple(PLACEABLE_PHASES), "small": SMALL_PHASES}
+
+
+def hand_placement(scene: Scene, phases: str = "all") -> Placement:
+    """The seed's sides of the placeable phases of ``phases`` (:data:`PHASE_SETS`) that
+    ``scene``'s step has."""
+    steps = StepGraph(scene, 1, placeable=PHASE_SETS[phases])
+    return steps.hand_placement()
 
 
 @dataclass
@@ -58,11 +69,18 @@ class Calibration:
 
 
 def calibrate_scene(
-    scene: Scene, mode: str | None, cpu_workers: int, steps: int = CALIBRATION_STEPS
+    scene: Scene,
+    mode: str | None,
+    cpu_workers: int,
+    steps: int = CALIBRATION_STEPS,
+    phases: str = "all",
+    device: Any = None,
 ) -> Calibration:
-    """Run the hand placement and its flip ``steps`` steps each on scratch simulations,
-    recording both; fit the hand run."""
-    probe = Simulation(scene, cpu_workers, mode=mode, placement="hand")
+    """Run the hand placement of ``phases`` (:data:`PHASE_SETS`) and its flip ``steps``
+    steps each on scratch simulations (on ``device``, default the one ``Simulation``
+    opens), recording both; fit the hand run."""
+    hand_sides = hand_placement(scene, phases)
+    probe = Simulation(scene, cpu_workers, device, mode, placement=hand_sides)
     hand = probe.step_graph.hand_placement()
     graph = probe.bound_graph
     recorded: list[Any] = []
@@ -168,7 +186,7 @@ def cmd_place(args: argparse.Namespace) -> int:
     """``hetsim place``: the search on this machine (or ``--machine``) and the link presets."""
     scene = load_scene(args.scene)
     workers = args.workers or 2
-    cal = calibrate_scene(scene, args.mode, workers)
+    cal = calibrate_scene(scene, args.mode, workers, phases=args.phases)
     machines: list[tuple[str, Machine]] = [
         ("this-machine", load_machine(args.machine or "this-machine"))
     ]
@@ -217,7 +235,9 @@ def cmd_place(args: argparse.Namespace) -> int:
     return 0
 
 
-def resolve_placement(value: str | None, scene: Scene, mode: str | None, workers: int):
+def resolve_placement(
+    value: str | None, scene: Scene, mode: str | None, workers: int, phases: str = "all"
+):
     """``--placement``: None (the seed's pinned graph), ``hand``, ``auto`` (calibrate and
     search on this machine now) or a placement file."""
     if value is None:
@@ -225,7 +245,7 @@ def resolve_placement(value: str | None, scene: Scene, mode: str | None, workers
     if value == "hand":
         return "hand", None
     if value == "auto":
-        cal = calibrate_scene(scene, mode, workers)
+        cal = calibrate_scene(scene, mode, workers, phases=phases)
         choice = search(cal, load_machine("this-machine"))
         return choice.chosen.placement, choice
     return Placement.load(value), None
