@@ -118,7 +118,7 @@ def test_sweep_on_a_cluster_measures_the_same_errors(pool):
     scene = load_scene("pile")
     here = run_sweep(scene, **GRID)
     there = run_sweep(scene, pool=pool, **GRID)
-    timing = ("step_ms", "step_ms_p10", "step_ms_p90", "ms_per_sim_s")
+    timing = ("step_ms", "step_ms_p10", "step_ms_p90", "step_ms_blocks", "ms_per_sim_s")
     assert [{k: v for k, v in s.items() if k not in timing} for s in here["settings"]] == [
         {k: v for k, v in s.items() if k not in timing} for s in there["settings"]
     ]

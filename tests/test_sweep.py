@@ -215,12 +215,12 @@ def test_a_target_an_older_sweep_did_not_measure_is_a_clear_error():
 
 def test_a_cost_is_measured_in_blocks_of_the_steps_asked_for(device):
     scene = with_setting(load_scene("pile"), 20, "float32", True)
-    cost = measure_cost(scene, "shared", 1, 7, device=device, blocks=3)
+    cost = measure_cost(scene, "shared", 1, 7, 3, device=device)
     assert len(cost["step_ms_blocks"]) == 3
     assert cost["step_ms_p10"] <= cost["step_ms"] <= cost["step_ms_p90"]
     assert cost["ms_per_sim_s"] > 0
     with pytest.raises(ValueError, match="cost blocks must be 1 to steps"):
-        measure_cost(scene, "shared", 1, 2, device=device, blocks=3)
+        measure_cost(scene, "shared", 1, 2, 3, device=device)
 
 
 def test_more_cost_blocks_than_cost_steps_is_refused_before_any_run():

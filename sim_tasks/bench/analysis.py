@@ -126,3 +126,28 @@ def summarise_analysis(per_step: dict[str, list]) -> dict[str, Any]:
     enq = out.get("enqueue_kernels_ms", {}).get("median", math.nan)
     out["enqueue_us_per_kernel"] = enq * 1e3 / k if k else math.nan
     return out
+
+
+def fold_block(
+    timeline: Any,
+    skip: int,
+    durations: dict[str, list[float]],
+    per_step: dict[str, list],
+) -> tuple[dict[str, float], list[float]]:
+    """Fold one recorded block into a section's running totals: each task's work times
+    (ms, the first ``skip`` steps left out) onto ``durations`` and the block's
+    :func:`analyse_timeline` onto ``per_step``. Returns the block's lowest per-task time
+    (``figures.low``, for in-run ratios) and its step times in ms."""
+    from profiles.stats import task_durations_ms
+
+    from .figures import low
+
+    phase_ms = task_durations_ms(timeline, skip)
+    for task, values in phase_ms.items():
+        durations[task] += values
+    steps_ms: list[float] = []
+    for key, values in analyse_timeline(timeline, skip).items():
+        per_step[key] += values
+        if key == "step_ms":
+            steps_ms = values
+    return {task: low(v) for task, v in phase_ms.items()}, steps_ms

@@ -35,7 +35,7 @@ from typing import Any
 from profiles.stats import median, percentiles
 
 from ..errors import OptionError
-from .analysis import analyse_timeline, summarise_analysis
+from .analysis import fold_block, summarise_analysis
 from .environment import LoadMeter, git_info, machine_info, package_versions
 from .figures import (
     FRACTION_ABS,
@@ -175,7 +175,7 @@ def bench_graph(
     ``device`` defaults to :func:`taskgraph.open_device` with PoCL given every core, as
     :func:`sim_tasks.bench.suite.run_suite` opens it.
     """
-    from profiles import Recorder, task_durations_ms
+    from profiles import Recorder
     from sim_tasks.app.runner import default_pocl_threads
     from taskgraph import ThreadedExecutor, confine_pocl, open_device
 
@@ -221,16 +221,8 @@ def bench_graph(
             progress(f"graph {graph.name!r}: block {b + 1}/{config.blocks}")
         rec = Recorder()
         executor(rec).run(graph, data, steps=config.block_steps + skip)
-        tl = rec.timeline()
-        phase_ms = task_durations_ms(tl, skip)
-        for task, values in phase_ms.items():
-            durations[task] += values
-        block_phases.append({task: low(v) for task, v in phase_ms.items()})
-        steps_ms: list[float] = []
-        for key, values in analyse_timeline(tl, skip).items():
-            per_step[key] += values
-            if key == "step_ms":
-                steps_ms = values
+        task_lows, steps_ms = fold_block(rec.timeline(), skip, durations, per_step)
+        block_phases.append(task_lows)
         block_lows.append(low(steps_ms))
         block_medians.append(median(steps_ms))
         if ref_step is not None:

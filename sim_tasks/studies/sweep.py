@@ -141,7 +141,7 @@ def _scene_run(scene: Scene, steps: int, device, sample_every: int) -> tuple[Sim
 
 
 def measure_cost(
-    scene: Scene, mode: str, workers: int, steps: int, device=None, blocks: int = 3
+    scene: Scene, mode: str, workers: int, steps: int, blocks: int = 3, device=None
 ) -> dict:
     """Median step (ms) of ``steps`` steps after a warm-up step, measured in ``blocks``
     recorded runs one after another on the same simulation, and ms per simulated s.
@@ -314,7 +314,6 @@ def run_sweep(
             mode,
             k,
             cost_steps,
-            None,
             cost_blocks,
         )
         for n, p, so, mode, k in costs

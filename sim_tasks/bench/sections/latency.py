@@ -24,7 +24,7 @@ from profiles.stats import median
 from ..config import SuiteConfig
 from ..figures import FRACTION_ABS, RATIO_FACTOR, best_ratio, figure, low
 from ..reference import Reference
-from .common import log
+from .common import log, run_paper
 
 #: The critical path's causes (profiles.stats.PATH_CAUSES) that are wake-up latency.
 PATH_WAKE_UPS = ("worker wake-up", "control-thread wake-up")
@@ -87,7 +87,6 @@ def latency_of(timeline, skip: int) -> dict[str, Any]:
 def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """Wake-up latency and step per release, interleaved with the reference (module
     docstring)."""
-    from sim_tasks.app.runner import run_scene
     from sim_tasks.model.scene import load_scene
 
     scene = load_scene(config.paper_scene)
@@ -97,7 +96,6 @@ def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
 
         return {"skipped": shared_refusal(device)}, {}
     reference = Reference(scene)
-    pocl_threads = device.pocl_threads if device is not None else None
     log(progress, f"latency: {config.paper_repeats} rounds of {', '.join(RELEASES)}")
     ref_blocks = [low(reference.sample(config.reference_steps))]
     runs: dict[str, list[dict[str, Any]]] = {r: [] for r in RELEASES}
@@ -105,15 +103,7 @@ def bench_latency(config: SuiteConfig, device: Any, progress=None) -> tuple[dict
         k = round_ % len(RELEASES)
         for release in RELEASES[k:] + RELEASES[:k]:
             with threaded_options(release=release):
-                result = run_scene(
-                    scene,
-                    config.paper_steps,
-                    cpu_workers=config.cpu_workers,
-                    mode=mode,
-                    pocl_threads=pocl_threads,
-                    device_name=device.name if device is not None else None,
-                    progress=False,
-                )
+                result = run_paper(scene, config, mode, device)
             runs[release].append(latency_of(result.timeline, result.summary["warmup_steps"]))
             ref_blocks.append(low(reference.sample(config.reference_steps)))
     section: dict[str, Any] = {

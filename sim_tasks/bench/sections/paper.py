@@ -15,7 +15,7 @@ from typing import Any
 
 from profiles.stats import median, percentiles
 
-from ..analysis import analyse_timeline, summarise_analysis
+from ..analysis import fold_block, summarise_analysis
 from ..config import SuiteConfig
 from ..figures import (
     FRACTION_ABS,
@@ -28,18 +28,16 @@ from ..figures import (
     low,
 )
 from ..reference import Reference
-from .common import log
+from .common import log, run_paper
 
 
 def bench_paper(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, dict]:
     """The paper scene per memory mode, with the reference interleaved (module docstring)."""
-    from profiles import critical_path, median_step, task_durations_ms, utilisation
-    from sim_tasks.app.runner import run_scene
+    from profiles import critical_path, median_step, utilisation
     from sim_tasks.model.scene import load_scene
 
     scene = load_scene(config.paper_scene)
     reference = Reference(scene)
-    pocl_threads = device.pocl_threads if device is not None else None
     section: dict[str, Any] = {"scene": scene.name, "particles": [scene.n_small, scene.n_large]}
     figures: dict[str, Any] = {}
     for mode in config.modes:
@@ -56,29 +54,14 @@ def bench_paper(config: SuiteConfig, device: Any, progress=None) -> tuple[dict, 
         per_step: dict[str, list] = defaultdict(list)
         run_medians, run_lows, summaries, last = [], [], [], None
         for _ in range(config.paper_repeats):
-            result = run_scene(
-                scene,
-                config.paper_steps,
-                cpu_workers=config.cpu_workers,
-                mode=mode,
-                pocl_threads=pocl_threads,
-                device_name=device.name if device is not None else None,
-                progress=False,
-            )
+            result = run_paper(scene, config, mode, device)
             block = reference.sample(config.reference_steps)
             ref_ms += block
             ref_blocks.append(low(block))
             skip = result.summary["warmup_steps"]
             tl = result.timeline
-            phase_ms = task_durations_ms(tl, skip)
-            for task, values in phase_ms.items():
-                durations[task] += values
-            run_phases.append({task: low(v) for task, v in phase_ms.items()})
-            run_step: list[float] = []
-            for key, values in analyse_timeline(tl, skip).items():
-                per_step[key] += values
-                if key == "step_ms":
-                    run_step = values
+            task_lows, run_step = fold_block(tl, skip, durations, per_step)
+            run_phases.append(task_lows)
             run_medians.append(median(run_step))
             run_lows.append(low(run_step))
             summaries.append(result.summary)
