@@ -124,6 +124,29 @@ def test_cpu_task_needing_a_gpu_result_waits_for_the_device():
     assert idle and idle[0].detail == "g"  # the worker waited for g
 
 
+def test_a_launch_figure_lets_the_kernel_start_during_its_dispatch():
+    # dispatch 300 us, launch 40 us: the enqueue call submits the kernel before it returns
+    costs = FixedCosts(
+        cpu={"c": 1 * MS},
+        dispatch={"g": 0.3 * MS},
+        device={"g": 2 * MS},
+        launch={"g": 40 * US},
+    )
+    ex, tl = replay(gpu_then_cpu(), costs)
+    (kernel,) = spans(tl, "gpu_kernel")
+    assert (kernel.start_ns, kernel.end_ns) == (40_000, 2_040_000)
+    (dispatch,) = spans(tl, "dispatch")
+    assert (dispatch.start_ns, dispatch.end_ns) == (0, 300_000)
+    assert ex.step_times_s[0] == pytest.approx(3.04 * MS, abs=1e-12)
+    # without a figure of its own the kernel waits for the dispatch's end (plus launch_s)
+    ov = Overheads(launch_s=10 * US)
+    costs = FixedCosts(cpu=costs.cpu, dispatch=costs.dispatch, device=costs.device, overheads=ov)
+    ex, tl = replay(gpu_then_cpu(), costs)
+    (kernel,) = spans(tl, "gpu_kernel")
+    assert kernel.start_ns == 310_000
+    assert ex.step_times_s[0] == pytest.approx(3.31 * MS, abs=1e-12)
+
+
 def test_gpu_to_gpu_dependency_is_released_at_enqueue():
     g = graph_from_description(describe([("g1", "gpu", [], ["x"]), ("g2", "gpu", ["x"], ["y"])]))
     costs = FixedCosts(

@@ -404,28 +404,32 @@ class ReplayExecutor:
     def _dispatch(self, state: StepState, name: str, measured: dict[str, float]):
         clock, step = self._clock, state.step
         t0 = clock.now
+        commands = self._commands(name, step)
+        launch = self.costs.launch_s(name) if commands else None
+        if launch is not None:
+            # the enqueue call submits the commands before it returns: with a figure of
+            # its own the device may start them while the dispatch is still running
+            self._queue_commands(name, commands, t0 + max(0.0, launch / self.machine.cpu_speed))
         yield work(self._dispatch_seconds(name, step), 1)
         t1 = clock.now
         self._emit(0, step, name, SpanKind.DISPATCH, t0, t1)
         measured[name] = t1 - t0
-        commands = self._commands(name, step)
-        if commands:
-            launch = self.costs.launch_s(name)
-            if launch is not None:
-                ready = t0 + max(0.0, launch / self.machine.cpu_speed)
-            else:
-                ready = max(t0, t1 + self._ov.launch_s)
-            self._device_done.pop(name, None)
-            self._device_spans[name] = []
-            last = len(commands) - 1
-            for i, (label, kind, seconds, demand) in enumerate(commands):
-                self._fifo.append((name, label, kind, seconds, demand, ready, i == last))
-            if self._device_blocked:
-                self._device_blocked = False
-                clock.wake(self._device_proc)
+        if commands and launch is None:
+            self._queue_commands(name, commands, max(t0, t1 + self._ov.launch_s))
         woken = state.enqueued(name, commands)
         if woken:
             self._notify_workers(woken, self._ov.worker_wake_s)
+
+    def _queue_commands(self, name: str, commands: list, ready: float) -> None:
+        """Put ``name``'s commands on the device's queue, none to start before ``ready``."""
+        self._device_done.pop(name, None)
+        self._device_spans[name] = []
+        last = len(commands) - 1
+        for i, (label, kind, seconds, demand) in enumerate(commands):
+            self._fifo.append((name, label, kind, seconds, demand, ready, i == last))
+        if self._device_blocked:
+            self._device_blocked = False
+            self._clock.wake(self._device_proc)
 
     def _await(self, state: StepState, taken, measured: dict[str, float]):
         clock, step = self._clock, state.step
