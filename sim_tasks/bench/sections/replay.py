@@ -2,7 +2,8 @@
 measured runs. Each round runs the replay scene in shared memory on 3, 2 and 1 workers and in
 copy memory on 3 and 1, one after another; each prediction replays one of the round's runs
 on ``this-machine`` as another (:data:`REPLAY_PREDICTIONS`: the other memory mode, worker
-count or both) and is divided by the round's measured median step of that other run. The
+count or both; in the memory mechanism that run used, SVM or mapped for shared mode) and is
+divided by the round's measured median step of that other run. The
 figure is the median of the rounds' ratios."""
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
     measured: dict[str, list[float]] = {key: [] for key in REPLAY_PREDICTIONS}
     predicted: dict[str, list[float]] = {key: [] for key in REPLAY_PREDICTIONS}
     link_source = ""
+    predicted_memory: dict[str, str] = {}
     for _ in range(rounds):
         recordings = {}
         for key, mode, workers in REPLAY_RUNS:
@@ -81,9 +83,13 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
             recordings[key] = result.timeline
             runs_ms[key].append(median_ms(result.timeline))
         for key, (source, target) in REPLAY_PREDICTIONS.items():
-            mode, workers = _RUN[target]
+            workers = _RUN[target][1]
+            # the mechanism the target ran (shared mode is SVM or mapped buffers by the
+            # device): a copy recording alone would replay "shared" as mapped
+            mechanism = recordings[target].run.memory
+            predicted_memory[key] = mechanism
             tl = replay_timeline(
-                recordings[source], "this-machine", mode=mode, cpu_workers=workers, scene=scene
+                recordings[source], "this-machine", mode=mechanism, cpu_workers=workers, scene=scene
             )
             predicted[key].append(median_ms(tl))
             measured[key].append(runs_ms[target][-1])
@@ -96,6 +102,8 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
         "rounds": rounds,
         "runs": {key: {"memory": mode, "cpu_workers": w} for key, mode, w in REPLAY_RUNS},
         "predictions": {key: list(pair) for key, pair in REPLAY_PREDICTIONS.items()},
+        # by prediction key: the memory mechanism replayed (the target run's)
+        "predicted_memory": predicted_memory,
         "machine": "this-machine",
         "link_source": link_source,
         "default_link": {
