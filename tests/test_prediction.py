@@ -424,6 +424,12 @@ def test_another_worker_count_rebuilds_the_simulations_graph(recordings):
     assert tl.lanes == ["gpu-control", "cpu-worker-0", "opencl-queue"]
     assert not any(t.startswith("merge") for t in tl.run.tasks)  # one group: no merge
     assert tl.run.replay["unmodelled"] == {}
+    # back to 3 workers from the 1-worker timeline: the merge slices it lacks are
+    # estimated from their bytes, none left to its cost hint
+    back = replay_timeline(tl, "this-machine", cpu_workers=3, scene=scene, steps=3)
+    assert sorted(back.run.replay["estimated_us"]) == ["merge[0]", "merge[1]", "merge[2]"]
+    assert all(us > 0 for us in back.run.replay["estimated_us"].values())
+    assert back.run.replay["unmodelled"] == {}
 
 
 def test_another_worker_count_needs_the_recorded_graph(recordings):

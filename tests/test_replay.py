@@ -492,6 +492,29 @@ def test_repartitioned_families_keep_their_total_or_their_part():
     assert two.tasks["merge[0]"].median_us == pytest.approx(70.0)
 
 
+def test_a_family_the_recording_lacks_costs_its_bytes_over_the_bandwidth():
+    fitted = FittedCosts(tasks={"keys[0]": _cost(300.0), "solo": _cost(5.0)})
+    description = describe(
+        [
+            ("keys[0]", "cpu", [], ["k"]),
+            ("merge[0]", "cpu", ["buf"], ["out[0/2]"]),
+            ("merge[1]", "cpu", ["buf"], ["out[1/2]"]),
+            ("solo", "cpu", ["out"], []),
+        ],
+        handles={"buf": [400_000, 4], "out": [200_000, 2], "k": [8, 1]},
+    )
+    costs, estimated = fitted.estimated_families(description, bandwidth_gb_s=10.0)
+    # a part: half the whole buffer it reads (200 kB) and its own half of out (100 kB)
+    # over 10 GB/s = 30 us, plus the cheapest task's 5 us
+    assert estimated == {"merge[0]": pytest.approx(35.0), "merge[1]": pytest.approx(35.0)}
+    assert costs.work_s("merge[1]", "cpu", 3) == pytest.approx(35e-6)
+    assert costs.tasks["keys[0]"].median_us == 300.0  # a recorded family keeps its costs
+    again, none = costs.estimated_families(description, bandwidth_gb_s=10.0, fixed_us=0.0)
+    assert none == {} and again.tasks["merge[0]"].median_us == pytest.approx(35.0)
+    with pytest.raises(ValueError, match="bandwidth_gb_s must be positive, got 0"):
+        fitted.estimated_families(description, bandwidth_gb_s=0)
+
+
 def _cost(us):
     from profiles.costmodel import QUANTILES, TaskCost
 

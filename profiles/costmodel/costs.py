@@ -14,7 +14,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from taskgraph.replay import KernelWaits, Link, Overheads
+from taskgraph.replay import KernelWaits, Link, Overheads, label_bytes
 
 FORMAT = "hetsim-costmodel"
 VERSION = 1
@@ -282,6 +282,45 @@ class FittedCosts:
             for n in new:
                 tasks[n] = mean.rescaled(factor, fixed)
         return replace(self, tasks=tasks)
+
+    def estimated_families(
+        self, description: Mapping[str, Any], bandwidth_gb_s: float, fixed_us: float | None = None
+    ) -> tuple[FittedCosts, dict[str, float]]:
+        """Costs for the CPU tasks of split families (``family[i]``) in the graph
+        ``description`` (a ``meta["graph"]``, handle sizes included) that the recording
+        has no part of (a 1-worker recording has no merge): each part costs the fixed
+        ``f`` of :meth:`repartitioned` plus the bytes it touches over ``bandwidth_gb_s``,
+        a whole handle it reads or writes counting ``1/n`` of its bytes for a family of
+        ``n`` parts (the parts split its rows), a part label (``x[i/n]``) its own bytes.
+        Returns the costs and the estimate of each such task (µs)."""
+        if bandwidth_gb_s <= 0:
+            raise ValueError(f"bandwidth_gb_s must be positive, got {bandwidth_gb_s!r}")
+        if fixed_us is None:
+            cpu = [tc.median_us for tc in self.tasks.values() if tc.kind == "cpu"]
+            fixed_us = min(cpu) if cpu else 0.0
+        recorded = {m["family"] for n in self.tasks if (m := _PART_TASK.match(n))}
+        rows = description.get("tasks", [])
+        parts: dict[str, int] = defaultdict(int)
+        for t in rows:
+            m = _PART_TASK.match(t["name"])
+            if m and t.get("affinity") == "cpu":
+                parts[m["family"]] += 1
+        handles = description.get("handles", {})
+        tasks = dict(self.tasks)
+        estimates: dict[str, float] = {}
+        for t in rows:
+            m = _PART_TASK.match(t["name"])
+            if not m or t["name"] in tasks or m["family"] in recorded or t.get("affinity") != "cpu":
+                continue
+            n = parts[m["family"]]
+            nbytes = 0.0
+            for label in [*t.get("reads", []), *t.get("writes", [])]:
+                whole = "[" not in label
+                nbytes += label_bytes(label, handles) / (n if whole else 1)
+            us = fixed_us + nbytes / (bandwidth_gb_s * 1e3)
+            estimates[t["name"]] = us
+            tasks[t["name"]] = TaskCost(kind="cpu", work_us=[us] * len(QUANTILES), steps=0)
+        return replace(self, tasks=tasks), estimates
 
     # -- JSON -----------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

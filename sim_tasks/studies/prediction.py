@@ -311,11 +311,16 @@ def replay_timeline(
     machine = replace(machine, cpu_workers=workers)
     description, hints = recorded.structure, None
     rebuilt = False
+    estimated: dict[str, float] = {}
     if workers != recorded_workers and recorded.scene is not None:
         loaded = _scene_for(timeline, scene)
         _check_same_graph(recorded.structure, _simulation_graph(loaded, recorded_workers, mode)[0])
         description, hints = _simulation_graph(loaded, workers, mode)
         costs = costs.repartitioned([t["name"] for t in description["tasks"]], FAMILY_SCALING)
+        # a family the recording lacks (no merge with one worker): its bytes over the
+        # recording machine's memory copies (the fitted link, else this machine's)
+        memory_bw = (costs.link or THIS_MACHINE_LINK).bandwidth_gb_s
+        costs, estimated = costs.estimated_families(description, memory_bw)
         rebuilt = True
     link_source = "machine" if machine.link is not None else "recording"
     if mode == "copy" and machine.link is None and costs.link is None:
@@ -352,6 +357,8 @@ def replay_timeline(
                 if recorded_steps
                 else None,
                 "graph_rebuilt_for_workers": rebuilt,
+                # µs: tasks of families the recording lacks, estimated from their bytes
+                "estimated_us": estimated,
                 "link_source": link_source,
                 # which cost term each inserted task's dispatch takes (none is free)
                 "dispatch_terms": {
