@@ -81,8 +81,10 @@ THIS_MACHINE_LINK = Link(bandwidth_gb_s=15.8, latency_us=0.1)
 
 #: How a family of tasks' work changes with its number of parts when the step graph is
 #: rebuilt for another worker count (see ``FittedCosts.repartitioned``): each merge slice
-#: sums every group's local buffer over its rows, so its work stays the same per part.
-FAMILY_SCALING = {"merge": 1.0}
+#: sums every group's local buffer over its rows, so its arithmetic stays the same per
+#: part (1.0), but its memory traffic does not: fitted from the bench scene's 2- and
+#: 3-worker recordings (7 rounds, 2 slices 61 us in all, 3 slices 74 us), 0.3 either way.
+FAMILY_SCALING = {"merge": 0.3}
 
 #: The preset machines' files, one per preset named by its stem (``this-machine`` aside:
 #: it is read from the machine hetsim runs on).
