@@ -124,6 +124,29 @@ def test_cpu_task_needing_a_gpu_result_waits_for_the_device():
     assert idle and idle[0].detail == "g"  # the worker waited for g
 
 
+def test_a_launch_figure_lets_the_kernel_start_during_its_dispatch():
+    # dispatch 300 us, launch 40 us: the enqueue call submits the kernel before it returns
+    costs = FixedCosts(
+        cpu={"c": 1 * MS},
+        dispatch={"g": 0.3 * MS},
+        device={"g": 2 * MS},
+        launch={"g": 40 * US},
+    )
+    ex, tl = replay(gpu_then_cpu(), costs)
+    (kernel,) = spans(tl, "gpu_kernel")
+    assert (kernel.start_ns, kernel.end_ns) == (40_000, 2_040_000)
+    (dispatch,) = spans(tl, "dispatch")
+    assert (dispatch.start_ns, dispatch.end_ns) == (0, 300_000)
+    assert ex.step_times_s[0] == pytest.approx(3.04 * MS, abs=1e-12)
+    # without a figure of its own the kernel waits for the dispatch's end (plus launch_s)
+    ov = Overheads(launch_s=10 * US)
+    costs = FixedCosts(cpu=costs.cpu, dispatch=costs.dispatch, device=costs.device, overheads=ov)
+    ex, tl = replay(gpu_then_cpu(), costs)
+    (kernel,) = spans(tl, "gpu_kernel")
+    assert kernel.start_ns == 310_000
+    assert ex.step_times_s[0] == pytest.approx(3.31 * MS, abs=1e-12)
+
+
 def test_gpu_to_gpu_dependency_is_released_at_enqueue():
     g = graph_from_description(describe([("g1", "gpu", [], ["x"]), ("g2", "gpu", ["x"], ["y"])]))
     costs = FixedCosts(
@@ -467,6 +490,29 @@ def test_repartitioned_families_keep_their_total_or_their_part():
     two = fitted.repartitioned(names, {"merge": 1})
     assert two.tasks["keys[1]"].median_us == pytest.approx(447.5)
     assert two.tasks["merge[0]"].median_us == pytest.approx(70.0)
+
+
+def test_a_family_the_recording_lacks_costs_its_bytes_over_the_bandwidth():
+    fitted = FittedCosts(tasks={"keys[0]": _cost(300.0), "solo": _cost(5.0)})
+    description = describe(
+        [
+            ("keys[0]", "cpu", [], ["k"]),
+            ("merge[0]", "cpu", ["buf"], ["out[0/2]"]),
+            ("merge[1]", "cpu", ["buf"], ["out[1/2]"]),
+            ("solo", "cpu", ["out"], []),
+        ],
+        handles={"buf": [400_000, 4], "out": [200_000, 2], "k": [8, 1]},
+    )
+    costs, estimated = fitted.estimated_families(description, bandwidth_gb_s=10.0)
+    # a part: half the whole buffer it reads (200 kB) and its own half of out (100 kB)
+    # over 10 GB/s = 30 us, plus the cheapest task's 5 us
+    assert estimated == {"merge[0]": pytest.approx(35.0), "merge[1]": pytest.approx(35.0)}
+    assert costs.work_s("merge[1]", "cpu", 3) == pytest.approx(35e-6)
+    assert costs.tasks["keys[0]"].median_us == 300.0  # a recorded family keeps its costs
+    again, none = costs.estimated_families(description, bandwidth_gb_s=10.0, fixed_us=0.0)
+    assert none == {} and again.tasks["merge[0]"].median_us == pytest.approx(35.0)
+    with pytest.raises(ValueError, match="bandwidth_gb_s must be positive, got 0"):
+        fitted.estimated_families(description, bandwidth_gb_s=0)
 
 
 def _cost(us):

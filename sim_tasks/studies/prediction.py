@@ -81,8 +81,10 @@ THIS_MACHINE_LINK = Link(bandwidth_gb_s=15.8, latency_us=0.1)
 
 #: How a family of tasks' work changes with its number of parts when the step graph is
 #: rebuilt for another worker count (see ``FittedCosts.repartitioned``): each merge slice
-#: sums every group's local buffer over its rows, so its work stays the same per part.
-FAMILY_SCALING = {"merge": 1.0}
+#: sums every group's local buffer over its rows, so its arithmetic stays the same per
+#: part (1.0), but its memory traffic does not: fitted from the bench scene's 2- and
+#: 3-worker recordings (7 rounds, 2 slices 61 us in all, 3 slices 74 us), 0.3 either way.
+FAMILY_SCALING = {"merge": 0.3}
 
 #: The preset machines' files, one per preset named by its stem (``this-machine`` aside:
 #: it is read from the machine hetsim runs on).
@@ -311,11 +313,16 @@ def replay_timeline(
     machine = replace(machine, cpu_workers=workers)
     description, hints = recorded.structure, None
     rebuilt = False
+    estimated: dict[str, float] = {}
     if workers != recorded_workers and recorded.scene is not None:
         loaded = _scene_for(timeline, scene)
         _check_same_graph(recorded.structure, _simulation_graph(loaded, recorded_workers, mode)[0])
         description, hints = _simulation_graph(loaded, workers, mode)
         costs = costs.repartitioned([t["name"] for t in description["tasks"]], FAMILY_SCALING)
+        # a family the recording lacks (no merge with one worker): its bytes over the
+        # recording machine's memory copies (the fitted link, else this machine's)
+        memory_bw = (costs.link or THIS_MACHINE_LINK).bandwidth_gb_s
+        costs, estimated = costs.estimated_families(description, memory_bw)
         rebuilt = True
     link_source = "machine" if machine.link is not None else "recording"
     if mode == "copy" and machine.link is None and costs.link is None:
@@ -352,6 +359,8 @@ def replay_timeline(
                 if recorded_steps
                 else None,
                 "graph_rebuilt_for_workers": rebuilt,
+                # µs: tasks of families the recording lacks, estimated from their bytes
+                "estimated_us": estimated,
                 "link_source": link_source,
                 # which cost term each inserted task's dispatch takes (none is free)
                 "dispatch_terms": {
