@@ -39,7 +39,7 @@ US = 1e-6
 
 
 def describe(tasks, handles=None, name="g"):
-    """A ``meta["graph"]``-style description from ``(name, affinity, reads, writes)``."""
+    """A ``run.structure``-style description from ``(name, affinity, reads, writes)``."""
     return {
         "name": name,
         "tasks": [

@@ -11,7 +11,7 @@
   threads, the control thread's loop, the wait's return, the gaps between device
   commands and between steps, each the median of what the timeline shows;
 * the link: bandwidth and latency by least squares over the copies' bytes (from
-  ``meta["graph"]["handles"]``) against their median device times, one point per copy
+  ``run.structure["handles"]``) against their median device times, one point per copy
   task; None when the timeline has no copies (``link_note`` says so, and a replay must
   take the link from a machine description).
 

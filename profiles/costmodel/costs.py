@@ -287,7 +287,7 @@ class FittedCosts:
         self, description: Mapping[str, Any], bandwidth_gb_s: float, fixed_us: float | None = None
     ) -> tuple[FittedCosts, dict[str, float]]:
         """Costs for the CPU tasks of split families (``family[i]``) in the graph
-        ``description`` (a ``meta["graph"]``, handle sizes included) that the recording
+        ``description`` (a ``run.structure``, handle sizes included) that the recording
         has no part of (a 1-worker recording has no merge): each part costs the fixed
         ``f`` of :meth:`repartitioned` plus the bytes it touches over ``bandwidth_gb_s``,
         a whole handle it reads or writes counting ``1/n`` of its bytes for a family of

@@ -90,7 +90,7 @@ class CostModel(Protocol):
     ``kind`` is one of :data:`TASK_KINDS`; ``step`` lets a model vary costs from step to
     step. A method returns None when the model has no figure for the task; the executor
     then falls back (``Task.cost_hint`` for work, the link for copies) and lists the task
-    in ``meta["replay"]["unmodelled"]``.
+    in ``run.replay["unmodelled"]``.
     """
 
     overheads: Overheads

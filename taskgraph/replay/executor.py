@@ -10,7 +10,7 @@ the threads (and the device, where the device is the host's own cores), and a li
 copies or zero-copy memory. It reports every span through the
 :class:`~taskgraph.observer.Observer` hooks on the threaded executor's lanes
 (``gpu-control``, ``cpu-worker-<i>``, ``opencl-queue``), so its output is an ordinary
-timeline, marked ``meta["predicted"] = True``.
+timeline, marked predicted (``run.predicted`` true once loaded).
 
 The model of one step
 ---------------------
@@ -53,7 +53,7 @@ thread holds one lock but while it blocks and a worker but while it blocks or ru
 for it.
 
 Sizes of copies come from placeholder task functions (:class:`Placeholder`): a graph
-rebuilt from a timeline's ``meta["graph"]`` by :func:`plan_replay` carries, for every
+rebuilt from a timeline's ``run.structure`` by :func:`plan_replay` carries, for every
 inserted copy, the bytes it moves.
 
 A cost model may vary costs from step to step (``step`` in :class:`CostModel`'s calls,
@@ -567,6 +567,6 @@ def _ns(seconds: float) -> int:
 
 
 def inserted_rows(inserted: Iterable[SyncTask]) -> list[list[str]]:
-    """A memory plan's inserted tasks as ``meta["inserted"]`` rows ``[name, kind, handle,
-    before]``."""
+    """A memory plan's inserted tasks as the rows ``[name, kind, handle, before]`` of a
+    timeline's ``inserted`` list (``run.inserted`` once loaded)."""
     return [[s.name, s.kind, s.handle, s.before] for s in inserted]

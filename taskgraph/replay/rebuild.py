@@ -1,5 +1,6 @@
-"""Graphs rebuilt from a timeline's ``meta["graph"]``, with placeholder functions that
-carry the bytes each inserted copy moves, and the memory plan for another mode."""
+"""Graphs rebuilt from a timeline's graph description (``run.structure``), with
+placeholder functions that carry the bytes each inserted copy moves, and the memory plan
+for another mode."""
 
 from __future__ import annotations
 
@@ -35,10 +36,10 @@ class Placeholder:
 
 def handle_bytes(handles: Mapping[str, Any], base: str, lo: Fraction, hi: Fraction) -> int:
     """Bytes of rows ``[lo, hi)`` (fractions of the first axis) of handle ``base``, where
-    ``handles[base]`` is ``[nbytes, rows]`` (``meta["graph"]["handles"]``): the split
+    ``handles[base]`` is ``[nbytes, rows]`` (``run.structure["handles"]``): the split
     the copy policy uses (``transfers.row_range``)."""
     if base not in handles:
-        raise GraphError(f"handle {base!r} has no recorded size (meta['graph']['handles'])")
+        raise GraphError(f"handle {base!r} has no recorded size (run.structure['handles'])")
     nbytes, rows = (int(v) for v in handles[base])
     a, b = row_range(rows, lo, hi)
     return (b - a) * (nbytes // max(rows, 1))
@@ -61,13 +62,13 @@ def label_bytes(label: str, handles: Mapping[str, Any]) -> int:
 def graph_from_description(
     description: Mapping[str, Any], hints: Mapping[str, float] | None = None
 ) -> TaskGraph:
-    """The original graph of a timeline's ``meta["graph"]`` (tasks in add order, their
+    """The original graph of a timeline's ``run.structure`` (tasks in add order, their
     affinity, reads, writes and explicit predecessors), with :class:`Placeholder`
     functions; ``hints`` gives cost hints in seconds (default 1e-4 each)."""
     try:
         tasks = description["tasks"]
     except (KeyError, TypeError):
-        raise GraphError("graph description has no 'tasks' list (meta['graph'])") from None
+        raise GraphError("graph description has no 'tasks' list (run.structure)") from None
     graph = TaskGraph(str(description.get("name", "graph")))
     for a, b in description.get("swaps", ()):
         graph.swap_after_step(a, b)
@@ -88,7 +89,7 @@ def graph_from_description(
 def plan_replay(
     description: Mapping[str, Any], memory: str, hints: Mapping[str, float] | None = None
 ) -> MemoryPlan:
-    """The graph of ``description`` (a timeline's ``meta["graph"]``) as it runs under
+    """The graph of ``description`` (a timeline's ``run.structure``) as it runs under
     ``memory`` (a mechanism of :data:`MEMORY_MODES`, or an older timeline's name for one:
     :func:`recorded_memory`): planned by ``transfers.plan_maps`` or ``plan_copies`` exactly
     as the memory policies plan it (``svm`` and ``host`` insert nothing), each inserted task's
