@@ -15,7 +15,7 @@ from profiles import (
     step_summary,
     write_report,
 )
-from profiles.costmodel import FittedCosts
+from profiles.costmodel import FittedCosts, cpu_contention
 from taskgraph import (
     FixedCosts,
     GraphError,
@@ -578,3 +578,27 @@ def test_the_fit_finds_how_often_a_wake_up_waited_for_the_kernel(fraction):
     second = ReplayExecutor(machine, fitted, Recorder())
     second.run(graph, steps=6, meta={"memory": "host"})
     assert second.step_times_s[1:] == pytest.approx(first.step_times_s[1:], abs=1e-9)
+
+
+def test_cpu_contention_bins_each_cpu_span_by_the_kernels_and_threads_beside_it():
+    description, costs = kernel_beside_cpu()
+    graph = graph_from_description(description)
+    cores = {"host_cores": 2, "device_host_threads": 2}
+    # beside the kernel from 100 us to 550 us (test above), alone on the host
+    _, tl = replay(graph, costs, steps=3, **cores)
+    assert cpu_contention(tl) == {"c": {"throughout/0": {"n": 2, "median_us": 450.0}}}
+    # after the kernel's end: 300 us beside nothing
+    waits = FixedCosts(**{**costs.__dict__, "kernel_waits": KernelWaits(worker_start=1.0)})
+    _, tl = replay(graph, waits, steps=3, **cores)
+    assert cpu_contention(tl) == {"c": {"none/0": {"n": 2, "median_us": 300.0}}}
+    # two workers, two 300 us tasks side by side after a 10 us kernel: one other busy each
+    two = describe([("k", "gpu", [], ["x"]), ("c", "cpu", [], ["y"]), ("d", "cpu", [], ["z"])])
+    side = FixedCosts(
+        cpu={"c": 0.3 * MS, "d": 0.3 * MS},
+        dispatch={"k": 10 * US},
+        device={"k": 10 * US},
+        overheads=Overheads(worker_start_s=100 * US),
+    )
+    _, tl = replay(graph_from_description(two), side, workers=2, steps=3)
+    beside = {"none/1": {"n": 2, "median_us": 300.0}}
+    assert cpu_contention(tl) == {"c": beside, "d": beside}

@@ -25,18 +25,20 @@ Times are seconds in the API, µs in the JSON (:meth:`FittedCosts.save`).
 """
 
 from .costs import FORMAT, QUANTILES, SYNC_PREFIXES, VARIABILITIES, VERSION, FittedCosts, TaskCost
-from .fit import fit_costs, fit_link, task_kinds
+from .fit import KERNEL_FREE_FRACTION, cpu_contention, fit_costs, fit_link, task_kinds
 from .overheads import GIL_HANDOFF_NS
 
 __all__ = [
     "FORMAT",
     "GIL_HANDOFF_NS",
+    "KERNEL_FREE_FRACTION",
     "QUANTILES",
     "SYNC_PREFIXES",
     "VARIABILITIES",
     "VERSION",
     "FittedCosts",
     "TaskCost",
+    "cpu_contention",
     "fit_costs",
     "fit_link",
     "task_kinds",

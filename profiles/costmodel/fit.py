@@ -12,6 +12,7 @@ import numpy as np
 
 from taskgraph import GPU_LANE_NAME, QUEUE_LANE_NAME
 from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes
+from taskgraph.task import task_family
 
 from ..stats import default_skip_steps, measured_steps
 from ..timeline import Event, Timeline
@@ -375,3 +376,64 @@ def fit_link(
     if not math.isfinite(slope) or slope <= 0:
         return None, f"{how}: no positive bandwidth fits; take it from a machine description"
     return Link(float(1.0 / slope / 1e9), 0.0), f"{how}; latency not separable, set to 0"
+
+
+#: A CPU span overlapped by kernels for less than this fraction of it ran beside none;
+#: for more than ``1 - KERNEL_FREE_FRACTION``, beside kernels throughout.
+KERNEL_FREE_FRACTION = 0.05
+
+
+def cpu_contention(
+    timeline: Timeline, skip_steps: int | None = None
+) -> dict[str, dict[str, dict[str, float]]]:
+    """The recorded durations of each CPU task family, by what ran beside each span: the
+    data against which to judge the fit's processor-sharing rule.
+
+    A span's ``kernel`` is ``none`` (device kernels overlapped less than
+    :data:`KERNEL_FREE_FRACTION` of it), ``throughout`` (all but that fraction) or
+    ``partly`` (kernels started, ended or paused inside it); its ``others`` is the time the
+    other lanes' CPU tasks and dispatches were busy during it, over its length, rounded
+    (0, 1, 2; more counts as 2). Returns ``{family: {"<kernel>/<others>": {"n": spans,
+    "median_us": median duration (µs)}}}`` over the measured steps (``skip_steps`` as in
+    :func:`fit_costs`), families and keys in sorted order.
+    """
+    if skip_steps is None:
+        skip_steps = default_skip_steps(timeline)
+    numbers = {s for s, _, _ in measured_steps(timeline, skip_steps)}
+    queue = timeline.lanes.index(QUEUE_LANE_NAME) if QUEUE_LANE_NAME in timeline.lanes else -1
+    by_step: dict[int, list[Event]] = defaultdict(list)
+    for e in timeline.events:
+        if e.step in numbers:
+            by_step[e.step].append(e)
+
+    def overlap(a: int, b: int, spans: Iterable[tuple[int, int]]) -> int:
+        return sum(max(0, min(b, e) - max(a, s)) for s, e in spans)
+
+    durations: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for evs in by_step.values():
+        kernels = [
+            (e.start_ns, e.end_ns) for e in evs if e.lane == queue and e.kind == "gpu_kernel"
+        ]
+        for e in evs:
+            length = e.end_ns - e.start_ns
+            if e.kind != "cpu" or length <= 0:
+                continue
+            covered = overlap(e.start_ns, e.end_ns, kernels) / length
+            kernel = (
+                "none"
+                if covered < KERNEL_FREE_FRACTION
+                else "throughout"
+                if covered > 1 - KERNEL_FREE_FRACTION
+                else "partly"
+            )
+            busy = [
+                (x.start_ns, x.end_ns)
+                for x in evs
+                if x.kind in ("cpu", "dispatch") and x.lane != e.lane
+            ]
+            others = min(2, round(overlap(e.start_ns, e.end_ns, busy) / length))
+            durations[task_family(e.task)][f"{kernel}/{others}"].append(length * 1e-3)
+    return {
+        family: {key: {"n": len(v), "median_us": _median(v)} for key, v in sorted(by_key.items())}
+        for family, by_key in sorted(durations.items())
+    }
