@@ -31,10 +31,10 @@ def grid_dims(box_w, box_h, cell):
     return max(1, math.ceil(box_w / cell)), max(1, math.ceil(box_h / cell))
 
 
-def grid_for(box_w, box_h, radius, cell_over_diameter=CELL_OVER_DIAMETER):
+def grid_for(box_w, box_h, radius):
     """``(inv_cell, grid_w, grid_h)`` of the grid over a ``box_w`` x ``box_h`` box for
     small discs of ``radius`` (1/length, ints)."""
-    cell = 2.0 * radius * cell_over_diameter
+    cell = cell_side(radius)
     return (1.0 / cell, *grid_dims(box_w, box_h, cell))
 
 

@@ -334,11 +334,6 @@ class RunAggregates:
         """``{"p10", "median", "p90"}`` of the step time in ms."""
         return self.step_ns.percentiles(scale=1e-6)
 
-    def work_histogram(self, task: str) -> Histogram:
-        """The histogram of ``task``'s work time per step (ns); empty when it had none."""
-        row = self._row.get(task)
-        return self.work.histogram(row) if row is not None else Histogram("log")
-
     def phases_ms(self) -> dict[str, float]:
         """Per task with work spans, the median of its work time per step in ms (as
         ``profiles.stats.step_summary``)."""
@@ -374,13 +369,6 @@ class RunAggregates:
         total = self.step_total_ns
         return {
             name: (self.busy_ns[i] / total if total else float("nan"))
-            for i, name in enumerate(self.lanes)
-        }
-
-    def lane_busy_ms(self) -> dict[str, dict[str, float]]:
-        """Per lane name, ``{"p10", "median", "p90"}`` of its busy ms per step."""
-        return {
-            name: self.busy.histogram(i).percentiles(scale=1e-6)
             for i, name in enumerate(self.lanes)
         }
 

@@ -71,7 +71,7 @@ def critical_path(timeline: Timeline, step: int) -> list[PathEntry]:
     """The chain of tasks that ended ``step``, first task first.
 
     Starts from the task whose work ends last in the step and repeatedly steps back to
-    the predecessor (per ``meta["edges"]``) whose work ended latest. A task's work is
+    the predecessor (per ``run.edges``) whose work ended latest. A task's work is
     the union of its cpu, gpu_kernel, copy and map spans in the step (its dispatch
     span for a GPU task with no device spans). Each entry is ``{"task", "lane",
     "start_ms", "end_ms", "gap_ms"}``: times in ms from the step's start (first work
@@ -80,7 +80,7 @@ def critical_path(timeline: Timeline, step: int) -> list[PathEntry]:
     latency and synchronisation cost; for the first task, its start after the step's).
 
     Raises:
-        ValueError: when ``meta`` has no ``"edges"`` or the step did not complete.
+        ValueError: when the run description has no ``edges`` or the step did not complete.
     """
     edges = graph_edges(timeline)
     starts = {s: start for s, start, _ in timeline.steps}
@@ -158,7 +158,7 @@ def complete_critical_path(timeline: Timeline, step: int) -> CompletePath:
     steps back, at each span, to what it waited for: the latest-ending of its lane's
     previous span (an earlier command on the in-order queue, or the thread's own
     previous span), for a device command its task's dispatch, and the spans of its
-    task's predecessors in ``meta["edges"]``. A control thread's ``wait`` span instead
+    task's predecessors in ``run.edges``. A control thread's ``wait`` span instead
     steps back to its task's last device span (the time between that span's end and the
     wait's return is the control thread's wake-up). Spans count as ended before another
     starts within :data:`PATH_TOLERANCE_NS`. Each wait between two spans on the path is
@@ -169,7 +169,7 @@ def complete_critical_path(timeline: Timeline, step: int) -> CompletePath:
     first first; ``ms_by_cause`` sums the links' ms by cause (``"work"``: the spans).
 
     Raises:
-        ValueError: when ``meta`` has no ``"edges"`` or the step did not complete.
+        ValueError: when the run description has no ``edges`` or the step did not complete.
     """
     edges = graph_edges(timeline)
     bounds = {s: (start, end) for s, start, end in timeline.steps}

@@ -286,10 +286,6 @@ class Recorder(Observer):
             ValueError: a stated fact has the wrong type (the field is named)."""
         return RunDescription.from_meta(self.meta)
 
-    def kept_steps(self) -> list[int]:
-        """Numbers of the completed steps whose events are kept, in order."""
-        return sorted([*self._first, *self._last])
-
     def _device_time(self, start: int, end: int) -> tuple[int, int]:
         """A device span moved by the drift its run's two clock calibrations measured
         (linear between them; spans were converted with the first). A drift within the

@@ -62,7 +62,7 @@ class RunDescription:
         edges: the scheduling dependencies ``(before, after)`` of that graph (None: not
             recorded).
         structure: the graph's description before the memory plan (its tasks, their
-            handles, the handles' sizes: ``taskgraph.describe_graph``), for a replay.
+            handles, the handles' sizes: ``taskgraph.scheduler.describe_graph``), for a replay.
         inserted: the tasks the memory plan added.
         clock: the device clock's calibration at the run's start
             (``taskgraph.ClockCalibration.as_dict()``).

@@ -179,9 +179,9 @@ def chrome_trace(
 
     Times are microseconds from ``origin_ns``, by default the first step's start (the
     first event's when no step completed). ``idle``: also draw idle spans as slices
-    (else idle time is the gap between slices). ``otherData`` keeps the graph, executor
-    and ``meta``, and for a trimmed timeline (a window of a long run) ``steps_kept`` and
-    ``run_steps``.
+    (else idle time is the gap between slices). ``otherData`` keeps the graph, executor,
+    ``run``, ``clock`` and ``error``, and for a trimmed timeline (a window of a long run)
+    ``steps_kept`` and ``run_steps``.
     """
     if origin_ns is not None:
         origin = origin_ns
@@ -199,7 +199,8 @@ def chrome_trace(
     for e in timeline.events:
         if e.kind != "idle" or idle:
             by_track[track_of(timeline, e)].append((e.start_ns, e.end_ns, e))
-    late_by_span = {id(e): late for e, late in _wake_up_spans(timeline)}
+    wake_ups = _wake_up_spans(timeline)
+    late_by_span = {id(e): late for e, late in wake_ups}
 
     names: list[str] = [STEPS_TRACK]
     spans: list[tuple[str, dict[str, Any]]] = []
@@ -217,7 +218,7 @@ def chrome_trace(
             )
         )
     track_ids: dict[int, str] = {}  # id(event) -> its (sub)track
-    for e, late in _wake_up_spans(timeline):
+    for e, late in wake_ups:
         if e.kind == "idle" and not idle:  # the latency alone, on the idle thread's track
             by_track[track_of(timeline, e)].append((e.end_ns - late, e.end_ns, e))
     for track in _ordered_tracks(timeline, set(by_track)):

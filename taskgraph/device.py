@@ -308,7 +308,7 @@ class Device:
     def facts(self) -> dict[str, Any]:
         """:func:`device_facts` as this device presents itself (the double says it has
         no unified memory and no SVM), plus ``emulated_discrete``; timelines keep it in
-        ``meta["device_memory"]``."""
+        ``run.device_memory``."""
         facts = device_facts(_NamedPlatform(self.platform_name), self.cl_device)
         facts["name"] = self.name
         if self.emulate_discrete:

@@ -21,6 +21,7 @@ from .graph import TaskGraph
 from .memory import DataStore
 from .observer import Observer, as_observer
 from .scheduler import Lanes, Plan, describe_graph, run_info
+from .transfers import inserted_rows
 
 
 @runtime_checkable
@@ -154,9 +155,7 @@ class DeviceExecutor:
                 # Calibrated again at the run's end (on_clock) to correct the drift.
                 facts["clock"] = self.device.calibrate_clock().as_dict()
             if memory_plan is not None:
-                facts["inserted"] = [
-                    [s.name, s.kind, s.handle, s.before] for s in memory_plan.inserted
-                ]
+                facts["inserted"] = inserted_rows(memory_plan.inserted)
             info = run_info(self.name, plan, lanes, meta, described, defaults, **facts)
             self.observer.on_run_start(info)
         self.durations = {}

@@ -302,6 +302,8 @@ class PlacedCosts:
         self.base, self.models = base, dict(models)
         self.overheads = base.overheads
         self.link = base.link
+        # The fitted waits for a host-occupying kernel (the replay reads them if present).
+        self.kernel_waits = getattr(base, "kernel_waits", None)
 
     def _model(self, task: str, kind: str) -> CostModel:
         return self.models.get((task, "cpu" if kind == "cpu" else "gpu"), self.base)

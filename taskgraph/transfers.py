@@ -28,7 +28,7 @@ bytes that were already right.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
@@ -354,3 +354,9 @@ def plan_maps(graph: TaskGraph, initial: set[str], make_map, make_unmap) -> Memo
     builder = _Builder(graph)
     end = walk(dict(state), builder)
     return MemoryPlan(builder.graph, builder.inserted, set(initial), end)
+
+
+def inserted_rows(inserted: Iterable[SyncTask]) -> list[list[str]]:
+    """A memory plan's inserted tasks as the rows ``[name, kind, handle, before]`` of a
+    timeline's ``inserted`` list (``run.inserted`` once loaded)."""
+    return [[s.name, s.kind, s.handle, s.before] for s in inserted]

@@ -152,23 +152,24 @@ def build_program(ctx, real="float", shear=False, compensated=False):
     compensated (float only): positions are float pairs pos + pos_lo (defines
     COMPENSATED; see common.cl). No caching here: the caller keeps it.
     """
-    options = build_options(real, shear, group_size(ctx.devices), compensated)
-    if real == "double":
-        lacking = [d.name for d in ctx.devices if "cl_khr_fp64" not in d.extensions]
-        if lacking:
-            raise ValueError(f"real='double' needs cl_khr_fp64, missing on: {lacking}")
-    return cl.Program(ctx, program_source()).build(options=options)
+    return _build(ctx, program_source(), real, shear, compensated)
 
 
 def build_large_program(ctx, real="float", shear=False, compensated=False):
     """Build the large-disc kernels (common.cl + large.cl) for context ctx; a
     pyopencl.Program. Settings, checks and options as for build_program; no caching."""
+    source = "\n".join(path.read_text() for path in large_source_files())
+    return _build(ctx, source, real, shear, compensated)
+
+
+def _build(ctx, source, real, shear, compensated):
+    """``source`` built for ``ctx`` with hetsim's options; double needs cl_khr_fp64 on
+    every device of ``ctx``."""
     options = build_options(real, shear, group_size(ctx.devices), compensated)
     if real == "double":
         lacking = [d.name for d in ctx.devices if "cl_khr_fp64" not in d.extensions]
         if lacking:
             raise ValueError(f"real='double' needs cl_khr_fp64, missing on: {lacking}")
-    source = "\n".join(path.read_text() for path in large_source_files())
     return cl.Program(ctx, source).build(options=options)
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..timeline import Timeline
 from .compare import comparison_table, distribution_figure
-from .panels import Panel, figure_dict, is_predicted, make_panels
+from .panels import Panel, figure_dict, is_predicted, make_panels, p90_by_task
 from .series import series_figures
 from .styles import fmt, fmt_pct
 from .tables import step_times, table, timeline_tables
@@ -69,24 +69,20 @@ def _plot_div(div_id: str, fig: dict, css: str = "") -> str:
 def _step_figures(
     timelines: Sequence[tuple[str, Timeline]],
     panels: Sequence[Panel],
-    follows: Mapping[str, str],
     extent_ms: float | None,
 ) -> dict[str, dict]:
     """Per kept step number of any timeline, the timelines figure with every timeline
     at that step (its own shown step where it did not keep it)."""
     numbers = sorted({s for _, tl in timelines for s, _, _ in tl.steps})
+    kept = [{s for s, _, _ in p.timeline.steps} for p in panels]
+    p90s = [p90_by_task(p.timeline) for p in panels]  # once per timeline, not per step
     out = {}
     for n in numbers:
         chosen = [
-            Panel.of(
-                p.label,
-                p.timeline,
-                n if n in {s for s, _, _ in p.timeline.steps} else p.step,
-                p.source,
-            )
-            for p in panels
+            Panel.of(p.label, p.timeline, n if n in k else p.step, p.source)
+            for p, k in zip(panels, kept, strict=True)
         ]
-        out[str(n)] = figure_dict(chosen, extent_ms)
+        out[str(n)] = figure_dict(chosen, extent_ms, p90s)
     return out
 
 
@@ -124,7 +120,7 @@ def write_report(
     )
     panels = make_panels(timelines, step, follows)
     figure = figure_dict(panels, extent_ms)
-    step_figs = _step_figures(timelines, panels, follows, extent_ms)
+    step_figs = _step_figures(timelines, panels, extent_ms)
     summary_rows = []
     for p in panels:
         times, steps, _ = step_times(p.timeline)

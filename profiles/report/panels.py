@@ -324,12 +324,17 @@ def _path_traces(p: Panel, axis: str, row_of: Mapping[str, int], in_legend: set[
     return out
 
 
-def figure_dict(panels: Sequence[Panel], extent_ms: float | None = None) -> dict[str, Any]:
+def figure_dict(
+    panels: Sequence[Panel],
+    extent_ms: float | None = None,
+    p90s: Sequence[dict[str, float]] | None = None,
+) -> dict[str, Any]:
     """The report's timelines figure as plotly data: ``{"data": [...], "layout": {...}}``
     with one panel per :class:`Panel`, top to bottom, on one shared x axis in ms from
     the shown step's start, fixed to ``[0, extent_ms]`` (default: the longest shown
     step) in every panel. Rows are numbered from 0 at the top; the y axes' tick texts
-    name them."""
+    name them. ``p90s``: each panel's :func:`p90_by_task`, when the caller has them
+    (a page draws every kept step of the same timelines)."""
     extent = float(extent_ms) if extent_ms is not None else max(p.duration_ms for p in panels)
     if not extent > 0:
         raise ValueError(f"extent_ms must be positive, got {extent}")
@@ -357,7 +362,8 @@ def figure_dict(panels: Sequence[Panel], extent_ms: float | None = None) -> dict
         low = top - heights[i - 1]
         domain = [low / plot_px, top / plot_px]
         top = low - PANEL_GAP_PX
-        data += _panel_traces(p, i, styles, in_legend, p90_by_task(p.timeline))
+        p90 = p90s[i - 1] if p90s is not None else p90_by_task(p.timeline)
+        data += _panel_traces(p, i, styles, in_legend, p90)
         names = p.rows
         layout[f"yaxis{axis}"] = {
             "domain": domain,

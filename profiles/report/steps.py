@@ -14,7 +14,7 @@ from collections import defaultdict
 
 from ..intervals import clip, length, union
 from ..kinds import WORK_KINDS, span_idle_cause
-from ..stats import default_skip_steps, measured_steps, median_step, queue_lane
+from ..stats import default_skip_steps, measured_steps, median, median_step, queue_lane
 from ..timeline import Timeline
 
 #: The named choices of :func:`shown_step`.
@@ -54,7 +54,7 @@ def typical_distance(timeline: Timeline) -> dict[int, float]:
     tasks = sorted({t for per in work.values() for t in per})
     if not tasks:
         return {s: 0.0 for s in numbers}
-    medians = {t: _median([work[s].get(t, 0.0) for s in numbers]) for t in tasks}
+    medians = {t: median([work[s].get(t, 0.0) for s in numbers]) for t in tasks}
     out = {}
     for s in numbers:
         logs = [
@@ -63,12 +63,6 @@ def typical_distance(timeline: Timeline) -> dict[int, float]:
         ]
         out[s] = math.sqrt(sum(x * x for x in logs) / len(logs))
     return out
-
-
-def _median(values: list[float]) -> float:
-    ordered = sorted(values)
-    n = len(ordered)
-    return (ordered[(n - 1) // 2] + ordered[n // 2]) / 2
 
 
 def typical_step(timeline: Timeline) -> int:
@@ -82,11 +76,6 @@ def _by_rank(timeline: Timeline, q: float) -> int:
     """The measured kept step at rank ``q`` (0..1) of the steps sorted by duration."""
     ordered = sorted(_measured(timeline), key=lambda s: (s[2] - s[1], s[0]))
     return ordered[round(q * (len(ordered) - 1))][0]
-
-
-def valid_steps_text(timeline: Timeline) -> str:
-    """The steps a report can show, as ranges, and the named choices."""
-    return f"steps {timeline.kept_steps_text()}, or {', '.join(STEP_CHOICES)}"
 
 
 def shown_step(timeline: Timeline, step: str | int = "median") -> int:

@@ -274,9 +274,10 @@ def write_step_graph_picture(
     from ..model.simulation import Simulation
 
     sim = Simulation(scene, cpu_workers=cpu_workers, mode=None if mode == "none" else mode)
-    policy = sim.data.policy
-    assert policy is not None  # a Simulation always attaches one
-    graph = sim.graph if mode == "none" else policy.plan(sim.graph, sim.data).graph
+    policy = sim.data.policy  # None for a scene without small discs (no device)
+    graph = (
+        sim.graph if mode == "none" or policy is None else policy.plan(sim.graph, sim.data).graph
+    )
     title = f"{scene.name} step graph, {cpu_workers} CPU worker(s)"
     title += f", {mode} memory" if mode != "none" else ""
     return write_graph_picture(graph, path, fmt, sim.data, timeline, title)

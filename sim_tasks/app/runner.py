@@ -146,7 +146,9 @@ def run_scene(
     """
     out = prepare_out(out, force=force, resume=resume) if out is not None else None
     confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
-    device = open_device(device_name, pocl_threads=None) if scene.n_small else None
+    # A placement may put large-disc phases on the device, so it needs one too.
+    needs_device = scene.n_small or placement is not None
+    device = open_device(device_name, pocl_threads=None) if needs_device else None
     sim = Simulation(scene, cpu_workers=cpu_workers, device=device, mode=mode, placement=placement)
     if resume is not None:
         step = sim.load_checkpoint(resume)

@@ -34,6 +34,7 @@ from typing import Any
 
 from profiles.stats import median, percentiles
 
+from ..app.outputs import finite_or_none
 from ..errors import OptionError
 from .analysis import fold_block, summarise_analysis
 from .environment import LoadMeter, git_info, machine_info, package_versions
@@ -284,7 +285,7 @@ def bench_graph(
                 "1",
                 "ratio" if gated else "info",
                 factor=gates["phase_ratio"],
-                abs_tol=PHASE_FLOOR_MS / max(median(ref_ms), 1e-9),
+                abs_tol=PHASE_FLOOR_MS / max(ref, 1e-9),
             )
     for what in ("kernels", "maps", "copies"):
         figs[f"{p}.launches.{what}_per_step"] = figure(
@@ -306,7 +307,7 @@ def bench_graph(
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "git": git_info(),
         "versions": package_versions(),
-        "graph": _finite_or_none(section),
+        "graph": finite_or_none(section),
         "machine": machine_info(device),
         "figures": figs,
         "targets": [],
@@ -328,18 +329,6 @@ def run_graph_bench(
     build = load_callable(spec, "--graph")
     reference = load_callable(reference_spec, "--reference") if reference_spec else None
     return bench_graph(build, reference, config, device, progress, spec, reference_spec)
-
-
-def _finite_or_none(value: Any) -> Any:
-    """``value`` with every NaN or infinite float replaced by None (JSON's null): a graph
-    without kernels has no time per kernel."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_none(v) for v in value]
-    return value
 
 
 def format_graph(results: dict[str, Any]) -> str:

@@ -7,8 +7,8 @@ building its :class:`~sim_tasks.model.simulation.Simulation` allocate:
   ``local_buffers`` (the large-small force buffer of each CPU worker group, when there are
   several groups), ``per_cell`` (the uniform grid), ``large_discs`` and ``alignment``
   (each host array is page-aligned): together ``simulation``, the ``DataStore`` built by
-  ``Simulation._initial_data``;
-* ``simulation_build``: what ``_initial_data`` holds while it builds the store (every
+  ``sim_tasks.model.state.initial_data``;
+* ``simulation_build``: what ``initial_data`` holds while it builds the store (every
   array once more before the store copies it, plus the Z-order sort's temporaries);
 * ``scene``: the :class:`~sim_tasks.model.scene.Scene`'s own float64 arrays;
 * ``file``: parsing the TOML text (32 bytes per byte of text bounds numbers, lists,
@@ -39,9 +39,9 @@ from ..errors import OptionError
 
 #: ``taskgraph.memory.HOST_ALIGNMENT``: every host array carries up to this much padding.
 HOST_ALIGNMENT = 4096
-#: ``sim_tasks.model.simulation.NEAREST_CHUNK``: discs per entry of the guard's reduction.
+#: ``sim_tasks.model.stepgraph.NEAREST_CHUNK``: discs per entry of the guard's reduction.
 NEAREST_CHUNK = 1024
-#: Arrays in ``Simulation._initial_data`` (each carries ``HOST_ALIGNMENT`` padding), in
+#: Arrays in ``sim_tasks.model.state.initial_data`` (each carries ``HOST_ALIGNMENT`` padding), in
 #: float64 and plain float32; compensated float32 adds ``pos_s_lo_next``.
 SIMULATION_ARRAYS = 31
 #: Sites generated at a time when the small discs fill a lattice.

@@ -234,13 +234,13 @@ def write_html(batch: dict[str, Any], path: Path) -> Path:
         f"{batch['failed']} failed, {batch['steps']} steps each</h1>",
     ]
     groups = by_machine(_as_outcome(r) for r in batch["runs"])
+    recs = {r["name"]: r for r in batch["runs"]}
     for machine, outcomes in groups.items():
         parts.append(
             f"<h2>{e(machine)}</h2><table><tr><th>run</th><th>scene</th>"
             "<th>median step (ms)</th><th>p10</th><th>p90</th><th>wall (s)</th>"
             "<th>error</th></tr>"
         )
-        recs = {r["name"]: r for r in batch["runs"]}
         for o in outcomes:
             r = recs[o.key]
             step = (o.value or {}).get("step_ms") or {}

@@ -35,7 +35,8 @@ from profiles.report.compare import comparison_table, ratio_of_medians, ratio_te
 from profiles.report.styles import fmt
 from taskgraph import DeviceError, GraphError, Placement, open_device
 
-from ..app.runner import run_scene, write_json
+from ..app.outputs import write_json
+from ..app.runner import run_scene
 from ..errors import OptionError
 from ..model.scene import Scene
 

@@ -12,7 +12,6 @@ on each machine asked for.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from dataclasses import dataclass, replace
@@ -34,6 +33,7 @@ from taskgraph.placement import (
 )
 from taskgraph.replay import replay_memory
 
+from ..app.outputs import write_json
 from ..model.phases import PLACEABLE_PHASES, SMALL_PHASES
 from ..model.scene import Scene, load_scene
 from ..model.simulation import Simulation
@@ -230,7 +230,7 @@ def cmd_place(args: argparse.Namespace) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         chosen_here.save(out / "placement.json", scene=scene.name, mode=cal.mode)
-        (out / "place.json").write_text(json.dumps(report, indent=2) + "\n")
+        write_json(out / "place.json", report)
         print(f"\nwrote {out / 'placement.json'} (give it back with --placement)")
     return 0
 

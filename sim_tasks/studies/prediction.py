@@ -71,6 +71,7 @@ from taskgraph.replay import (
     replay_memory,
 )
 
+from ..app.outputs import write_json
 from ..errors import InputFileError, OptionError
 from ..model.scene import Scene, SceneError, load_scene
 
@@ -419,8 +420,6 @@ def _hints(description: dict, costs: FittedCosts, hints: dict[str, float] | None
 def cmd_replay(args: argparse.Namespace) -> int:
     """``hetsim replay``: writes ``timeline.json`` (predicted), ``trace.json``,
     ``report.html`` (recorded above predicted) and ``summary.json`` under ``--out``."""
-    from ..app.runner import write_json
-
     try:
         recorded = Timeline.load(args.timeline)
     except FileNotFoundError:
@@ -572,5 +571,5 @@ def figure4_predictions(
     if summary_path.exists():
         summary = json.loads(summary_path.read_text())
         summary["predicted"] = entry
-        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+        write_json(summary_path, summary)
     return entry

@@ -45,6 +45,7 @@ import numpy as np
 from profiles import Recorder, percentiles
 from taskgraph import AfterStep, DeviceError, open_device
 
+from ..app.outputs import finite_or_none, write_json
 from ..errors import InputFileError, OptionError
 from ..model import metrics
 from ..model.contact import contact_times, time_step
@@ -440,8 +441,7 @@ def format_probes(sweep: dict[str, Any]) -> str:
 
 def label(s: dict[str, Any]) -> str:
     return (
-        f"t_c/{s['steps_per_contact']:g} {s['precision']} sort {'on' if s['sort'] else 'off'}"
-        f" {s['mode']} {s['cpu_workers']}w"
+        f"{_key(s['steps_per_contact'], s['precision'], s['sort'])} {s['mode']} {s['cpu_workers']}w"
     )
 
 
@@ -464,17 +464,6 @@ def format_fronts(sweep: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _finite_or_none(value: Any) -> Any:
-    """``value`` with every infinite or NaN float replaced by None (JSON's null)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_none(v) for v in value]
-    return value
-
-
 def write_sweep(
     sweep: dict[str, Any], out: str | Path, targets: dict[str, float] | None = None
 ) -> tuple[Path, Path]:
@@ -484,9 +473,7 @@ def write_sweep(
     from .sweeppage import write_sweep_page
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "sweep.json"
-    path.write_text(json.dumps(_finite_or_none(sweep), indent=2, allow_nan=False) + "\n")
+    path = write_json(out / "sweep.json", finite_or_none(sweep))
     return path, write_sweep_page(sweep, out / "speed_vs_error.html", targets)
 
 

@@ -21,6 +21,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ..app.outputs import atomic_write
+
 #: The unit of each error metric, for its y axis title.
 METRIC_UNITS = {
     "max_overlap": "overlap / small radius",
@@ -271,6 +273,4 @@ def write_sweep_page(
         f'<div id="pick">{box}</div>{body}<p>{note}</p>'
         f"{settings_table(sweep, picked)}</body></html>"
     )
-    path = Path(path)
-    path.write_text(page)
-    return path
+    return atomic_write(path, lambda tmp: tmp.write_text(page))

@@ -13,9 +13,10 @@ One module a concept:
 """
 
 from ..errors import MachineError
+from ..transfers import inserted_rows
 from .clock import SimClock
 from .costs import WAKE_KINDS, CostModel, FixedCosts, KernelWaits, Overheads
-from .executor import ReplayExecutor, inserted_rows
+from .executor import ReplayExecutor
 from .machine import (
     MEMORY_MODES,
     OLD_MEMORY_NAMES,

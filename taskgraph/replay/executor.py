@@ -68,7 +68,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..errors import GraphError, MachineError
@@ -86,7 +86,6 @@ from ..scheduler import (
     idle_spans,
     run_info,
 )
-from ..transfers import SyncTask
 from .clock import BLOCK, GIL, SimClock, delay, work
 from .costs import WAKE_KINDS, CostModel, KernelWaits, Overheads
 from .machine import Machine
@@ -343,9 +342,7 @@ class ReplayExecutor:
             self._clock.wake(self._control_proc)
 
     def _step_overheads(self, step: int) -> Overheads:
-        getter = getattr(self.costs, "overheads_for", None)
-        own = getter(step) if getter is not None else self.costs.overheads
-        return own.scaled(self.machine.cpu_speed)
+        return self.costs.overheads_for(step).scaled(self.machine.cpu_speed)
 
     def _control(self, steps: int, first_step: int, stop: threading.Event | None):
         plan, clock = self._plan, self._clock
@@ -564,9 +561,3 @@ class ReplayExecutor:
 
 def _ns(seconds: float) -> int:
     return int(round(seconds * 1e9))
-
-
-def inserted_rows(inserted: Iterable[SyncTask]) -> list[list[str]]:
-    """A memory plan's inserted tasks as the rows ``[name, kind, handle, before]`` of a
-    timeline's ``inserted`` list (``run.inserted`` once loaded)."""
-    return [[s.name, s.kind, s.handle, s.before] for s in inserted]

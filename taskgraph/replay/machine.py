@@ -19,25 +19,25 @@ from ..task import task_family
 TASK_KINDS = ("cpu", "kernel", "map", "unmap", "h2d", "d2h")
 SYNC_KINDS = ("map", "unmap", "h2d", "d2h")
 #: The memory mechanisms a replay plans, named as the policies name themselves in a
-#: timeline's ``meta["memory"]``: ``mapped`` maps buffers around CPU use
+#: timeline's ``run.memory``: ``mapped`` maps buffers around CPU use
 #: (``MappedPolicy``), ``svm`` is zero-copy memory without maps (``SVMPolicy``), ``copy``
 #: copies between host and device (``CopyPolicy``), ``host`` has no device memory.
 MEMORY_MODES = ("mapped", "svm", "copy", "host")
 ZERO_COPY_MODES = ("mapped", "svm")
-#: Names that older timelines recorded in ``meta["memory"]``: the mapped policy was
+#: Names that older timelines recorded in ``run.memory``: the mapped policy was
 #: called ``shared`` before ``shared`` came to mean the best zero-copy memory.
 OLD_MEMORY_NAMES = {"shared": "mapped"}
 
 
 def recorded_memory(name: str) -> str:
-    """The mechanism (:data:`MEMORY_MODES`) that a timeline's ``meta["memory"]`` names,
+    """The mechanism (:data:`MEMORY_MODES`) that a timeline's ``run.memory`` names,
     older timelines' names (:data:`OLD_MEMORY_NAMES`) read as they meant."""
     return OLD_MEMORY_NAMES.get(name, name)
 
 
 def replay_memory(mode: str, recorded: str) -> str:
     """The mechanism a replay in memory mode ``mode`` plans, for a recording whose
-    ``meta["memory"]`` is ``recorded``: a mechanism (:data:`MEMORY_MODES`) stays itself;
+    ``run.memory`` is ``recorded``: a mechanism (:data:`MEMORY_MODES`) stays itself;
     ``shared``, the best zero-copy memory, is the zero-copy mechanism the recording used
     (``svm`` or ``mapped``), else ``mapped``, which every zero-copy device offers.
     Anything else is returned as given, for the caller to refuse."""
