@@ -13,7 +13,10 @@ Choosing one, as StarPU's ``dmda`` does, from measured costs:
    its flip (every ``any`` task on the other side), :data:`CALIBRATION_STEPS` steps each,
    recording every task's compute, dispatch and device time per side
    (:class:`SideCosts`). Each ``any`` task is then measured on both sides. The caller runs
-   the steps on scratch data, so the calibration does not touch the run's results.
+   the steps on scratch data, so the calibration does not touch the run's results. A
+   task's cost is the median of its steps once the steps beyond :data:`OUTLIER_MADS`
+   median absolute deviations of the median are dropped (:func:`inliers`): a step another
+   process slowed down does not move it.
 2. *Predict* (:func:`predict_step`): replay one placement's step on a machine with the
    measured costs (``taskgraph.replay``): the control thread's dispatches, the device
    queue, the workers, the host cores they share, and the transfers the memory mode
@@ -22,7 +25,9 @@ Choosing one, as StarPU's ``dmda`` does, from measured costs:
 3. *Search* (:func:`choose`): the start placement, each side for every task, the greedy
    earliest-finish-time placement (:func:`heft`), then local search from the best of them,
    flipping one task at a time while the replayed step gets shorter. The best is chosen
-   only when predicted :data:`MARGIN` faster than the start, else the start is kept.
+   only when predicted :data:`MARGIN` faster than the start and, given the predictions
+   under each draw of calibration samples (``confirm``), by more than their spread; else
+   the start is kept.
 
 The search depends on the measured costs, so it is done once, before the run; the run
 itself only applies the frozen placement, so its results do not depend on timing, and
@@ -33,7 +38,7 @@ from __future__ import annotations
 
 import json
 import statistics
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,9 +53,17 @@ from .scheduler import describe_graph
 from .task import SIDES, Affinity
 
 #: Steps each calibration placement runs. The first is warm-up (numba compiles, kernels
-#: are built and bound, buffers first mapped) and dropped; the median of the other three
-#: holds against one disturbed step on a shared machine.
-CALIBRATION_STEPS = 4
+#: are built and bound, buffers first mapped) and dropped; the other 24 give each task 24
+#: samples per side, more than StarPU's 10 per (task, arch): another process disturbs a
+#: shared machine for many steps at a time, and 24 steps of the paper scene (about
+#: 0.1 s) outlast most such bursts while calibrating in well under a second per side.
+CALIBRATION_STEPS = 25
+#: Samples beyond this many median absolute deviations (scaled to a normal standard
+#: deviation) from a task's median are dropped before its cost is taken: a preempted
+#: step is many times the spread of the undisturbed ones, a normal sample is within 3.
+OUTLIER_MADS = 3.0
+#: The normal distribution's standard deviation over its median absolute deviation.
+_MAD_SCALE = 1.4826
 #: How much faster (a fraction of its step) a placement must be predicted than the start
 #: placement to replace it: below this the difference is within the replay's error.
 MARGIN = 0.02
@@ -190,9 +203,30 @@ class Placement:
 
 
 # -- measured costs -----------------------------------------------------------------------
+def inlier_mask(values: Sequence[float], mads: float = OUTLIER_MADS) -> list[bool]:
+    """For each of ``values``, whether it lies within ``mads`` scaled median absolute
+    deviations of their median. With no deviation (more than half the values equal) the
+    values off the median are the outliers; fewer than 3 values are all kept."""
+    if len(values) < 3:
+        return [True] * len(values)
+    mid = statistics.median(values)
+    spread = _MAD_SCALE * statistics.median(abs(v - mid) for v in values)
+    return [abs(v - mid) <= mads * spread for v in values]
+
+
+def inliers(values: Sequence[float], mads: float = OUTLIER_MADS) -> list[float]:
+    """``values`` without the outliers of :func:`inlier_mask`, in their order."""
+    return [v for v, keep in zip(values, inlier_mask(values, mads), strict=True) if keep]
+
+
+def robust_cost(values: Sequence[float], mads: float = OUTLIER_MADS) -> float:
+    """The median of :func:`inliers` of ``values`` (one task's samples, any unit)."""
+    return float(statistics.median(inliers(values, mads)))
+
+
 @dataclass
 class SideCosts:
-    """Measured costs per task and side, in seconds (medians over the measured steps):
+    """Measured costs per task and side, in seconds (:func:`robust_cost` of the measured steps):
     ``cpu[task]`` a CPU task's compute, ``dispatch[task]`` and ``device[task]`` a GPU
     task's enqueue on the control thread and its device commands."""
 
@@ -221,7 +255,8 @@ class SideCosts:
 
 class CostRecorder(Observer):
     """Records every task's compute, dispatch and device time per step (an observer for
-    calibration runs); :meth:`costs` gives the medians from step ``skip`` on."""
+    calibration runs); :meth:`costs` gives each task's :func:`robust_cost` of the steps
+    from step ``skip`` on."""
 
     wants_device_times = True
     wants_spans = True
@@ -251,7 +286,7 @@ class CostRecorder(Observer):
             for (task, step), v in table.items():
                 if step >= first:
                     by_task.setdefault(task, []).append(value(v))
-            return {t: statistics.median(vs) for t, vs in by_task.items()}
+            return {t: robust_cost(vs) for t, vs in by_task.items()}
 
         out = SideCosts(medians(self._cpu, float), medians(self._dispatch, float))
         totals = medians(self._device, lambda cmds: sum(c[2] for c in cmds))
@@ -273,7 +308,8 @@ def calibrate(
     ``run(pinned_graph, steps, observer)`` runs ``steps`` steps of a pinned graph on
     scratch data, reporting to ``observer``. It is called for ``start`` (default: every
     ``any`` task on the GPU) and for its flip, so each ``any`` task runs ``steps`` steps on
-    each side; the first of each is dropped (warm-up). Returns the medians per side."""
+    each side; the first of each is dropped (warm-up). Returns each task's
+    :func:`robust_cost` per side."""
     start = start or Placement.uniform(graph, "gpu")
     merged = SideCosts()
     for placement in (start, start.flipped()):
@@ -449,12 +485,15 @@ class Candidate:
 @dataclass(frozen=True)
 class Choice:
     """The search's outcome: the chosen candidate, the start's, every one evaluated in
-    the order evaluated, and why the chosen one (one line)."""
+    the order evaluated, and why the chosen one (one line). ``spread_s``: the spread (s)
+    of the predictions between draws of calibration samples the best's gain was weighed
+    against (None: not weighed)."""
 
     chosen: Candidate
     start: Candidate
     candidates: tuple[Candidate, ...]
     reason: str
+    spread_s: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         def row(c: Candidate) -> dict[str, Any]:
@@ -469,7 +508,17 @@ class Choice:
             "start": row(self.start),
             "candidates": [row(c) for c in self.candidates],
             "reason": self.reason,
+            "spread_s": self.spread_s,
         }
+
+
+def prediction_spread(draws: Sequence[float]) -> float:
+    """The spread of a placement's predicted steps under draws of calibration samples (s):
+    their interquartile range (0 for fewer than 2 draws)."""
+    if len(draws) < 2:
+        return 0.0
+    q1, _, q3 = statistics.quantiles(draws, n=4, method="inclusive")
+    return float(q3 - q1)
 
 
 def choose(
@@ -478,6 +527,7 @@ def choose(
     start: Placement | None = None,
     baseline: Placement | None = None,
     margin: float = MARGIN,
+    confirm: Callable[[Placement], Sequence[float]] | None = None,
 ) -> Choice:
     """Search the placements of ``graph``'s ``any`` tasks for the shortest predicted step.
 
@@ -485,7 +535,10 @@ def choose(
     arguments). Evaluated: ``start`` (default: every task on the GPU), every task on each
     side, ``baseline`` (the HEFT placement, when given), then local search from the best:
     each round flips every task alone and moves to the best flip while it shortens the
-    step. The best is chosen when predicted ``margin`` faster than ``start``; else ``start``."""
+    step. The best is chosen when predicted ``margin`` faster than ``start`` and, with
+    ``confirm`` (a placement's predicted steps, s, under each of a fixed series of draws
+    of the calibration samples), when its gain also exceeds the larger
+    :func:`prediction_spread` of the two placements' draws; else ``start``."""
     free = graph.unplaced()
     start = start or Placement.uniform(graph, "gpu")
     start.check(graph)
@@ -514,13 +567,33 @@ def choose(
         if better.predicted_s >= best.predicted_s:
             break
         best = better
+    gain = first.predicted_s - best.predicted_s
+    spread: float | None = None
     if best.placement != start and best.predicted_s < first.predicted_s * (1.0 - margin):
-        moved = ", ".join(start.differences(best.placement))
-        reason = (
-            f"predicted {best.predicted_s * 1e3:.3f} ms against {first.predicted_s * 1e3:.3f} ms "
-            f"for the start placement ({best.origin}; moves {moved})"
-        )
-        chosen = best
+        if confirm is not None:
+            spread = max(
+                prediction_spread(confirm(start)), prediction_spread(confirm(best.placement))
+            )
+        if spread is not None and gain <= spread:
+            chosen = first
+            reason = (
+                f"the best placement's predicted gain, {gain * 1e3:.3f} ms "
+                f"({best.predicted_s * 1e3:.3f} ms against the start's "
+                f"{first.predicted_s * 1e3:.3f} ms, {best.origin}), is within the "
+                f"predictions' spread between calibration samples, {spread * 1e3:.3f} ms"
+            )
+        else:
+            moved = ", ".join(start.differences(best.placement))
+            reason = (
+                f"predicted {best.predicted_s * 1e3:.3f} ms against "
+                f"{first.predicted_s * 1e3:.3f} ms for the start placement ({best.origin}; "
+                f"moves {moved})"
+            )
+            if spread is not None:
+                reason += (
+                    f", more than the spread between calibration samples, {spread * 1e3:.3f} ms"
+                )
+            chosen = best
     else:
         chosen = first
         reason = (
@@ -528,4 +601,4 @@ def choose(
             f"{first.predicted_s * 1e3:.3f} ms "
             f"(best {best.predicted_s * 1e3:.3f} ms, {best.origin})"
         )
-    return Choice(chosen, first, tuple(seen.values()), reason)
+    return Choice(chosen, first, tuple(seen.values()), reason, spread)

@@ -15,12 +15,20 @@ from taskgraph import (
     Task,
     TaskGraph,
 )
+from taskgraph.observer import SpanKind
 from taskgraph.placement import (
+    CostRecorder,
+    calibrate,
     choose,
     crossing_transfers,
     heft,
+    inlier_mask,
+    inliers,
     predict_step,
+    prediction_spread,
+    robust_cost,
 )
+from taskgraph.task import Affinity
 from taskgraph.replay import Link
 from taskgraph.transfers import plan_copies
 
@@ -182,3 +190,102 @@ def test_the_search_keeps_the_start_within_the_margin():
         g, lambda p: predict_step(g, p, same, machine, "svm", {}, 2), start=start, margin=0.5
     )
     assert choice.chosen.placement == start and "no placement predicted" in choice.reason
+
+
+# -- calibration against disturbed steps -------------------------------------------------------
+CLEAN_US = [100.0, 103.0, 98.0, 101.0, 99.0, 102.0, 97.0, 100.5]
+
+
+def test_an_outlying_sample_does_not_move_the_robust_cost():
+    disturbed = [*CLEAN_US[:3], 2500.0, *CLEAN_US[3:]]
+    assert inliers(disturbed) == CLEAN_US
+    assert robust_cost(disturbed) == robust_cost(CLEAN_US) == pytest.approx(100.25)
+    # the plain median moves
+    assert float(np.median(disturbed)) != robust_cost(CLEAN_US)
+    # a slow sample within the spread is kept; few samples are kept as they are
+    assert all(inlier_mask([*CLEAN_US, 104.0]))
+    assert inliers([1.0, 50.0]) == [1.0, 50.0]
+    # no spread at all: what differs from the majority is the outlier
+    assert inliers([5.0, 5.0, 5.0, 9.0]) == [5.0, 5.0, 5.0]
+
+
+#: Synthetic compute (CPU) or device (GPU) seconds per (task, side); a is faster on the
+#: GPU, b on the CPU.
+SIDE_S = {("a", "gpu"): 1e-3, ("a", "cpu"): 8e-3, ("b", "gpu"): 8e-3, ("b", "cpu"): 1e-3}
+
+
+def synthetic_run(disturbed: dict[str, set[int]]):
+    """A calibration ``run``: each task's spans from :data:`SIDE_S` (c: 1 ms on the CPU)
+    with a small deterministic jitter; the steps of ``disturbed[side of a]`` are extra
+    steps in which every span takes 30 times as long (another process had the cores), the
+    others those of an undisturbed run."""
+
+    def run(pinned, steps, observer):
+        side_of_a = Affinity(pinned["a"].affinity).value
+        extra = disturbed.get(side_of_a, set())
+        for step in range(steps):
+            slow = 30.0 if step in extra else 1.0
+            clean_step = step - sum(1 for s in extra if s < step)
+            t = step * 100_000_000
+            for name in ("a", "b", "c"):
+                side = Affinity(pinned[name].affinity).value
+                jitter = 1.0 + 0.01 * ((3 * clean_step + len(name)) % 5)
+                ns = int(SIDE_S.get((name, side), 1e-3) * jitter * slow * 1e9)
+                if side == "cpu":
+                    observer.on_span(0, step, name, SpanKind.CPU, t, t + ns)
+                else:
+                    observer.on_span(1, step, name, SpanKind.DISPATCH, t, t + 10_000)
+                    t += 10_000
+                    observer.on_span(2, step, name, SpanKind.GPU_KERNEL, t, t + ns, "k")
+                t += ns
+        return None
+
+    return run
+
+
+def test_disturbed_calibration_steps_move_neither_the_costs_nor_the_choice():
+    g = two_sided_graph()
+    clean = calibrate(g, synthetic_run({}), steps=7)
+    # two disturbed steps more on each side (step 0 is warm-up)
+    noisy = calibrate(g, synthetic_run({"gpu": {2, 5}, "cpu": {3, 7}}), steps=9)
+    assert noisy == clean
+    assert clean.cost("b", "cpu") == pytest.approx(1.025e-3)  # median of 6 jittered steps
+    sizes = {k: [8_000_000, 1_000_000] for k in "xyz"}
+    machine = Machine("ideal", cpu_workers=2)
+
+    def chosen(costs):
+        model = costs.fixed()
+        return choose(g, lambda p: predict_step(g, p, model, machine, "svm", sizes, 2)).chosen
+
+    assert chosen(noisy).placement == chosen(clean).placement == Placement.of(
+        {"a": "gpu", "b": "cpu"}
+    )
+
+
+def test_the_cost_recorder_drops_a_disturbed_step_per_task():
+    rec = CostRecorder()
+    for step, us in enumerate([5000.0, *CLEAN_US[:4], 2500.0, *CLEAN_US[4:]]):
+        rec.on_span(0, step, "t", SpanKind.CPU, 0, int(us * 1e3))
+    assert rec.costs(skip=1).cpu["t"] == pytest.approx(robust_cost(CLEAN_US) * 1e-6)
+
+
+def test_the_confirm_guard_keeps_the_start_when_the_gain_is_within_the_spread():
+    g = two_sided_graph()
+    start = Placement.of({"a": "gpu", "b": "gpu"})
+    best = Placement.of({"a": "gpu", "b": "cpu"})
+    predicted = {start: 10e-3, best: 9e-3}
+
+    def predict(p):
+        return predicted.get(p, 20e-3)
+
+    def draws(spread_s):
+        return lambda p: [predict(p) + spread_s * k / 4 for k in range(5)]
+
+    wide = choose(g, predict, start=start, confirm=draws(3e-3))
+    assert prediction_spread(draws(3e-3)(start)) == pytest.approx(1.5e-3)
+    assert wide.chosen.placement == start and wide.spread_s == pytest.approx(1.5e-3)
+    assert "within the predictions' spread between calibration samples" in wide.reason
+    narrow = choose(g, predict, start=start, confirm=draws(0.4e-3))
+    assert narrow.chosen.placement == best and narrow.spread_s == pytest.approx(0.2e-3)
+    assert "more than the spread" in narrow.reason
+    assert choose(g, predict, start=start).spread_s is None
