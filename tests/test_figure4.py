@@ -1,9 +1,12 @@
 import json
+import os
+import warnings
 
 import pytest
 
 from profiles import Timeline, check_nesting
 from sim_tasks.app.cli import main
+from sim_tasks.app.runner import default_pocl_threads
 from sim_tasks.errors import DeviceError, OptionError
 from sim_tasks.model.scene import load_scene
 from sim_tasks.studies.figure4 import check_step, run_figure4
@@ -160,3 +163,17 @@ def test_a_bad_figure4_placement_file_is_one_line(tmp_path, capsys):
     argv = ["figure4", "--scene", "pile", "--steps", "4", "--placement", str(bad)]
     assert main([*argv, "--out", str(tmp_path / "f")]) == 2
     assert "--placement: placement file" in capsys.readouterr().err
+
+
+def test_figure4_confines_pocl_before_it_opens_the_device(tmp_path, monkeypatch):
+    # As in a fresh process: PoCL not yet loaded, no thread cap set. Opening the device
+    # before confining it made run_scene warn that pocl_threads has no effect.
+    from taskgraph import device as device_module
+
+    if device_module._state["platforms_loaded"]:
+        monkeypatch.setitem(device_module._state, "platforms_loaded", False)
+    monkeypatch.delenv(device_module.POCL_THREADS_ENV, raising=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run_figure4(load_scene("pile"), tmp_path, steps=4, cpu_workers=2, progress=False)
+    assert os.environ[device_module.POCL_THREADS_ENV] == str(default_pocl_threads())

@@ -33,10 +33,10 @@ from profiles import (
 from profiles.recorder import DEFAULT_KEEP_FIRST, DEFAULT_KEEP_LAST
 from profiles.report.compare import comparison_table, ratio_of_medians, ratio_text, step_ms
 from profiles.report.styles import fmt
-from taskgraph import DeviceError, GraphError, Placement, open_device
+from taskgraph import DeviceError, GraphError, Placement, confine_pocl, open_device
 
 from ..app.outputs import write_json
-from ..app.runner import run_scene
+from ..app.runner import default_pocl_threads, run_scene
 from ..errors import OptionError
 from ..model.scene import Scene
 
@@ -161,6 +161,9 @@ def run_figure4(
     if repeat < 1:
         raise OptionError(f"--repeat must be 1 or more, got {repeat}")
     check_step(step, steps)
+    # PoCL reads its thread cap once, when it loads: confine it as the runs will
+    # (run_scene) before this first device use.
+    confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
     device = open_device() if scene.n_small else None
     if device is not None and not device.zero_copy:
         raise DeviceError(
