@@ -257,8 +257,8 @@ def test_disturbed_calibration_steps_move_neither_the_costs_nor_the_choice():
         model = costs.fixed()
         return choose(g, lambda p: predict_step(g, p, model, machine, "svm", sizes, 2)).chosen
 
-    assert chosen(noisy).placement == chosen(clean).placement == Placement.of(
-        {"a": "gpu", "b": "cpu"}
+    assert (
+        chosen(noisy).placement == chosen(clean).placement == Placement.of({"a": "gpu", "b": "cpu"})
     )
 
 

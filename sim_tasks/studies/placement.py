@@ -4,9 +4,11 @@ replay presets, and measure the chosen placement against the seed's on this mach
 The phases with a second implementation (``sim_tasks.model.phases.PLACEABLE_PHASES``)
 are calibrated on scratch simulations (``taskgraph.placement.calibrate``: the hand
 placement and its flip, ``CALIBRATION_STEPS`` steps each), the hand run's recording fitted
-(``profiles.costmodel.fit_costs``) for the pinned tasks and the scheduling overheads, and
-the search (``taskgraph.placement.choose``, HEFT as its baseline) replays every candidate
-on each machine asked for.
+(``profiles.costmodel.fit_costs``) for the pinned tasks and the scheduling overheads, each
+task's outlying steps dropped (:func:`without_outliers`), and the search
+(``taskgraph.placement.choose``, HEFT as its baseline) replays every candidate on each
+machine asked for, keeping a move only when its gain exceeds the predictions' spread
+under :data:`CONFIRM_DRAWS` draws of the calibration's steps.
 """
 
 from __future__ import annotations
@@ -18,10 +20,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from profiles import Recorder
+from profiles.costmodel import QUANTILES, FittedCosts, TaskCost
 from taskgraph import Machine, Observers, Placement
 from taskgraph.placement import (
     CALIBRATION_STEPS,
+    OUTLIER_MADS,
     Choice,
     CostRecorder,
     PlacedCosts,
@@ -29,6 +35,7 @@ from taskgraph.placement import (
     choose,
     crossing_transfers,
     heft,
+    inlier_mask,
     predict_step,
 )
 from taskgraph.replay import replay_memory
@@ -44,6 +51,55 @@ from .prediction import THIS_MACHINE_LINK, fit_timeline, load_machine, presets
 LINK_PRESETS = ("apu", "pcie2-x16", "pcie4-x16")
 #: ``--phases``: which placeable phases the search may move.
 PHASE_SETS = {"all": tuple(PLACEABLE_PHASES), "small": SMALL_PHASES}
+#: Cost models the confirm guard predicts the start and the best placement under, each
+#: replayed step drawing every task's cost from one calibration step (``steps``
+#: variability, seeds 0 to 7): enough for an interquartile range.
+CONFIRM_DRAWS = 8
+
+
+def _quantiles(values: list[float]) -> list[float]:
+    return [float(v) for v in np.percentile(np.asarray(values, dtype=float), QUANTILES)]
+
+
+def _without_outlying(
+    quantiles: list[float], by_step: list[float | None], mads: float
+) -> tuple[list[float], list[float | None]]:
+    """Quantiles and per-step values (µs) of one cost with its outlying steps dropped
+    (None in ``by_step``); as given when none is."""
+    present = [(i, v) for i, v in enumerate(by_step) if v is not None]
+    mask = inlier_mask([v for _, v in present], mads)
+    if all(mask):
+        return quantiles, by_step
+    out = list(by_step)
+    for (i, _), keep in zip(present, mask, strict=True):
+        if not keep:
+            out[i] = None
+    return _quantiles([v for v in out if v is not None]), out
+
+
+def without_outliers(fitted: FittedCosts, mads: float = OUTLIER_MADS) -> FittedCosts:
+    """``fitted`` with each task's work and dispatch taken from its steps within ``mads``
+    scaled median absolute deviations of its median (``taskgraph.placement.inlier_mask``):
+    their quantiles, the others None in the per-step values, the device commands scaled
+    to the new median. Tasks measured in fewer than 3 steps are kept as fitted."""
+    tasks: dict[str, TaskCost] = {}
+    for name, tc in fitted.tasks.items():
+        work_us, work_by_step = _without_outlying(tc.work_us, tc.work_by_step_us, mads)
+        dispatch_us, dispatch_by_step = tc.dispatch_us, tc.dispatch_by_step_us
+        if tc.dispatch_us is not None:
+            dispatch_us, dispatch_by_step = _without_outlying(
+                tc.dispatch_us, tc.dispatch_by_step_us, mads
+            )
+        scale = work_us[QUANTILES.index(50)] / tc.median_us if tc.median_us > 0 else 1.0
+        tasks[name] = replace(
+            tc,
+            work_us=work_us,
+            work_by_step_us=work_by_step,
+            dispatch_us=dispatch_us,
+            dispatch_by_step_us=dispatch_by_step,
+            commands=[[lab, kind, us * scale] for lab, kind, us in tc.commands],
+        )
+    return replace(fitted, tasks=tasks)
 
 
 def hand_placement(scene: Scene, phases: str = "all") -> Placement:
@@ -55,11 +111,14 @@ def hand_placement(scene: Scene, phases: str = "all") -> Placement:
 
 @dataclass
 class Calibration:
-    """What the search needs of a scene: the measured side costs, the hand run's fitted
-    model, the handles' sizes, the step graph with its ``any`` tasks and the hand placement."""
+    """What the search needs of a scene: the measured side costs, the fitted model (the
+    hand run's, each placeable task on its other side the flipped run's), that model under
+    each of :data:`CONFIRM_DRAWS` draws of the calibration steps, the handles' sizes, the
+    step graph with its ``any`` tasks and the hand placement."""
 
     sides: SideCosts
     fitted: Any
+    draws: list[Any]
     handles: dict[str, list[int]]
     graph: Any
     hand: Placement
@@ -103,18 +162,26 @@ def calibrate_scene(
             for task, value in new.items():
                 if placement == hand or task in hand.as_dict():
                     table.setdefault(task, value)  # type: ignore[arg-type]
-    fitted: Any = fit_timeline(recorded[0])
-    flipped = fit_timeline(recorded[1])
-    # Each side's figures from a fit of the run that had the task there: the fit takes
-    # the sharing of this machine's cores out, as the replay puts it back.
-    models = {}
-    for task, side in hand.sides:
-        other = "cpu" if side == "gpu" else "gpu"
-        models[(task, side)], models[(task, other)] = fitted, flipped
-    fitted = PlacedCosts(fitted, models)
+    hand_fit = without_outliers(fit_timeline(recorded[0]))
+    flip_fit = without_outliers(fit_timeline(recorded[1]))
+
+    def placed(hand_model: FittedCosts, flip_model: FittedCosts) -> PlacedCosts:
+        # Each side's figures from a fit of the run that had the task there: the fit takes
+        # the sharing of this machine's cores out, as the replay puts it back.
+        models = {}
+        for task, side in hand.sides:
+            other = "cpu" if side == "gpu" else "gpu"
+            models[(task, side)], models[(task, other)] = hand_model, flip_model
+        return PlacedCosts(hand_model, models)
+
+    fitted = placed(hand_fit, flip_fit)
+    draws = [
+        placed(hand_fit.with_variability("steps", seed), flip_fit.with_variability("steps", seed))
+        for seed in range(CONFIRM_DRAWS)
+    ]
     handles = {k: list(v) for k, v in probe.step_graph.describe()["handles"].items()}
     memory = replay_memory(probe.mode, recorded[0].run.memory)
-    return Calibration(merged, fitted, handles, graph, hand, probe.mode, memory, cpu_workers)
+    return Calibration(merged, fitted, draws, handles, graph, hand, probe.mode, memory, cpu_workers)
 
 
 def search(cal: Calibration, machine: Machine, memory: str | None = None) -> Choice:
@@ -135,11 +202,16 @@ def search(cal: Calibration, machine: Machine, memory: str | None = None) -> Cho
 
     link = (machine.link or cal.fitted.link) if memory == "copy" else None
     baseline, _ = heft(graph, cost, crossing_transfers(graph, cal.handles, link), cal.cpu_workers)
+
+    def predict(p: Placement, model: Any = costs) -> float:
+        return predict_step(graph, p, model, machine, memory, cal.handles, cal.cpu_workers)
+
     return choose(
         graph,
-        lambda p: predict_step(graph, p, costs, machine, memory, cal.handles, cal.cpu_workers),
+        predict,
         start=cal.hand,
         baseline=baseline,
+        confirm=lambda p: [predict(p, model) for model in cal.draws],
     )
 
 

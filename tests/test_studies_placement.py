@@ -1,0 +1,59 @@
+"""``sim_tasks.studies.placement``: the calibration's fitted costs without outlying steps."""
+
+import numpy as np
+import pytest
+
+from profiles.costmodel import QUANTILES, FittedCosts, TaskCost
+from sim_tasks.studies.placement import without_outliers
+
+pytestmark = pytest.mark.timeout(60)
+
+CLEAN_US = [100.0, 103.0, 98.0, 101.0, 99.0, 102.0, 97.0, 100.5]
+
+
+def quantiles(values):
+    return [float(v) for v in np.percentile(values, QUANTILES)]
+
+
+def fitted(work_us, dispatch_us=None):
+    tasks = {
+        "k": TaskCost(
+            kind="kernel",
+            work_us=quantiles(work_us),
+            dispatch_us=quantiles(dispatch_us) if dispatch_us else None,
+            commands=[["k", "gpu_kernel", float(np.median(work_us))]],
+            steps=len(work_us),
+            work_by_step_us=list(work_us),
+            dispatch_by_step_us=list(dispatch_us or []),
+        ),
+        "short": TaskCost(
+            kind="cpu", work_us=quantiles([5.0, 900.0]), steps=2, work_by_step_us=[5.0, 900.0]
+        ),
+    }
+    return FittedCosts(tasks=tasks, step_numbers=list(range(1, len(work_us) + 1)))
+
+
+def test_an_outlying_step_moves_neither_the_work_the_commands_nor_the_dispatch():
+    disturbed = [*CLEAN_US[:3], 2500.0, *CLEAN_US[3:]]
+    dispatch = [20.0, 21.0, 19.0, 400.0, 20.5, 20.0, 19.5, 21.0, 20.0]
+    raw = fitted(disturbed, dispatch)
+    robust = without_outliers(raw)
+    task = robust.tasks["k"]
+    assert task.median_us == pytest.approx(float(np.median(CLEAN_US)))
+    assert raw.tasks["k"].median_us != task.median_us  # the plain fit moved
+    assert task.work_by_step_us[3] is None and task.work_by_step_us[:3] == CLEAN_US[:3]
+    assert task.commands[0][2] == pytest.approx(task.median_us)
+    assert task.dispatch_by_step_us[3] is None
+    assert task.dispatch_us[QUANTILES.index(100)] == 21.0
+    # the replay reads the robust figures, in every variability
+    assert robust.commands("k", "kernel", 0)[0][2] == pytest.approx(task.median_us * 1e-6)
+    steps = robust.with_variability("steps", 0)
+    drawn = [steps.commands("k", "kernel", s)[0][2] * 1e6 for s in range(40)]
+    assert max(drawn) <= max(CLEAN_US) + 1e-9
+    # a task measured in 2 steps is kept as fitted
+    assert robust.tasks["short"] == raw.tasks["short"]
+
+
+def test_undisturbed_costs_are_kept_as_fitted():
+    raw = fitted(CLEAN_US, [20.0, 21.0, 19.0, 20.5, 20.0, 19.5, 21.0, 20.0])
+    assert without_outliers(raw) == raw
