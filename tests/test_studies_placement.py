@@ -57,3 +57,14 @@ def test_an_outlying_step_moves_neither_the_work_the_commands_nor_the_dispatch()
 def test_undisturbed_costs_are_kept_as_fitted():
     raw = fitted(CLEAN_US, [20.0, 21.0, 19.0, 20.5, 20.0, 19.5, 21.0, 20.0])
     assert without_outliers(raw) == raw
+
+
+def test_calibration_rounds_share_the_steps_and_run_the_warm_up_first():
+    from sim_tasks.studies.placement import round_steps
+
+    assert round_steps(25, 3) == [9, 8, 8]
+    assert round_steps(4, 3) == [2, 1, 1]
+    assert round_steps(2, 3) == [2] and round_steps(1, 3) == [1]
+    assert sum(round_steps(26, 4)) == 26
+    with pytest.raises(ValueError, match="1 step and 1 round or more, got 0, 3"):
+        round_steps(0, 3)

@@ -51,6 +51,8 @@ from .prediction import THIS_MACHINE_LINK, fit_timeline, load_machine, presets
 LINK_PRESETS = ("apu", "pcie2-x16", "pcie4-x16")
 #: ``--phases``: which placeable phases the search may move.
 PHASE_SETS = {"all": tuple(PLACEABLE_PHASES), "small": SMALL_PHASES}
+#: Interleaved rounds the calibration's steps are run in (:func:`calibrate_scene`).
+CALIBRATION_ROUNDS = 3
 #: Cost models the confirm guard predicts the start and the best placement under, each
 #: replayed step drawing every task's cost from one calibration step (``steps``
 #: variability, seeds 0 to 7): enough for an interquartile range.
@@ -127,6 +129,19 @@ class Calibration:
     cpu_workers: int
 
 
+def round_steps(steps: int, rounds: int) -> list[int]:
+    """The steps each of ``rounds`` calibration rounds runs of a placement's ``steps``: the
+    first round also runs the warm-up step, the measured ones are shared out as evenly as
+    they go, the earlier rounds taking one more (never a round of none)."""
+    if steps < 1 or rounds < 1:
+        raise ValueError(f"calibration needs 1 step and 1 round or more, got {steps}, {rounds}")
+    measured, warm = max(steps - 1, 0), min(steps, 1)
+    rounds = max(1, min(rounds, measured))
+    share = [measured // rounds + (1 if i < measured % rounds else 0) for i in range(rounds)]
+    share[0] += warm
+    return share
+
+
 def calibrate_scene(
     scene: Scene,
     mode: str | None,
@@ -134,24 +149,28 @@ def calibrate_scene(
     steps: int = CALIBRATION_STEPS,
     phases: str = "all",
     device: Any = None,
+    rounds: int = CALIBRATION_ROUNDS,
 ) -> Calibration:
     """Run the hand placement of ``phases`` (:data:`PHASE_SETS`) and its flip ``steps``
     steps each on scratch simulations (on ``device``, default the one ``Simulation``
-    opens), recording both; fit the hand run."""
+    opens), in ``rounds`` interleaved rounds (:func:`round_steps`; hand, flip, hand, ...:
+    a burst of load on the shared machine falls on both), recording both; fit each."""
     hand_sides = hand_placement(scene, phases)
     probe = Simulation(scene, cpu_workers, device, mode, placement=hand_sides)
     hand = probe.step_graph.hand_placement()
     graph = probe.bound_graph
+    flip = hand.flipped()
+    sims = {
+        hand: probe,
+        flip: Simulation(scene, cpu_workers, probe.device, probe.mode, placement=flip),
+    }
+    observers = {p: (Recorder(), CostRecorder()) for p in sims}
+    for count in round_steps(steps, rounds):
+        for placement, sim in sims.items():
+            sim.run(count, Observers(*observers[placement]))
     recorded: list[Any] = []
     merged = SideCosts()
-    for placement in (hand, hand.flipped()):
-        sim = (
-            probe
-            if placement == hand
-            else Simulation(scene, cpu_workers, probe.device, probe.mode, placement=placement)
-        )
-        recorder, costs = Recorder(), CostRecorder()
-        sim.run(steps, Observers(recorder, costs))
+    for placement, (recorder, costs) in observers.items():
         recorded.append(recorder.timeline())
         measured = costs.costs(skip=1)
         for table, new in (
