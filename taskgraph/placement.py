@@ -54,13 +54,14 @@ from .task import SIDES, Affinity
 
 #: Steps each calibration placement runs. The first is warm-up (numba compiles, kernels
 #: are built and bound, buffers first mapped) and dropped; the other 24 give each task 24
-#: samples per side, more than StarPU's 10 per (task, arch): another process disturbs a
-#: shared machine for many steps at a time, and 24 steps of the paper scene (about
-#: 0.1 s) outlast most such bursts while calibrating in well under a second per side.
+#: samples per side (StarPU asks 10 per task and processor). On the loaded 2-core
+#: development machine the paper scene's predicted hand step varied between calibrations
+#: with a coefficient of variation of 0.14-0.41 from 3 or 12 measured steps, 0.03-0.08
+#: from 24 and 0.06 from 48 (docs/simulation.md, "Placement"), at 0.5 s a side for 24.
 CALIBRATION_STEPS = 25
 #: Samples beyond this many median absolute deviations (scaled to a normal standard
-#: deviation) from a task's median are dropped before its cost is taken: a preempted
-#: step is many times the spread of the undisturbed ones, a normal sample is within 3.
+#: deviation) from a task's median are dropped before its cost is taken: a step another
+#: process preempted lies far out, while 99.7% of normal noise lies within 3.
 OUTLIER_MADS = 3.0
 #: The normal distribution's standard deviation over its median absolute deviation.
 _MAD_SCALE = 1.4826

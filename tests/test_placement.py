@@ -28,8 +28,8 @@ from taskgraph.placement import (
     prediction_spread,
     robust_cost,
 )
-from taskgraph.task import Affinity
 from taskgraph.replay import Link
+from taskgraph.task import Affinity
 from taskgraph.transfers import plan_copies
 
 pytestmark = pytest.mark.timeout(120)
