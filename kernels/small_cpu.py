@@ -6,7 +6,7 @@ CPU workers instead of the OpenCL device:
 - :func:`grid_cells` + :func:`grid_sort` (or :func:`build_grid`, both at once): the grid
   build of grid.cl (count_cells, scan, scatter, order_cells), giving the same
   ``cell_start`` and ``sorted_idx`` (each cell's members ascending) and leaving
-  ``cell_count`` zero, as order_cells does;
+  its scratch counts zero, as order_cells does;
 - :func:`collide_small` over a ``[lo, hi)`` range of discs: ``collide_small`` of
   small.cl, same neighbour order (the 3 x 3 cells row by row, members in ``sorted_idx``
   order), same float operations in the same order;
@@ -64,14 +64,17 @@ def grid_cells(pos, lo, hi, inv_cell, grid_w, grid_h, cell_of):
 def grid_sort(cell_of, cell_count, cell_start, sorted_idx):
     """Counting sort of discs by cell_of (n,) int32; serial, O(n + n_cells).
 
-    cell_count (n_cells,) int32 must be zero on entry (as for the OpenCL build) and is zero
-    again on exit. Fills cell_start (n_cells + 1,) int32, the exclusive prefix sum of the
-    counts with n last, and sorted_idx (n,) int32, cell c's members
-    ``sorted_idx[cell_start[c]:cell_start[c + 1]]`` in ascending index: the OpenCL
-    grid's result.
+    cell_count (at least n_cells) int32 scratch: its first n_cells entries are zeroed on
+    entry and left zero on exit (what the OpenCL "blocks" build expects of its cell
+    counts; the "chunks" build's histogram rows may be passed too). Fills cell_start
+    (n_cells + 1,) int32, the exclusive prefix sum of the counts with n last, and
+    sorted_idx (n,) int32, cell c's members ``sorted_idx[cell_start[c]:cell_start[c + 1]]``
+    in ascending index: the OpenCL grid's result.
     """
     n = cell_of.shape[0]
-    n_cells = cell_count.shape[0]
+    n_cells = cell_start.shape[0] - 1
+    for c in range(n_cells):
+        cell_count[c] = 0
     for i in range(n):
         cell_count[cell_of[i]] += 1
     running = 0

@@ -17,6 +17,7 @@ from kernels.opencl import (
     build_program,
     chunk_local_size,
     chunk_plan,
+    grid_rows,
     group_size,
     local_size,
     n_scan_blocks,
@@ -107,45 +108,60 @@ def from_device(queue, buffer, shape, dtype):
     return out
 
 
-def run_scan(queue, program, count, n_cells, cell_start, shape):
-    """The scan of grid.cl in ``shape`` ("chunks" or "blocks"), as the simulation launches
-    it on a device of that shape."""
+def run_block_scan(queue, program, count, n_cells, cell_start):
+    """The "blocks" scan of grid.cl over the cell counts ``count``, as a GPU launches it."""
+    group = group_of(queue)
+    parts = n_scan_blocks(n_cells, group)
+    size = (parts * group,), (group,)
+    sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * parts)
+    program.scan_blocks(queue, *size, count, np.int32(n_cells), cell_start, sums)
+    program.add_block_offsets(queue, *size, cell_start, np.int32(n_cells), sums)
+
+
+def run_chunk_scan(queue, program, chunk_count, rows, n_cells, cell_start):
+    """The "chunks" scan of grid.cl (chunk_totals, chunk_scan) over ``rows`` histogram
+    rows in ``chunk_count``, as a CPU device launches it."""
     units = queue.device.max_compute_units
-    if shape == "chunks":
-        parts, chunk = chunk_plan(n_cells, units)
-        local = chunk_local_size(parts, units)
-        size = (-(-parts // local) * local,), (local,)
-        sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * parts)
-        args = (np.int32(n_cells), np.int32(chunk))
-        program.scan_chunks(queue, *size, count, *args, cell_start, sums)
-        program.add_chunk_offsets(queue, *size, cell_start, *args, sums)
-    else:
-        group = group_of(queue)
-        parts = n_scan_blocks(n_cells, group)
-        size = (parts * group,), (group,)
-        sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * parts)
-        program.scan_blocks(queue, *size, count, np.int32(n_cells), cell_start, sums)
-        program.add_block_offsets(queue, *size, cell_start, np.int32(n_cells), sums)
+    parts, chunk = chunk_plan(n_cells, units)
+    local = chunk_local_size(parts, units)
+    size = (-(-parts // local) * local,), (local,)
+    sums = cl.Buffer(queue.context, MF.READ_WRITE, 4 * parts)
+    args = (np.int32(n_cells), np.int32(rows), np.int32(chunk))
+    program.chunk_totals(queue, *size, chunk_count, *args, sums)
+    program.chunk_scan(queue, *size, chunk_count, *args, sums, cell_start)
 
 
-def device_grid(queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, count=None, shape=None):
-    """Run the grid.cl sequence; returns (cell_start_buf, sorted_idx_buf). ``count``: a
-    cell-count buffer left zero by a previous build (else a new one, zero-filled);
-    ``shape``: the scan's (default: the device's, ``shape_for``)."""
+def device_grid(
+    queue, program, pos_buf, n, real, inv_cell, grid_w, grid_h, count=None, shape=None, rows=None
+):
+    """Run the grid.cl sequence of ``shape`` (default: the device's, ``shape_for``);
+    returns (cell_start_buf, sorted_idx_buf). "blocks": ``count`` is a cell-count buffer
+    left zero by a previous build (else a new one, zero-filled). "chunks": ``count`` is the
+    histogram rows (else new ones, never filled: the build needs nothing zero), ``rows``
+    their number (default ``grid_rows`` of the device)."""
     n_cells = grid_w * grid_h
-    ints = [np.int32(v) for v in (n, grid_w, grid_h, n_cells)]
-    i_n, i_w, i_h, i_cells = ints
+    i_n, i_w, i_h, i_cells = (np.int32(v) for v in (n, grid_w, grid_h, n_cells))
     empty = lambda count: cl.Buffer(queue.context, MF.READ_WRITE, 4 * max(count, 1))  # noqa: E731
-    cell_of, rank = empty(n), empty(n)
-    cell_start, sorted_idx = empty(n_cells + 1), empty(n)
+    cell_of, cell_start, sorted_idx = empty(n), empty(n_cells + 1), empty(n)
+    if (shape or shape_for(queue.device)) == "chunks":
+        rows = grid_rows(n, queue.device.max_compute_units) if rows is None else rows
+        count = empty(rows * n_cells) if count is None else count
+        one_each = ((rows,), (1,))
+        i_rows = np.int32(rows)
+        program.count_chunks(
+            queue, *one_each, pos_buf, i_n, real(inv_cell), i_w, i_h, i_rows, cell_of, count
+        )
+        run_chunk_scan(queue, program, count, rows, n_cells, cell_start)
+        program.scatter_chunks(queue, *one_each, cell_of, i_n, i_cells, i_rows, count, sorted_idx)
+        return cell_start, sorted_idx
+    rank, scattered = empty(n), empty(n)
     if count is None:
         count = empty(n_cells)
         program.fill_int(queue, (n_cells,), None, count, i_cells, np.int32(0))
     program.count_cells(
         queue, (max(n, 1),), None, pos_buf, i_n, real(inv_cell), i_w, i_h, cell_of, rank, count
     )
-    run_scan(queue, program, count, n_cells, cell_start, shape or shape_for(queue.device))
-    scattered = empty(n)
+    run_block_scan(queue, program, count, n_cells, cell_start)
     program.scatter(queue, (max(n, 1),), None, cell_of, rank, cell_start, i_n, scattered)
     program.order_cells(
         queue, (max(n, 1),), None, cell_of, cell_start, scattered, i_n, sorted_idx, count
@@ -288,20 +304,41 @@ def test_grid_matches_cpu_random_positions(queue, programs, cell, shape):
     np.testing.assert_array_equal(sorted_idx, expected_idx)
 
 
-@pytest.mark.parametrize("shape", ["chunks", "blocks"])
 @pytest.mark.parametrize("n_cells", [1, 2, 63, 64, 65, 1023, 1024, 1025, 4096 * 3 + 5, 139251])
-def test_scan_is_the_exclusive_prefix_sum_with_the_total_last(queue, programs, n_cells, shape):
-    """Both scan shapes against numpy, for lengths around chunk and block boundaries (a
-    block is GROUP_SIZE * 4 cells) and the paper scene's grid, counts up to 50 a cell."""
+def test_block_scan_is_the_exclusive_prefix_sum_with_the_total_last(queue, programs, n_cells):
+    """The "blocks" scan against numpy, for lengths around block boundaries (a block is
+    GROUP_SIZE * 4 cells) and the paper scene's grid, counts up to 50 a cell."""
     program = programs["float", False]
     counts = np.random.default_rng(n_cells).integers(0, 50, n_cells).astype(np.int32)
     start = cl.Buffer(queue.context, MF.READ_WRITE, 4 * (n_cells + 1))
-    run_scan(queue, program, to_device(queue, counts), n_cells, start, shape)
+    run_block_scan(queue, program, to_device(queue, counts), n_cells, start)
     expected = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     np.testing.assert_array_equal(from_device(queue, start, n_cells + 1, np.int32), expected)
 
 
-def test_grid_build_leaves_the_counts_zero_for_the_next_one(queue, programs):
+@pytest.mark.parametrize("rows", [1, 2, 3])
+@pytest.mark.parametrize("n_cells", [1, 2, 63, 64, 65, 1025, 4096 * 3 + 5, 139251])
+def test_chunk_scan_gives_each_row_its_first_slots(queue, programs, n_cells, rows):
+    """The "chunks" scan against numpy, for lengths around the range boundaries and the
+    paper scene's grid: cell_start is the exclusive prefix sum of the cells' totals over
+    every row, and row u's count of cell c becomes the slot after the cell's members in
+    the cells below c and in rows below u."""
+    program = programs["float", False]
+    counts = np.random.default_rng(n_cells + rows).integers(0, 20, (rows, n_cells))
+    counts = counts.astype(np.int32)
+    buffer = to_device(queue, counts)
+    start = cl.Buffer(queue.context, MF.READ_WRITE, 4 * (n_cells + 1))
+    run_chunk_scan(queue, program, buffer, rows, n_cells, start)
+    flat = counts.T.reshape(-1)  # cell by cell, rows in order
+    slots = np.concatenate([[0], np.cumsum(flat)[:-1]]).reshape(n_cells, rows).T
+    totals = counts.sum(axis=0)
+    expected = np.concatenate([[0], np.cumsum(totals)]).astype(np.int32)
+    np.testing.assert_array_equal(from_device(queue, start, n_cells + 1, np.int32), expected)
+    got = from_device(queue, buffer, (rows, n_cells), np.int32)
+    np.testing.assert_array_equal(got, slots.astype(np.int32))
+
+
+def test_block_grid_build_leaves_the_counts_zero_for_the_next_one(queue, programs):
     program = programs["float", False]
     rng = np.random.default_rng(3)
     grid_w, grid_h = grid_dims(BOX_W, BOX_H, CELL)
@@ -312,12 +349,32 @@ def test_grid_build_leaves_the_counts_zero_for_the_next_one(queue, programs):
         pos = rng.uniform(0, [BOX_W, BOX_H], (500, 2)).astype(np.float32)
         cell_start, sorted_idx = device_grid(
             queue, program, to_device(queue, pos), 500, np.float32, 1.0 / CELL, grid_w,
-            grid_h, count=count,
+            grid_h, count=count, shape="blocks",
         )  # fmt: skip
         assert not from_device(queue, count, n_cells, np.int32).any()
         expected = build_grid_cpu(pos, 1.0 / CELL, grid_w, grid_h)
         assert np.array_equal(from_device(queue, cell_start, n_cells + 1, np.int32), expected[0])
         assert np.array_equal(from_device(queue, sorted_idx, 500, np.int32), expected[1])
+
+
+@pytest.mark.parametrize("rows", [1, 2, 5])
+def test_chunk_grid_build_needs_nothing_zero_on_entry(queue, programs, rows):
+    """The "chunks" build on histogram rows full of another build's slots (and of
+    garbage), twice, any number of rows: each time the numpy grid."""
+    program = programs["float", False]
+    rng = np.random.default_rng(rows)
+    grid_w, grid_h = grid_dims(BOX_W, BOX_H, CELL)
+    n_cells = grid_w * grid_h
+    count = to_device(queue, rng.integers(-9, 999, rows * n_cells).astype(np.int32))
+    for n in (500, 37):
+        pos = rng.uniform(0, [BOX_W, BOX_H], (n, 2)).astype(np.float32)
+        cell_start, sorted_idx = device_grid(
+            queue, program, to_device(queue, pos), n, np.float32, 1.0 / CELL, grid_w,
+            grid_h, count=count, shape="chunks", rows=rows,
+        )  # fmt: skip
+        expected = build_grid_cpu(pos, 1.0 / CELL, grid_w, grid_h)
+        assert np.array_equal(from_device(queue, cell_start, n_cells + 1, np.int32), expected[0])
+        assert np.array_equal(from_device(queue, sorted_idx, n, np.int32), expected[1])
 
 
 def test_grid_all_discs_in_one_cell(queue, programs):

@@ -143,22 +143,26 @@ def from_device(queue, buffer, like):
 
 
 def device_phases(device, state, force_ls, perm):
-    """The OpenCL grid (serial scan), collide_small and integrate_small on state:
-    (cell_start, sorted_idx), (force, nearest), (pos, vel, pos_lo, ids)."""
+    """The OpenCL grid ("chunks" build, two rows, one scan range), collide_small and
+    integrate_small on state: (cell_start, sorted_idx), (force, nearest), (pos, vel,
+    pos_lo, ids)."""
     q, kern = device.queue, kernels_for(device, state.build, state.k_t > 0)
     n, n_cells, i32, r = state.n, GRID_W * GRID_H, np.int32, state.real
     ints = lambda size: to_device(q, np.zeros(max(size, 1), np.int32))  # noqa: E731
-    cell_of, rank, count, scattered = ints(n), ints(n), ints(n_cells), ints(n)
+    rows = 2
+    cell_of, count = ints(n), ints(rows * n_cells)
     cell_start, sorted_idx, sums = ints(n_cells + 1), ints(n), ints(1)
     pos, pos_lo, vel = (to_device(q, a) for a in (state.pos, state.pos_lo, state.vel))
     size = (max(n, 1),)
-    kern["count_cells"](
-        q, size, None, pos, i32(n), r(1 / CELL), i32(GRID_W), i32(GRID_H), cell_of, rank, count
+    one_each = ((rows,), (1,))
+    grid = (i32(GRID_W), i32(GRID_H), i32(rows))
+    kern["count_chunks"](q, *one_each, pos, i32(n), r(1 / CELL), *grid, cell_of, count)
+    scan = (i32(n_cells), i32(rows), i32(n_cells))
+    kern["chunk_totals"](q, (1,), None, count, *scan, sums)
+    kern["chunk_scan"](q, (1,), None, count, *scan, sums, cell_start)
+    kern["scatter_chunks"](
+        q, *one_each, cell_of, i32(n), i32(n_cells), i32(rows), count, sorted_idx
     )
-    kern["scan_chunks"](q, (1,), None, count, i32(n_cells), i32(n_cells), cell_start, sums)
-    kern["add_chunk_offsets"](q, (1,), None, cell_start, i32(n_cells), i32(n_cells), sums)
-    kern["scatter"](q, size, None, cell_of, rank, cell_start, i32(n), scattered)
-    kern["order_cells"](q, size, None, cell_of, cell_start, scattered, i32(n), sorted_idx, count)
     force = to_device(q, np.zeros((n, 2), state.dtype))
     nearest = to_device(q, np.zeros(n, state.dtype))
     kern["collide_small"](

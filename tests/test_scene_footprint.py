@@ -20,6 +20,7 @@ from sim_tasks.model.scene import (
     scene_from_dict,
     scene_memory_bytes,
 )
+from sim_tasks.model.scene.memory import scene_size
 
 SIMULATION_PARTS = ("per_disc", "double_buffers", "local_buffers", "per_cell", "large_discs")
 
@@ -75,8 +76,9 @@ def test_estimate_is_the_simulations_data(device, make, workers):
     from sim_tasks.model.simulation import Simulation
 
     scene = make()
-    est = scene_memory_bytes(scene, workers)
     sim = Simulation(scene, cpu_workers=workers, device=device)
+    est = footprint.footprint(scene_size(scene), workers, sim.grid_rows)
+    assert scene_memory_bytes(scene, workers)["simulation"] >= est["simulation"]
     tracemalloc.start()
     try:
         sim._initial_data()  # what the constructor built, once more
@@ -84,7 +86,8 @@ def test_estimate_is_the_simulations_data(device, make, workers):
     finally:
         tracemalloc.stop()
     arrays = [sim.data[name] for name in sim.data]
-    assert len(arrays) == footprint.SIMULATION_ARRAYS + sim.compensated
+    fewer = 2 if sim.grid_rows else 0  # the "chunks" grid build's scratch
+    assert len(arrays) == footprint.SIMULATION_ARRAYS - fewer + sim.compensated
     actual = sum(a.nbytes for a in arrays)
     scan_bound = 4 * sim.n_cells - sim.data["scan_sum"].nbytes
     assert sum(est[p] for p in SIMULATION_PARTS) == actual + scan_bound

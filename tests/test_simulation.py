@@ -305,7 +305,13 @@ def test_no_shear_compiles_no_shear_term():
     assert {plain, sheared} <= set(fresh.programs)
 
 
-def test_each_step_leaves_the_grid_counts_zero_for_the_next_build(device):
+def test_each_step_leaves_the_block_grid_counts_zero_for_the_next_build(device, monkeypatch):
+    """The "blocks" build (a GPU's) counts up from zero: each step leaves the counts zero.
+    The "chunks" build (a CPU device's) zeroes its rows itself and keeps no cell counts."""
+    from sim_tasks.model import simulation
+
+    assert "cell_count" not in Simulation(load_scene("pile"), cpu_workers=1, device=device).data
+    monkeypatch.setattr(simulation.cl_kernels, "shape_for", lambda dev: "blocks")
     sim = Simulation(load_scene("pile"), cpu_workers=1, device=device)
     sim.run(3)
     assert sim.data.read("cell_count").any() == 0
@@ -313,8 +319,9 @@ def test_each_step_leaves_the_grid_counts_zero_for_the_next_build(device):
 
 
 def test_both_kernel_shapes_give_the_same_paper_state(device, monkeypatch):
-    """The scan and the guard's reduction by serial chunks (CPU devices) and by
-    work-groups in local memory (GPUs): the same state, bit for bit, after 5 steps."""
+    """The grid build and the guard's reduction by serial chunks (CPU devices) and by
+    atomics and work-groups in local memory (GPUs): the same state, bit for bit, after
+    5 steps."""
     from sim_tasks.model import simulation
 
     states = []

@@ -62,18 +62,21 @@ def test_the_device_free_graph_is_the_bound_simulations(device, case):
     specs = {name: (spec.shape, spec.dtype) for name, spec in steps.handles.items()}
     assert specs == {name: (a.shape, a.dtype) for name, a in sim.data.items()}
     assert steps.describe() == describe_graph(sim.graph, sim.data)
-    # Without a device the graph is the same; only the scan's partial sums may differ.
+    # Without a device the graph is the same; only the scan's partial sums and the grid's
+    # rows of counts (one per compute unit) may differ.
     free = StepGraph(scene, workers, compensate)
     assert rows(free.graph) == rows(sim.graph) and free.graph.swaps == sim.graph.swaps
     assert set(free.handles) == set(steps.handles)
-    assert {k: v for k, v in free.handles.items() if k != "scan_sum"} == {
-        k: v for k, v in steps.handles.items() if k != "scan_sum"
+    sized = ("scan_sum", "chunk_count")
+    assert {k: v for k, v in free.handles.items() if k not in sized} == {
+        k: v for k, v in steps.handles.items() if k not in sized
     }
 
 
 #: The GPU tasks' reads and writes as they were listed by hand before the kernel
 #: arguments were declared (compensated float32; uncompensated drops the ``_lo`` handles).
 GPU_ACCESS = {
+    # the "blocks" build's; the "chunks" build writes chunk_count for its three scratch handles
     "build_grid": (
         ["pos_s"],
         ["cell_of", "rank_in_cell", "cell_count", "cell_start", "scan_sum"]
@@ -96,7 +99,11 @@ GPU_ACCESS = {
 def test_derived_reads_and_writes_are_the_hand_written_ones(layout, compensate):
     steps = StepGraph(load_scene("paper"), 3, compensate, layout)
     keep = (lambda h: True) if compensate else (lambda h: "_lo" not in h)
-    for name, (reads, writes) in GPU_ACCESS.items():
+    access = dict(GPU_ACCESS)
+    if layout.shape == "chunks":
+        access["build_grid"] = (["pos_s"], ["cell_of", "chunk_count", "scan_sum", "cell_start"])
+        access["build_grid"][1].append("sorted_idx")
+    for name, (reads, writes) in access.items():
         task = steps.graph[name]
         assert list(task.reads) == [h for h in reads if keep(h)], name
         assert list(task.writes) == [h for h in writes if keep(h)], name
@@ -126,14 +133,30 @@ def test_only_the_phases_a_scene_needs_are_built():
     assert steps.graph.names == ["guard", "collide_ll", "integrate_large"] and not steps.kernels
 
 
-def test_a_gpu_layout_cuts_the_scan_into_work_groups_with_the_same_tasks():
+def test_a_gpu_layout_builds_the_grid_by_atomics_and_work_groups_with_the_same_tasks():
+    """The same tasks, reads and writes but for the grid build's scratch handles."""
     scene = load_scene("paper")
     chunks = StepGraph(scene, 3, layout=DeviceLayout("chunks", 1, 4))
     groups = StepGraph(scene, 3, layout=DeviceLayout("groups", 256, 80))
-    assert rows(chunks.graph) == rows(groups.graph)
-    assert [c.kernel for c in groups.kernels["build_grid"]][1:3] == [
+    scratch = {"chunk_count", "rank_in_cell", "cell_count", "scattered_idx", "scan_sum"}
+
+    def without_scratch(graph):
+        return [(*r[:3], tuple(h for h in r[3] if h not in scratch), *r[4:]) for r in rows(graph)]
+
+    assert without_scratch(chunks.graph) == without_scratch(groups.graph)
+    assert [c.kernel for c in chunks.kernels["build_grid"]] == [
+        "count_chunks",
+        "chunk_totals",
+        "chunk_scan",
+        "scatter_chunks",
+    ]
+    assert chunks.handles["chunk_count"].shape == (4 * chunks.n_cells,)  # a row per unit
+    assert [c.kernel for c in groups.kernels["build_grid"]] == [
+        "count_cells",
         "scan_blocks",
         "add_block_offsets",
+        "scatter",
+        "order_cells",
     ]
     assert [c.kernel for c in groups.kernels["nearest_chunks"]] == ["nearest_blocks"]
     assert groups.handles["scan_sum"].shape == (cl_kernels.n_scan_blocks(groups.n_cells, 256),)

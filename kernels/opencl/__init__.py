@@ -1,20 +1,22 @@
 """OpenCL C kernels for the small discs, and the function that builds them.
 
 Sources (concatenated in this order): common.cl (REAL types, cell coordinate,
-pair and wall forces), grid.cl (uniform grid by counting sort: fill_int,
-count_cells, scan_chunks + add_chunk_offsets or scan_blocks + add_block_offsets,
-scatter, order_cells; the call sequence is documented at the top of grid.cl),
+pair and wall forces), grid.cl (uniform grid by counting sort, in two shapes:
+count_chunks, chunk_totals, chunk_scan, scatter_chunks; or fill_int, count_cells,
+scan_blocks, add_block_offsets, scatter, order_cells; the call sequences are
+documented at the top of grid.cl),
 small.cl (collide_small, integrate_small) and reduce.cl (nearest_chunks or
 nearest_blocks). A second program, :func:`build_large_program`, holds the large-disc
 kernels: common.cl and large.cl (collide_large_large, integrate_large), the OpenCL
 implementation of two phases kernels.large runs on CPU workers; :func:`split_real`
 gives their float32 radius pairs and box lows.
 
-The scan and the guard's reduction come in two shapes with the same results
+The grid build and the guard's reduction come in two shapes with the same results
 (shape_for picks one per device): "chunks", a serial loop per work item over a
 chunk of the data, with a chunk count that follows the device's compute units
-(chunk_plan), for CPU devices, where a work-group barrier costs more than the
-loop it saves; and "blocks", work-group algorithms in local memory in groups of
+(chunk_plan for cells and reductions, grid_rows for the grid's chunks of discs),
+for CPU devices, where a work-group barrier or a contended atomic costs more than
+the loop it saves; and "blocks", atomics and work-group algorithms in local memory in groups of
 exactly GROUP_SIZE work items (a build option chosen per device: group_size),
 for GPUs. Element-wise kernels take any local size (local_size gives one from
 the kernel's preferred multiple).
@@ -115,6 +117,14 @@ def chunk_plan(length, compute_units):
     chunks = max(1, min(int(length), CHUNKS_PER_UNIT * max(1, int(compute_units))))
     chunk = -(-int(length) // chunks)
     return -(-int(length) // chunk), chunk
+
+
+def grid_rows(n, compute_units):
+    """Chunks of discs of the "chunks" grid build (count_chunks, scatter_chunks): one
+    per compute unit (at most one per disc, at least one). Each is a histogram row of
+    every cell, zeroed and scanned at every build, so more rows than units cost more
+    than the balance they buy."""
+    return max(1, min(int(n), int(compute_units)))
 
 
 def chunk_local_size(chunks, compute_units):

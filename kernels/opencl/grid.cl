@@ -1,21 +1,33 @@
-/* Uniform grid build by counting sort (needs common.cl).
+/* Uniform grid build by counting sort (needs common.cl), in two shapes with the same
+ * result: cell_start (n_cells + 1), the exclusive prefix sum of the cell counts, and
+ * sorted_idx (n), cell c's members sorted_idx[cell_start[c] .. cell_start[c + 1]) in
+ * ascending index; cell_of (n), each disc's cell cy * grid_w + cx.
  *
- * Sequence, all on one in-order queue, with cell_count zero on entry (fill_int
- * once, before the first build: order_cells leaves it zero for the next one):
+ * "chunks" (CPU devices: no atomics, one work item per chunk of discs or of cells, a
+ * serial loop each, where a work-group barrier or a contended atomic costs more than
+ * the loop it saves), all on one in-order queue:
+ *   count_chunks(...)        global size >= disc_chunks
+ *   chunk_totals(...)        global size >= n_ranges
+ *   chunk_scan(...)          global size >= n_ranges
+ *   scatter_chunks(...)      global size >= disc_chunks
+ * with disc_chunks the rows of chunk_count (disc_chunks * n_cells ints: chunk t's
+ * histogram at t * n_cells + c; each chunk writes only its own row) and n_ranges =
+ * ceil(n_cells / range). Chunk t holds discs [n t / disc_chunks, n (t + 1) /
+ * disc_chunks); the scan gives chunk u's members of a cell the slots after those of
+ * chunks below u, and each chunk scatters its discs in ascending order, so each cell's
+ * members come out ascending with no sort. Nothing needs to be zero on entry.
+ *
+ * "blocks" (GPUs: atomics and work-group scans in local memory), with cell_count zero
+ * on entry (fill_int once, before the first build: order_cells leaves it zero for the
+ * next one):
  *   count_cells(...)                                global size >= n
- *   the scan, by chunks (CPU devices):
- *     scan_chunks(cell_count, ..., chunk, ...)      global size >= n_chunks
- *     add_chunk_offsets(cell_start, ..., chunk, ..) global size >= n_chunks
- *   or by blocks (GPUs):
- *     scan_blocks(cell_count, n_cells, ...)         n_blocks groups of GROUP_SIZE
- *     add_block_offsets(cell_start, ..., block_sum) n_blocks groups of GROUP_SIZE
+ *   scan_blocks(cell_count, n_cells, ...)           n_blocks groups of GROUP_SIZE
+ *   add_block_offsets(cell_start, ..., block_sum)   n_blocks groups of GROUP_SIZE
  *   scatter(..., scattered)                         global size >= n
  *   order_cells(..., scattered, ..., sorted_idx)    global size >= n
- * with n_chunks = ceil(n_cells / chunk), n_blocks = ceil(n_cells / SCAN_BLOCK),
- * SCAN_BLOCK = GROUP_SIZE * SCAN_ITEMS cells (GROUP_SIZE is a build option, a power
- * of two). The result (cell_start (n_cells + 1), sorted_idx (n), each cell's members
- * ascending) depends neither on the order in which the atomics ran nor on the
- * shape, chunk or GROUP_SIZE.
+ * with n_blocks = ceil(n_cells / SCAN_BLOCK), SCAN_BLOCK = GROUP_SIZE * SCAN_ITEMS
+ * cells (GROUP_SIZE is a build option, a power of two). The result depends neither on
+ * the order in which the atomics ran nor on GROUP_SIZE.
  */
 
 #ifndef GROUP_SIZE
@@ -35,6 +47,96 @@ __kernel void fill_int(__global int *a, const int n, const int value)
     a[gid] = value;
 }
 
+/* -- "chunks" ------------------------------------------------------------------------ */
+
+/* Chunk t (work item t of disc_chunks) zeroes its histogram row, then writes each of its
+ * discs' cell to cell_of and counts it in the row. */
+__kernel void count_chunks(__global const REAL2 *pos, const int n, const REAL inv_cell,
+                           const int grid_w, const int grid_h, const int disc_chunks,
+                           __global int *cell_of, __global int *chunk_count)
+{
+    const int t = get_global_id(0);
+    if (t >= disc_chunks)
+        return;
+    const int n_cells = grid_w * grid_h;
+    __global int *own = chunk_count + (size_t)t * n_cells;
+    for (int c = 0; c < n_cells; ++c)
+        own[c] = 0;
+    const int end = (int)((long)n * (t + 1) / disc_chunks);
+    for (int i = (int)((long)n * t / disc_chunks); i < end; ++i) {
+        const REAL2 p = pos[i];
+        const int cell = cell_coordinate(p.y, inv_cell, grid_h) * grid_w
+                         + cell_coordinate(p.x, inv_cell, grid_w);
+        cell_of[i] = cell;
+        own[cell] += 1;
+    }
+}
+
+/* Work item g sums the counts of cells [g * range, (g + 1) * range) over every chunk's
+ * row into range_sum[g]. */
+__kernel void chunk_totals(__global const int *chunk_count, const int n_cells,
+                           const int disc_chunks, const int range, __global int *range_sum)
+{
+    const int g = get_global_id(0);
+    if (g >= (n_cells + range - 1) / range)
+        return;
+    const int begin = g * range;
+    const int end = min(begin + range, n_cells);
+    int total = 0;
+    for (int u = 0; u < disc_chunks; ++u) {
+        __global const int *row = chunk_count + (size_t)u * n_cells;
+        for (int c = begin; c < end; ++c)
+            total += row[c];
+    }
+    range_sum[g] = total;
+}
+
+/* Work item g takes its offset, the sum of range_sum[0 .. g) (a few dozen values: the
+ * range count follows the compute units), and scans its cells: cell_start[c] gets the
+ * members of every cell below c, and each chunk's count of cell c becomes the chunk's
+ * first slot in the cell (chunks in order). The last work item writes cell_start[n_cells]. */
+__kernel void chunk_scan(__global int *chunk_count, const int n_cells, const int disc_chunks,
+                         const int range, __global const int *range_sum,
+                         __global int *cell_start)
+{
+    const int g = get_global_id(0);
+    const int n_ranges = (n_cells + range - 1) / range;
+    if (g >= n_ranges)
+        return;
+    int running = 0;
+    for (int r = 0; r < g; ++r)
+        running += range_sum[r];
+    const int begin = g * range;
+    const int end = min(begin + range, n_cells);
+    for (int c = begin; c < end; ++c) {
+        cell_start[c] = running;
+        for (int u = 0; u < disc_chunks; ++u) {
+            const size_t at = (size_t)u * n_cells + c;
+            const int members = chunk_count[at];
+            chunk_count[at] = running;
+            running += members;
+        }
+    }
+    if (g == n_ranges - 1)
+        cell_start[n_cells] = running;
+}
+
+/* Chunk t puts its discs, in ascending index, at its next slot in their cells. */
+__kernel void scatter_chunks(__global const int *cell_of, const int n, const int n_cells,
+                             const int disc_chunks, __global int *chunk_count,
+                             __global int *sorted_idx)
+{
+    const int t = get_global_id(0);
+    if (t >= disc_chunks)
+        return;
+    __global int *own = chunk_count + (size_t)t * n_cells;
+    const int end = (int)((long)n * (t + 1) / disc_chunks);
+    for (int i = (int)((long)n * t / disc_chunks); i < end; ++i)
+        sorted_idx[own[cell_of[i]]++] = i;
+}
+
+/* -- "blocks" ------------------------------------------------------------------------ */
+
 /* cell_of[i] = cell id of disc i, rank_in_cell[i] = arrival rank in that cell;
  * cell_count (n_cells) must be zero on entry and holds the counts on exit. */
 __kernel void count_cells(__global const REAL2 *pos, const int n, const REAL inv_cell,
@@ -49,51 +151,6 @@ __kernel void count_cells(__global const REAL2 *pos, const int n, const REAL inv
                      + cell_coordinate(p.x, inv_cell, grid_w);
     cell_of[gid] = cell;
     rank_in_cell[gid] = atomic_inc(&cell_count[cell]);
-}
-
-/* The scan in two shapes: by chunks (a serial loop per work item, for CPU devices, where
- * a work-group barrier costs more than the loop it saves) and by blocks (work-group
- * algorithms in local memory, for GPUs). Both give the same cell_start. */
-
-/* Work item g scans cells [g * chunk, (g + 1) * chunk) serially: cell_start gets
- * the exclusive prefix within the chunk, chunk_sum[g] the chunk's total. */
-__kernel void scan_chunks(__global const int *cell_count, const int n_cells, const int chunk,
-                          __global int *cell_start, __global int *chunk_sum)
-{
-    const int gid = get_global_id(0);
-    const int n_chunks = (n_cells + chunk - 1) / chunk;
-    if (gid >= n_chunks)
-        return;
-    const int begin = gid * chunk;
-    const int end = min(begin + chunk, n_cells);
-    int running = 0;
-    for (int c = begin; c < end; ++c) {
-        cell_start[c] = running;
-        running += cell_count[c];
-    }
-    chunk_sum[gid] = running;
-}
-
-/* Work item g adds chunk g's offset to its cells: the sum of chunk_sum[0 .. g), which
- * it adds up itself (a few dozen values: the chunk count follows the device's compute
- * units), so no kernel scans the chunk sums. The last work item writes the grand total
- * (the number of discs) to cell_start[n_cells]. */
-__kernel void add_chunk_offsets(__global int *cell_start, const int n_cells, const int chunk,
-                                __global const int *chunk_sum)
-{
-    const int gid = get_global_id(0);
-    const int n_chunks = (n_cells + chunk - 1) / chunk;
-    if (gid >= n_chunks)
-        return;
-    int offset = 0;
-    for (int g = 0; g < gid; ++g)
-        offset += chunk_sum[g];
-    const int begin = gid * chunk;
-    const int end = min(begin + chunk, n_cells);
-    for (int c = begin; c < end; ++c)
-        cell_start[c] += offset;
-    if (gid == n_chunks - 1)
-        cell_start[n_cells] = offset + chunk_sum[gid];
 }
 
 /* Exclusive prefix sum over the work-group, in local memory (Hillis-Steele: log2

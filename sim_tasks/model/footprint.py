@@ -42,7 +42,8 @@ HOST_ALIGNMENT = 4096
 #: ``sim_tasks.model.stepgraph.NEAREST_CHUNK``: discs per entry of the guard's reduction.
 NEAREST_CHUNK = 1024
 #: Arrays in ``sim_tasks.model.state.initial_data`` (each carries ``HOST_ALIGNMENT`` padding), in
-#: float64 and plain float32; compensated float32 adds ``pos_s_lo_next``.
+#: float64 and plain float32, with the "blocks" grid build (a GPU's); compensated float32
+#: adds ``pos_s_lo_next``, the "chunks" build (a CPU device's) has two fewer.
 SIMULATION_ARRAYS = 31
 #: Sites generated at a time when the small discs fill a lattice.
 LATTICE_CHUNK = 1 << 16
@@ -104,13 +105,22 @@ def default_workers() -> int:
     return max(1, (os.cpu_count() or 2) - 1)
 
 
-def footprint(size: SceneSize, cpu_workers: int | None = None) -> dict[str, int]:
+def footprint(
+    size: SceneSize, cpu_workers: int | None = None, grid_rows: int | None = None
+) -> dict[str, int]:
     """The breakdown described in the module docstring, bytes per entry.
 
     cpu_workers: the worker threads the simulation will run with (default
     :func:`default_workers`); with several large-disc groups each has a local force
-    buffer of ``(n_small, 2)`` reals.
+    buffer of ``(n_small, 2)`` reals. grid_rows: the grid build's shape
+    (``StepGraph.grid_rows``): 0 for "blocks" (a GPU), else the "chunks" build's rows of
+    cell counts (a CPU device); None, before a device is chosen: whichever needs more,
+    with a row per core for "chunks".
     """
+    if grid_rows is None:
+        rows = max(1, min(size.n_small, os.cpu_count() or 1))
+        layouts = [footprint(size, cpu_workers, g) for g in (0, rows)]
+        return max(layouts, key=lambda parts: parts["simulation"])
     workers = default_workers() if cpu_workers is None else cpu_workers
     n, n_l, c, real = size.n_small, size.n_large, size.n_cells, size.real_bytes
     groups = min(workers, max(n_l, 1))
@@ -118,20 +128,24 @@ def footprint(size: SceneSize, cpu_workers: int | None = None) -> dict[str, int]
     # float32 positions are compensated pairs (the *_lo handles; float64 keeps zeros).
     compensated = real == 4
     # pos_s, pos_s_lo, vel_s, force_ss, force_ls (n, 2) reals; nearest_s (n,); ids_s,
-    # perm, zkeys, cell_of, rank_in_cell, scattered_idx, sorted_idx (n,) 4-byte ints.
-    per_disc = n * (5 * 2 * real + real + 7 * 4) + nearest * (real + 4)
+    # perm, zkeys, cell_of, sorted_idx (n,) 4-byte ints, and for "blocks" rank_in_cell and
+    # scattered_idx.
+    disc_ints = 5 if grid_rows else 7
+    per_disc = n * (5 * 2 * real + real + disc_ints * 4) + nearest * (real + 4)
     # pos_s_next, vel_s_next, ids_s_next; pos_s_lo_next when compensated
     double_buffers = n * ((3 if compensated else 2) * 2 * real + 4)
     local_buffers = (groups if groups > 1 else 0) * n * 2 * real  # ls_local
-    # cell_count, cell_start; scan_sum has one entry per scanned chunk or block, a number
-    # the device chooses (kernels.opencl.chunk_plan, n_scan_blocks) and never over c.
-    per_cell = 4 * c + 4 * (c + 1) + 4 * c
+    # The counts (cell_count for "blocks", a row per chunk of discs for "chunks"),
+    # cell_start; scan_sum has one entry per scanned range or block, a number the device
+    # chooses (kernels.opencl.chunk_plan, n_scan_blocks) and never over c.
+    per_cell = 4 * c * (grid_rows or 1) + 4 * (c + 1) + 4 * c
     # pos_L, pos_L_lo, vel_L, force_LL, force_LS_L (n_l, 2); rad_L, mass_L (n_l,), in
     # float64 when compensated; deepest_ls (groups,) float64, deepest_ll one real per
     # large disc (at least one).
     body = 8 if compensated else real
     large_discs = n_l * (5 * 2 * real + 2 * body) + 8 * groups + real * max(n_l, 1)
-    alignment = (SIMULATION_ARRAYS + compensated) * HOST_ALIGNMENT
+    arrays = SIMULATION_ARRAYS - (2 if grid_rows else 0) + compensated
+    alignment = arrays * HOST_ALIGNMENT
     simulation = per_disc + double_buffers + local_buffers + per_cell + large_discs + alignment
     # The arrays once more before the store copies them; the sort's float64 copies of
     # positions and velocities, keys, order and gathered copies (per disc).

@@ -65,10 +65,13 @@ def small_cpu_version(steps: Any, name: str, calls: Sequence[Any]) -> Any:
     if name == "build_grid":
         inv_cell = steps.real.type(1.0 / steps.cell)
         w, h = int(steps.grid_w), int(steps.grid_h)
+        # The GPU version's scratch: the "chunks" build's histogram rows, else the cell
+        # counts (build_grid zeroes them first and leaves them zero).
+        counts = "chunk_count" if "chunk_count" in steps.handles else "cell_count"
 
         def grid(ctx):
             small_cpu.build_grid(
-                ctx["pos_s"], inv_cell, w, h, ctx["cell_of"], ctx["cell_count"],
+                ctx["pos_s"], inv_cell, w, h, ctx["cell_of"], ctx[counts],
                 ctx["cell_start"], ctx["sorted_idx"],
             )  # fmt: skip
 

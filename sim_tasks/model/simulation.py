@@ -154,9 +154,12 @@ class Simulation:
         self.group, self.compute_units = steps.layout.group, steps.layout.compute_units
         self.cell, self.grid_w, self.grid_h = steps.cell, steps.grid_w, steps.grid_h
         self.n_cells, self.scan_parts = steps.n_cells, steps.scan_parts
+        self.grid_rows = steps.grid_rows
         self.groups, self.slices = steps.groups, steps.slices
         self.steps_done = 0
-        self._scratch_dirty = False  # a failed run may leave the grid's counts non-zero
+        # A failed run may leave the "blocks" grid's cell counts non-zero (the "chunks"
+        # build zeroes its own rows).
+        self._scratch_dirty = False
         self.data = self._initial_data()
         # What the guard's energy check allows, from the initial state (sim_tasks.model.guard).
         self.energy_budget = steps.energy_budget
@@ -238,7 +241,7 @@ class Simulation:
         }
         if self.placement is not None:
             meta["placement"] = self.placement.as_dict()
-        if self._scratch_dirty and self.scene.n_small:
+        if self._scratch_dirty and "cell_count" in self.data:
             self.data.write("cell_count", 0)
 
         def count(step: int) -> None:

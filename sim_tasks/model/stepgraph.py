@@ -2,7 +2,7 @@
 
 The step follows the seed's Figure 3 (Figure 2 is the same graph with one worker):
 
-1. the GPU builds the small discs' grid (cell ids, count, scan, scatter, in-cell sort)
+1. the GPU builds the small discs' grid (cell ids, counts, scan, scatter: grid.cl)
    while CPU workers compute Z-order keys and advance the block transition sort;
 2. first sync: the large-small collision needs the grid;
 3. the GPU computes small-small collision while CPU workers compute large-small
@@ -187,10 +187,12 @@ class StepGraph:
         self.grid_w, self.grid_h = grid_dims(*scene.box_size, self.cell)
         self.n_cells = self.grid_w * self.grid_h
         self.scan_chunk = 0
+        self.grid_rows = 0  # chunks of discs of the "chunks" grid build, one histogram row each
         if self.layout.shape == "chunks":
             self.scan_parts, self.scan_chunk = cl_kernels.chunk_plan(
                 self.n_cells, self.layout.compute_units
             )
+            self.grid_rows = cl_kernels.grid_rows(scene.n_small, self.layout.compute_units)
         else:
             self.scan_parts = cl_kernels.n_scan_blocks(self.n_cells, self.layout.group)
         self.groups = min(workers, max(scene.n_large, 1))
@@ -224,11 +226,9 @@ class StepGraph:
             "perm": ((n,), i32),
             "zkeys": ((n,), u32),
             "cell_of": ((n,), i32),
-            "rank_in_cell": ((n,), i32),
-            "cell_count": ((self.n_cells,), i32),
+            **self._grid_scratch(),
             "cell_start": ((self.n_cells + 1,), i32),
-            "scan_sum": ((self.scan_parts,), i32),  # per scanned chunk or block
-            "scattered_idx": ((n,), i32),
+            "scan_sum": ((self.scan_parts,), i32),  # per scanned range or block
             "sorted_idx": ((n,), i32),
             "force_ss": ((n, 2), real),
             "nearest_s": ((n,), real),
@@ -256,6 +256,19 @@ class StepGraph:
             )
         fills = {"nearest_s": far, "nearest_min": far}
         return {k: HandleSpec(shape, dt, fills.get(k, 0.0)) for k, (shape, dt) in shapes.items()}
+
+    def _grid_scratch(self) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        """The grid build's scratch handles, by shape (grid.cl): a histogram row of
+        ``n_cells`` ints per chunk of discs for "chunks"; for "blocks" the cell counts
+        and each disc's rank in its cell and slot before the in-cell sort."""
+        i32, n = np.dtype(np.int32), self.scene.n_small
+        if self.layout.shape == "chunks":
+            return {"chunk_count": ((self.grid_rows * self.n_cells,), i32)}
+        return {
+            "rank_in_cell": ((n,), i32),
+            "cell_count": ((self.n_cells,), i32),
+            "scattered_idx": ((n,), i32),
+        }
 
     def describe(self) -> dict[str, Any]:
         """The graph as ``taskgraph.scheduler.describe_graph`` writes it into a timeline,
@@ -351,25 +364,33 @@ class StepGraph:
         cells, w, h = i32(self.n_cells), i32(self.grid_w), i32(self.grid_h)
         parts = self.scan_parts
         if self.layout.shape == "chunks":
+            rows, ranges = i32(self.grid_rows), i32(self.scan_chunk)
             local = cl_kernels.chunk_local_size(parts, self.layout.compute_units)
-            chunk = i32(self.scan_chunk)
-            scan = [
-                KernelCall("scan_chunks", (In("cell_count"), cells, chunk, Out("cell_start"),
+            # One work item per chunk of discs: work-groups of one, so each chunk may
+            # go to a compute unit of its own.
+            count = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, rows, Out("cell_of"))
+            calls = [
+                KernelCall("count_chunks", (*count, Out("chunk_count")), self.grid_rows,
+                           local=1),
+                KernelCall("chunk_totals", (In("chunk_count"), cells, rows, ranges,
                            Out("scan_sum")), parts, local=local),
-                KernelCall("add_chunk_offsets", (InOut("cell_start"), cells, chunk,
-                           In("scan_sum")), parts, local=local),
+                KernelCall("chunk_scan", (InOut("chunk_count"), cells, rows, ranges,
+                           In("scan_sum"), Out("cell_start")), parts, local=local),
+                KernelCall("scatter_chunks", (In("cell_of"), i32(n), cells, rows,
+                           InOut("chunk_count"), Out("sorted_idx")), self.grid_rows, local=1),
             ]  # fmt: skip
-        else:
-            scan = [
-                KernelCall("scan_blocks", (In("cell_count"), cells, Out("cell_start"),
-                           Out("scan_sum")), groups=parts),
-                KernelCall("add_block_offsets", (InOut("cell_start"), cells, In("scan_sum")),
-                           groups=parts),
-            ]  # fmt: skip
+            self._add_gpu("build_grid", calls, 5e-4)
+            return
+        scan = [
+            KernelCall("scan_blocks", (In("cell_count"), cells, Out("cell_start"),
+                       Out("scan_sum")), groups=parts),
+            KernelCall("add_block_offsets", (InOut("cell_start"), cells, In("scan_sum")),
+                       groups=parts),
+        ]  # fmt: skip
         # cell_count is Out: counted up from zero, which it is at every step's start (it
         # starts so, and order_cells zeroes each count after the scan has read it;
         # Simulation.run zeroes it again after a failed run): no value enters the task.
-        count: tuple[Any, ...] = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, Out("cell_of"))
+        count = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, Out("cell_of"))
         count += (Out("rank_in_cell"), Out("cell_count"))
         scatter = (In("cell_of"), In("rank_in_cell"), In("cell_start"), i32(n))
         order = (In("cell_of"), In("cell_start"), In("scattered_idx"), i32(n))
