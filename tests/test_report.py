@@ -340,3 +340,33 @@ def test_the_queue_row_shows_the_clock_residual():
     assert _row_label(tl, "opencl-queue") == "opencl-queue<br>clock ±2.4 µs"
     assert _row_label(tl, "gpu-control") == "gpu-control"
     assert _row_label(Timeline(["opencl-queue"]), "opencl-queue") == "opencl-queue"
+
+
+# -- every kept step's figure, from events grouped by step once ---------------------------
+def test_step_indexed_timelines_give_the_same_figures_and_tables():
+    from profiles.report import make_panels, timeline_tables
+    from profiles.report.page import _step_figures
+    from profiles.report.series import series_figures
+    from profiles.report.steps import indexed
+
+    plain = [*two_runs(), ("long", recorded_long_run())]
+    fast = [(label, indexed(tl)) for label, tl in plain]
+    panels = {name: make_panels(tls, "max") for name, tls in (("plain", plain), ("fast", fast))}
+    assert _step_figures(fast, panels["fast"], None) == _step_figures(plain, panels["plain"], None)
+    assert series_figures(fast) == series_figures(plain)
+    for p, q in zip(panels["plain"], panels["fast"], strict=True):
+        assert timeline_tables(q.label, q.timeline, q.step) == timeline_tables(
+            p.label, p.timeline, p.step
+        )
+
+
+def test_a_panel_at_another_step_is_the_panel_made_at_it():
+    from profiles.report import Panel
+
+    tl = threaded()
+    panel = Panel.of("t", tl, "median")
+    assert panel.step == 3
+    for step in (1, 4, "max"):
+        assert panel.at(step) == Panel.of("t", tl, step)
+    with pytest.raises(ValueError, match="step 9 is not a completed step"):
+        panel.at(9)

@@ -4,6 +4,7 @@ import pytest
 
 from profiles import Event, Timeline
 from profiles.report import shown_step, step_breakdown, typical_distance, typical_step
+from profiles.report.steps import StepIndexed, indexed
 from profiles.report.styles import fmt, fmt_pct
 
 MS = 1_000_000
@@ -66,3 +67,17 @@ def test_numbers_are_rounded_to_their_precision():
     assert fmt(44.777) == "44.8" and fmt(0.026345) == "0.0263" and fmt(1234.5) == "1230"
     assert fmt(0.0) == "0" and fmt(float("nan")) == "–"
     assert fmt_pct(0.44777) == "45 %" and fmt_pct(0.0312) == "3.1 %"
+
+
+def test_a_step_indexed_timeline_looks_up_what_of_step_scans_for():
+    tl = run([(2, 3), (1, 1), (4, 2)])
+    tl.events.sort(key=lambda e: (e.start_ns % (10 * MS), e.step))  # steps interleaved
+    fast = indexed(tl)
+    assert isinstance(fast, StepIndexed) and indexed(fast) is fast
+    assert fast.events is tl.events and fast.steps == tl.steps and fast.run is tl.run
+    for step in (0, 1, 2, 99):
+        assert fast.of_step(step) == Timeline.of_step(tl, step)
+    assert fast.of_step(99) == []
+    fast.of_step(0).clear()  # a copy: the index is not changed through it
+    assert fast.of_step(0) == tl.of_step(0)
+    assert step_breakdown(fast, 1) == step_breakdown(tl, 1)

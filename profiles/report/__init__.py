@@ -14,7 +14,15 @@ plotly is imported when a figure is made, so ``import profiles`` stays light.
 from .compare import differences, ratio_of_medians
 from .page import write_report
 from .panels import Panel, _row_label, figure_dict, make_panels, panel_rows, report_figure
-from .steps import STEP_CHOICES, shown_step, step_breakdown, typical_distance, typical_step
+from .steps import (
+    STEP_CHOICES,
+    StepIndexed,
+    indexed,
+    shown_step,
+    step_breakdown,
+    typical_distance,
+    typical_step,
+)
 from .styles import STYLES, BarStyle, class_styles, fmt, fmt_pct, span_classes
 from .tables import run_stats, timeline_tables
 
@@ -22,6 +30,7 @@ __all__ = [
     "STEP_CHOICES",
     "STYLES",
     "BarStyle",
+    "StepIndexed",
     "Panel",
     "_row_label",
     "class_styles",
@@ -29,6 +38,7 @@ __all__ = [
     "figure_dict",
     "fmt",
     "fmt_pct",
+    "indexed",
     "make_panels",
     "panel_rows",
     "ratio_of_medians",

@@ -15,6 +15,7 @@ from ..timeline import Timeline
 from .compare import comparison_table, distribution_figure
 from .panels import Panel, figure_dict, is_predicted, make_panels, p90_by_task
 from .series import series_figures
+from .steps import indexed
 from .styles import fmt, fmt_pct
 from .tables import step_times, table, timeline_tables
 
@@ -78,10 +79,7 @@ def _step_figures(
     p90s = [p90_by_task(p.timeline) for p in panels]  # once per timeline, not per step
     out = {}
     for n in numbers:
-        chosen = [
-            Panel.of(p.label, p.timeline, n if n in k else p.step, p.source)
-            for p, k in zip(panels, kept, strict=True)
-        ]
+        chosen = [p.at(n) if n in k else p for p, k in zip(panels, kept, strict=True)]
         out[str(n)] = figure_dict(chosen, extent_ms, p90s)
     return out
 
@@ -110,6 +108,8 @@ def write_report(
         sections: extra HTML put after the comparison (e.g. a repeat table).
     """
     follows = dict(follows or {})
+    # every kept step is drawn, so each timeline's events are grouped by step once
+    timelines = [(label, indexed(tl)) for label, tl in timelines]
     labels = [label for label, _ in timelines]
     title = title or (
         " vs ".join(labels)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import html
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from taskgraph import GPU_LANE_NAME
@@ -134,6 +134,12 @@ class Panel:
         return cls(
             label, timeline, shown, panel_rows(timeline), start, (end - start) * 1e-6, source
         )
+
+    def at(self, step: str | int) -> Panel:
+        """This panel at another step (same rows: they are the timeline's)."""
+        shown = shown_step(self.timeline, step)
+        start, end = step_window(self.timeline, shown)
+        return replace(self, step=shown, start_ns=start, duration_ms=(end - start) * 1e-6)
 
 
 def make_panels(

@@ -4,6 +4,9 @@
 against a timeline's kept, measured steps (warm-up left out as in
 :func:`~profiles.stats.default_skip_steps`). :func:`step_breakdown` splits one step's
 time by what its lanes did, the bars of the report's step series.
+:class:`StepIndexed` is a timeline whose events are grouped by step once, so that the
+report's per-step functions (run once per kept step) look a step's events up instead of
+scanning the whole timeline each time.
 """
 
 from __future__ import annotations
@@ -11,11 +14,12 @@ from __future__ import annotations
 import math
 import operator
 from collections import defaultdict
+from dataclasses import dataclass, field, fields
 
 from ..intervals import clip, length, union
 from ..kinds import WORK_KINDS, span_idle_cause
 from ..stats import default_skip_steps, measured_steps, median, median_step, queue_lane
-from ..timeline import Timeline
+from ..timeline import Event, Timeline
 
 #: The named choices of :func:`shown_step`.
 STEP_CHOICES = ("median", "typical", "p90", "max")
@@ -23,6 +27,35 @@ STEP_CHOICES = ("median", "typical", "p90", "max")
 #: Added to both sides of a work-time ratio in :func:`typical_step` (ms), so that a task
 #: missing from a step counts as far off, not infinitely so.
 TYPICAL_FLOOR_MS = 0.001
+
+
+@dataclass
+class StepIndexed(Timeline):
+    """A :class:`~profiles.timeline.Timeline` whose :meth:`of_step` is a look-up in
+    the events grouped by step when it is made (each step's events in timeline order, as
+    :meth:`Timeline.of_step` returns them). For reading: events added or replaced after
+    it is made are not in the index. :func:`indexed` makes one of a timeline."""
+
+    _by_step: dict[int, list[Event]] = field(
+        init=False, repr=False, compare=False, default_factory=dict
+    )
+
+    def __post_init__(self) -> None:
+        by_step: dict[int, list[Event]] = defaultdict(list)
+        for e in self.events:
+            by_step[e.step].append(e)
+        self._by_step = dict(by_step)
+
+    def of_step(self, step: int) -> list[Event]:
+        return list(self._by_step.get(step, ()))
+
+
+def indexed(timeline: Timeline) -> StepIndexed:
+    """``timeline`` as a :class:`StepIndexed` sharing its events and description (the
+    timeline itself when it already is one)."""
+    if isinstance(timeline, StepIndexed):
+        return timeline
+    return StepIndexed(**{f.name: getattr(timeline, f.name) for f in fields(Timeline)})
 
 
 def _measured(timeline: Timeline) -> list[tuple[int, int, int]]:
@@ -141,9 +174,7 @@ def step_breakdown(timeline: Timeline, step: int) -> dict[str, float]:
     lanes = len(timeline.lanes)
     parts: dict[str, float] = defaultdict(float)
     covered: dict[int, list[tuple[int, int]]] = defaultdict(list)
-    for e in timeline.events:
-        if e.step != step:
-            continue
+    for e in timeline.of_step(step):
         piece = length(clip([(e.start_ns, e.end_ns)], start, end)) * 1e-6 / lanes
         covered[e.lane].append((e.start_ns, e.end_ns))
         if e.kind in WORK_KINDS:
