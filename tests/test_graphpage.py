@@ -78,3 +78,55 @@ def test_graph_page_renders_in_chromium_with_legend_and_medians(tmp_path):
     assert dom.count('class="main-svg"') >= 1, "plotly drew nothing"
     assert 'class="legend"' in dom and "GPU task" in dom and "CPU task" in dom
     assert "median 3 ms" in dom
+
+
+# -- drawn without a device: the graph the device's run plans ------------------------------
+def drawn_from_a_simulation(scene, workers, fmt, mode, path, device) -> str:
+    """The picture drawn from a device-bound Simulation's graph, planned by its memory
+    policy (how ``hetsim graph --format svg|html`` drew it before it went device-free)."""
+    from sim_tasks.model.simulation import Simulation
+
+    sim = Simulation(scene, cpu_workers=workers, device=device, mode=mode)
+    graph = sim.data.policy.plan(sim.graph, sim.data).graph
+    title = f"{scene.name} step graph, {workers} CPU worker(s), {mode} memory"
+    return write_graph_picture(graph, path, fmt, sim.data, None, title).read_text()
+
+
+def without_div_ids(text: str) -> str:
+    """An HTML page with plotly's div id (a fresh uuid4 each time) left out."""
+    return re.sub(r"[0-9a-f]{8}(-[0-9a-f]{4}){3}-[0-9a-f]{12}", "ID", text)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene_name", ["pile", "binary"])
+@pytest.mark.parametrize("mode", ["shared", "mapped", "copy"])
+def test_pictures_are_the_ones_drawn_from_the_devices_run(scene_name, mode, device, tmp_path):
+    scene = load_scene(scene_name)
+    for fmt in ("svg", "html"):
+        drawn = write_step_graph_picture(scene, 3, fmt, mode, tmp_path / f"new.{fmt}").read_text()
+        before = drawn_from_a_simulation(scene, 3, fmt, mode, tmp_path / f"old.{fmt}", device)
+        assert without_div_ids(drawn) == without_div_ids(before)
+
+
+def test_pictures_need_no_opencl_but_mode_shared_asks_a_device(monkeypatch, tmp_path):
+    import pyopencl as cl
+
+    from taskgraph import DeviceError
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the picture touched OpenCL")
+
+    for name in ("get_platforms", "Context", "Program", "Kernel"):
+        monkeypatch.setattr(cl, name, refuse)
+    scene = load_scene("pile")
+    for mode, fmt in (("none", "svg"), ("mapped", "svg"), ("copy", "svg"), ("copy", "html")):
+        path = write_step_graph_picture(scene, 2, fmt, mode, tmp_path / f"{mode}.{fmt}")
+        assert "pile step graph, 2 CPU worker(s)" in path.read_text()
+    assert 'class="bytes"' in (tmp_path / "copy.svg").read_text()
+
+    def no_device(*args, **kwargs):
+        raise DeviceError("no OpenCL platform")
+
+    monkeypatch.setattr("sim_tasks.app.drawing.open_device", no_device)
+    with pytest.raises(DeviceError, match="--mode shared draws the device's zero-copy mechanism"):
+        write_step_graph_picture(scene, 2, "svg", "shared", tmp_path / "shared.svg")

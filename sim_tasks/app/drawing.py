@@ -43,21 +43,31 @@ def graph_text(graph: TaskGraph, fmt: str = "mermaid") -> str:
 def step_graph_text(
     scene: Scene, cpu_workers: int, fmt: str = "mermaid", mode: str = "none"
 ) -> str:
-    """The step graph of ``scene`` with ``cpu_workers`` workers, as text, built without a
-    device (``sim_tasks.model.stepgraph``). With ``mode`` ``mapped`` or ``copy``, the graph
-    that runs, with the memory mode's inserted tasks, planned as the memory policies plan
-    them (``taskgraph.plan_replay``); ``shared`` is the device's best zero-copy mechanism,
-    so it asks the device which (SVM inserts no task; mapped buffers insert maps).
+    """The step graph of ``scene`` with ``cpu_workers`` workers as text
+    (:func:`planned_graph` of ``mode``).
 
     Raises:
         DeviceError: ``mode`` ``shared`` and no OpenCL device to ask.
         GraphError: ``mode`` ``shared`` on a device without zero-copy memory.
     """
-    steps = StepGraph(scene, cpu_workers)
+    return graph_text(planned_graph(StepGraph(scene, cpu_workers), mode), fmt)
+
+
+def planned_graph(steps: StepGraph, mode: str = "none") -> TaskGraph:
+    """The graph of ``steps``, built without a device (``sim_tasks.model.stepgraph``).
+    With ``mode`` ``mapped`` or ``copy``, the graph that runs, with the memory mode's
+    inserted tasks, planned as the memory policies plan them (``taskgraph.plan_replay``);
+    ``shared`` is the device's best zero-copy mechanism, so it asks the device which
+    (SVM inserts no task; mapped buffers insert maps). ``none``: the graph as built.
+
+    Raises:
+        DeviceError: ``mode`` ``shared`` and no OpenCL device to ask.
+        GraphError: ``mode`` ``shared`` on a device without zero-copy memory.
+    """
     if mode == "none":
-        return graph_text(steps.graph, fmt)
+        return steps.graph
     memory = _shared_mechanism() if mode == "shared" else mode
-    return graph_text(plan_replay(steps.describe(), memory).graph, fmt)
+    return plan_replay(steps.describe(), memory).graph
 
 
 def _shared_mechanism() -> str:

@@ -56,7 +56,9 @@ def format_bytes(n: int) -> str:
 
 def handle_bytes(data: Any, task_handles: tuple[str, ...]) -> int:
     """The bytes of the handles a copy task writes (``name@host`` / ``name@device``,
-    with or without a ``[k/n]`` part: the whole handle moves)."""
+    with or without a ``[k/n]`` part: the whole handle moves). ``data`` maps a handle's
+    name to something with ``nbytes``: a :class:`~taskgraph.DataStore` or
+    :attr:`StepGraph.handles <sim_tasks.model.stepgraph.StepGraph>`."""
     total = 0
     for h in task_handles:
         base = h.split("@")[0]
@@ -71,8 +73,9 @@ def lay_out(
     title: str = "",
 ) -> Picture:
     """Positions, labels and edge labels of ``graph`` (module docstring). ``data`` (the
-    graph's :class:`~taskgraph.DataStore`) gives the bytes on edges out of inserted
-    tasks; ``medians_ms`` the time shown on each task that has one."""
+    graph's :class:`~taskgraph.DataStore`, or its ``StepGraph.handles``: see
+    :func:`handle_bytes`) gives the bytes on edges out of inserted tasks; ``medians_ms``
+    the time shown on each task that has one."""
     dag = graph.scheduling_dag()
     pic = Picture(title or graph.name)
     layers = [sorted(g, key=graph.names.index) for g in nx.topological_generations(dag)]
@@ -270,14 +273,19 @@ def write_step_graph_picture(
 ) -> Path:
     """``hetsim graph --format svg|html``: the step graph of ``scene`` (with ``mode``
     ``shared``, ``mapped`` or ``copy``, the graph that runs, its inserted tasks and, in
-    copy mode, the bytes each copy moves) drawn to ``path``."""
-    from ..model.simulation import Simulation
+    copy mode, the bytes each copy moves) drawn to ``path``. Built without a device
+    (:func:`~sim_tasks.app.drawing.planned_graph`), except that ``shared`` asks the
+    device for its zero-copy mechanism.
 
-    sim = Simulation(scene, cpu_workers=cpu_workers, mode=None if mode == "none" else mode)
-    policy = sim.data.policy  # None for a scene without small discs (no device)
-    graph = (
-        sim.graph if mode == "none" or policy is None else policy.plan(sim.graph, sim.data).graph
-    )
+    Raises:
+        DeviceError: ``mode`` ``shared`` and no OpenCL device to ask.
+        GraphError: ``mode`` ``shared`` on a device without zero-copy memory.
+    """
+    from ..model.stepgraph import StepGraph
+    from .drawing import planned_graph
+
+    steps = StepGraph(scene, cpu_workers)
+    graph = planned_graph(steps, mode)
     title = f"{scene.name} step graph, {cpu_workers} CPU worker(s)"
     title += f", {mode} memory" if mode != "none" else ""
-    return write_graph_picture(graph, path, fmt, sim.data, timeline, title)
+    return write_graph_picture(graph, path, fmt, steps.handles, timeline, title)
