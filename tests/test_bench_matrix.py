@@ -8,6 +8,7 @@ import socket
 from pathlib import Path
 
 import pytest
+from test_bench_results import HEADER_KEYS
 
 from sim_tasks.app.cli import main
 from sim_tasks.bench.matrix import load_matrix
@@ -64,6 +65,8 @@ def test_matrix_in_process_reports_machine_and_failures(tmp_path, capsys):
     out = tmp_path / "r.json"
     assert main(["bench", "--matrix", str(path), "--quick", "--quiet", "--json", str(out)]) == 1
     results = load_results(out)
+    assert list(results)[: len(HEADER_KEYS) + 2] == [*HEADER_KEYS, "ran_on", "matrix"]
+    assert results["config"] == {"file": str(path), "quick": True}
     rows = {r["name"]: r for r in results["matrix"]}
     host = socket.gethostname()
     assert rows["n300"]["ok"] and rows["n300"]["particles"]["small"] == 300

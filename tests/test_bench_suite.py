@@ -7,6 +7,7 @@ import dataclasses
 import json
 
 import pytest
+from test_bench_results import HEADER_KEYS
 
 from sim_tasks.app.cli import main as hetsim
 from sim_tasks.bench.config import QUICK
@@ -22,6 +23,9 @@ from sim_tasks.bench.suite import SECTIONS, run_suite
 
 pytestmark = pytest.mark.timeout(300)
 
+
+#: The keys after the sections, in order.
+TAIL_KEYS = ["machine", "figures", "targets", "section_s", "load", "wall_s"]
 
 #: Every section, on sizes that run in seconds: the "pile" preset stands in for the paper.
 TINY = dataclasses.replace(
@@ -86,6 +90,7 @@ def planted(saved, tmp_path, name, change):
 @pytest.mark.slow
 def test_results_carry_machine_versions_commit_and_every_section(results, device):
     assert results["format"] == FORMAT and results["suite"] == "tiny"
+    assert list(results) == [*HEADER_KEYS, *SECTIONS, *TAIL_KEYS]  # results_header first
     m = results["machine"]
     assert m["cpu_model"] and m["cores"] >= 1 and m["opencl_device"]
     for pkg in ("numpy", "numba", "pyopencl", "hetsim"):

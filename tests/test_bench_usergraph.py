@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import pytest
+from test_bench_results import HEADER_KEYS
 
 from sim_tasks.app.cli import main
 from sim_tasks.bench.results import load_results
@@ -60,6 +61,8 @@ def test_saved_results_gate_like_the_suite(tmp_path):
     build = load_callable(BUILD)
     config = GraphBenchConfig(warmup_steps=1, block_steps=3, blocks=1, reference_steps=3)
     results = bench_graph(build, load_callable(REFERENCE, "--reference"), config, spec=BUILD)
+    assert list(results)[: len(HEADER_KEYS)] == HEADER_KEYS  # results_header's
+    assert results["suite"] == config.name and results["sections_run"] == ["graph"]
     base = tmp_path / "base.json"
     base.write_text(json.dumps(results))
     slower = json.loads(json.dumps(results))

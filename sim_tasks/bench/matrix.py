@@ -26,7 +26,7 @@ from typing import Any
 
 from ..errors import OptionError
 from .figures import TIME_FACTOR, figure
-from .results import FORMAT, VERSION, BenchFileError
+from .results import BenchFileError, results_header
 
 SCENE_KEYS = {"name", "scene", "n", "precision", "mode", "cpu_workers", "steps", "repeats"}
 GRAPH_KEYS = {"name", "graph", "reference", "mode", "cpu_workers"}
@@ -165,12 +165,11 @@ def run_matrix(
     (:func:`sim_tasks.studies.cluster.open_pool`); returns a results document whose
     ``matrix`` lists each configuration's outcome and machine, and whose figures are
     ``matrix.<host>.<name>.*``."""
-    import datetime as _dt
     import time
 
     from sim_tasks.studies.cluster import Run, StudyProgress, open_pool
 
-    from .environment import git_info, machine_info, package_versions
+    from .environment import machine_info
 
     configs = load_matrix(path)
     t0 = time.perf_counter()
@@ -195,14 +194,7 @@ def run_matrix(
             figures[f"matrix.{host}.{c['name']}.{fig}"] = value
         matrix.append(row)
     return {
-        "format": FORMAT,
-        "version": VERSION,
-        "suite": "matrix",
-        "config": {"file": str(path), "quick": quick},
-        "sections_run": ["matrix"],
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "git": git_info(),
-        "versions": package_versions(),
+        **results_header("matrix", {"file": str(path), "quick": quick}, ["matrix"]),
         "ran_on": ran_on,
         "matrix": matrix,
         "machine": machine_info(),

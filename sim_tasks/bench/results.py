@@ -1,15 +1,18 @@
-"""Results documents: reading and writing them (:func:`load_results`,
-:func:`save_results`; :data:`FORMAT` and :data:`VERSION` name the format) and comparing
-one with a baseline (:func:`compare`)."""
+"""Results documents: their header (:func:`results_header`), reading and writing them
+(:func:`load_results`, :func:`save_results`; :data:`FORMAT` and :data:`VERSION` name the
+format) and comparing one with a baseline (:func:`compare`)."""
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..errors import InputFileError
+from .environment import git_info, package_versions
 from .figures import gate_verdict, limit_text, plain
 
 FORMAT = "hetsim-bench"
@@ -20,6 +23,30 @@ VERSION = 1
 
 class BenchFileError(InputFileError):
     """A results file that cannot be read; the message names the file."""
+
+
+def results_header(
+    suite: str, config: Mapping[str, Any], sections_run: Sequence[str]
+) -> dict[str, Any]:
+    """The keys every results document starts with, in this order: ``format`` and
+    ``version``, ``suite`` (the suite's name: ``quick``, ``full``, ``matrix``...),
+    ``config`` (what it ran with, plain data), ``sections_run``, ``created_utc`` (now,
+    ISO 8601 to the second), ``git`` (:func:`~sim_tasks.bench.environment.git_info`:
+    commit, branch, changed files) and ``versions``
+    (:func:`~sim_tasks.bench.environment.package_versions`). The writer (the suite, the
+    user-graph bench, the matrix) adds its sections after them, then ``machine``
+    (:func:`~sim_tasks.bench.environment.machine_info`), ``figures``, ``targets`` and its
+    timings."""
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "suite": suite,
+        "config": dict(config),
+        "sections_run": list(sections_run),
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "git": git_info(),
+        "versions": package_versions(),
+    }
 
 
 def load_results(path: str | Path) -> dict[str, Any]:

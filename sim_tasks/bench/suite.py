@@ -4,15 +4,14 @@ which runs them and assembles the results document (:mod:`sim_tasks.bench.result
 from __future__ import annotations
 
 import dataclasses
-import datetime as _dt
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
 from .config import QUICK, SuiteConfig
-from .environment import LoadMeter, git_info, machine_info, package_versions
+from .environment import LoadMeter, machine_info
 from .figures import targets
-from .results import FORMAT, VERSION
+from .results import results_header
 from .sections.accuracy import bench_accuracy
 from .sections.latency import bench_latency
 from .sections.overhead import bench_overhead
@@ -68,16 +67,7 @@ def run_suite(
         confine_pocl(default_pocl_threads())
         device = open_device(pocl_threads=None)
     t0 = time.perf_counter()
-    results: dict[str, Any] = {
-        "format": FORMAT,
-        "version": VERSION,
-        "suite": config.name,
-        "config": dataclasses.asdict(config),
-        "sections_run": chosen,
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "git": git_info(),
-        "versions": package_versions(),
-    }
+    results = results_header(config.name, dataclasses.asdict(config), chosen)
     figures: dict[str, Any] = {}
     section_s: dict[str, float | None] = {}
     load: dict[str, dict] = {}

@@ -20,7 +20,6 @@ The two callables the user names (:func:`load_callable` resolves ``pkg.module:na
 from __future__ import annotations
 
 import dataclasses
-import datetime as _dt
 import importlib
 import math
 import os
@@ -37,7 +36,7 @@ from profiles.stats import median, percentiles
 from ..app.outputs import finite_or_none
 from ..errors import OptionError
 from .analysis import fold_block, summarise_analysis
-from .environment import LoadMeter, git_info, machine_info, package_versions
+from .environment import LoadMeter, machine_info
 from .figures import (
     FRACTION_ABS,
     PHASE_FLOOR_MS,
@@ -48,7 +47,7 @@ from .figures import (
     figure,
     low,
 )
-from .results import FORMAT, VERSION
+from .results import results_header
 
 
 @dataclass(frozen=True)
@@ -299,14 +298,7 @@ def bench_graph(
     )
     load = meter.read()
     return {
-        "format": FORMAT,
-        "version": VERSION,
-        "suite": config.name,
-        "config": dataclasses.asdict(config),
-        "sections_run": ["graph"],
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "git": git_info(),
-        "versions": package_versions(),
+        **results_header(config.name, dataclasses.asdict(config), ["graph"]),
         "graph": finite_or_none(section),
         "machine": machine_info(device),
         "figures": figs,
