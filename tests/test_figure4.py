@@ -98,7 +98,7 @@ def test_figure4_on_a_device_without_zero_copy_memory_says_what_to_run(
 ):
     from sim_tasks.studies import figure4
 
-    monkeypatch.setattr(figure4, "open_device", lambda: device.as_discrete())
+    monkeypatch.setattr(figure4, "open_device", lambda name=None: device.as_discrete())
     with pytest.raises(DeviceError, match="has no zero-copy memory: compare `hetsim run --mode"):
         figure4.run_figure4(load_scene("pile"), tmp_path, steps=4)
     assert not any(tmp_path.iterdir())
@@ -177,3 +177,21 @@ def test_figure4_confines_pocl_before_it_opens_the_device(tmp_path, monkeypatch)
         warnings.simplefilter("error")
         run_figure4(load_scene("pile"), tmp_path, steps=4, cpu_workers=2, progress=False)
     assert os.environ[device_module.POCL_THREADS_ENV] == str(default_pocl_threads())
+
+
+def test_figure4_runs_on_the_device_it_is_given(tmp_path, device, capsys):
+    """--device reaches the device figure4 opens and every run: a name no device has is
+    the one-line error that names it, before anything is written; the device's own name
+    runs there and the timelines say so."""
+    from sim_tasks.studies import figure4
+
+    with pytest.raises(DeviceError, match="no-such-device"):
+        figure4.run_figure4(
+            load_scene("pile"), tmp_path / "none", steps=3, device_name="no-such-device"
+        )
+    assert not (tmp_path / "none").exists()
+    summary = figure4.run_figure4(
+        load_scene("pile"), tmp_path / "named", steps=3, device_name=device.name, progress=False
+    )
+    for mode in summary["modes"]:
+        assert Timeline.load(tmp_path / "named" / mode / "timeline.json").run.device == device.name

@@ -113,6 +113,7 @@ def cmd_figure4(args) -> int:
         progress=False if args.no_progress else None,
         repeat=args.repeat,
         placement=args.placement,
+        device_name=args.device,
     )
     print(format_figure4(summary))
     if args.predict:

@@ -53,12 +53,13 @@ def placement_folders(placement: str | None) -> list[str]:
 
 
 def resolve_placements(
-    scene: Scene, placement: str | None, cpu_workers: int
+    scene: Scene, placement: str | None, cpu_workers: int, device: Any = None
 ) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
     """Per mode, the placements to run, ``{label: placement}`` in panel order, and what
     ``summary.json`` records of them. ``placement``: None (the seed's pinned graph),
-    ``hand``, ``auto`` (the hand placement and the one chosen for the mode) or a
-    placement file (``taskgraph.Placement.load``)."""
+    ``hand``, ``auto`` (the hand placement and the one chosen for the mode, calibrated on
+    ``device``, default the default device) or a placement file
+    (``taskgraph.Placement.load``)."""
     if placement is None:
         return {mode: {"": None} for mode in MODES}, {"given": None}
     if placement == "hand":
@@ -75,7 +76,7 @@ def resolve_placements(
     chosen: dict[str, dict[str, Any]] = {}
     record: dict[str, Any] = {"given": "auto", "chosen": {}}
     for mode in MODES:
-        cal = calibrate_scene(scene, mode, cpu_workers)
+        cal = calibrate_scene(scene, mode, cpu_workers, device=device)
         choice = search(cal, load_machine("this-machine"))
         chosen[mode] = {"hand": cal.hand, "chosen": choice.chosen.placement}
         record["hand"] = cal.hand.as_dict()
@@ -142,8 +143,12 @@ def run_figure4(
     extra_panels: list[tuple[str, Timeline]] | None = None,
     repeat: int = 1,
     placement: str | None = None,
+    device_name: str | None = None,
 ) -> dict[str, Any]:
     """Run ``scene`` in both memory modes and write the report, traces and summary.
+
+    ``device_name`` chooses the OpenCL device as ``taskgraph.open_device`` does (None:
+    ``HETSIM_DEVICE``, ``PYOPENCL_CTX``, else the best one).
 
     Writes ``out/figure4.html``, ``out/<mode>/timeline.json``, ``out/<mode>/trace.json``,
     both modes in one trace ``out/trace.json`` and ``out/summary.json``; returns the
@@ -164,7 +169,7 @@ def run_figure4(
     # PoCL reads its thread cap once, when it loads: confine it as the runs will
     # (run_scene) before this first device use.
     confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
-    device = open_device() if scene.n_small else None
+    device = open_device(device_name) if scene.n_small else None
     if device is not None and not device.zero_copy:
         raise DeviceError(
             f"figure4 compares zero-copy shared memory with copies, and {device.name} has "
@@ -172,7 +177,7 @@ def run_figure4(
             "`--mode copy` with `hetsim report A/timeline.json --vs B/timeline.json`"
         )
     out = Path(out)
-    per_mode, record = resolve_placements(scene, placement, cpu_workers)
+    per_mode, record = resolve_placements(scene, placement, cpu_workers, device)
     summary: dict[str, Any] = {
         "scene": scene.name,
         "steps": steps,
@@ -195,6 +200,7 @@ def run_figure4(
                     mode=mode,
                     out=folder,
                     pocl_threads=pocl_threads,
+                    device_name=device_name,
                     progress=progress,
                     placement=placed_as,
                 )
