@@ -109,6 +109,12 @@ class FittedCosts:
             waited for its end, by wake kind (``taskgraph.replay.KernelWaits``).
         kernel_wake_ups: the counts it comes from: per wake kind, ``waited`` (started at
             a kernel's end) and ``shared`` (started while the kernel ran).
+        efficiency: the fraction of the host cores' time that did work while the
+            recorded host threads outnumbered them (``taskgraph.replay.sharing_rate``;
+            1: ideal processor sharing), as the fit undid it and the replay applies it
+            unless the machine gives its own.
+        efficiency_fit: how it was fitted (``given`` when not; the spans scored, the
+            oversubscribed ones, each candidate's spread).
         link: the fitted link, or None when the timeline had no copies.
         link_note: how the link was fitted, or why there is none.
         map_us: median device time of a map or unmap command (µs), for map tasks the
@@ -135,6 +141,8 @@ class FittedCosts:
     overheads: Overheads = field(default_factory=Overheads)
     kernel_waits: KernelWaits = field(default_factory=KernelWaits)
     kernel_wake_ups: dict[str, dict[str, int]] = field(default_factory=dict)
+    efficiency: float = 1.0
+    efficiency_fit: dict[str, Any] = field(default_factory=dict)
     link: Link | None = None
     link_note: str = ""
     map_us: float | None = None
@@ -337,6 +345,8 @@ class FittedCosts:
             },
             "kernel_waits": asdict(self.kernel_waits),
             "kernel_wake_ups": self.kernel_wake_ups,
+            "efficiency": self.efficiency,
+            "efficiency_fit": self.efficiency_fit,
             "link": None
             if self.link is None
             else {"bandwidth_gb_s": self.link.bandwidth_gb_s, "latency_us": self.link.latency_us},
@@ -399,6 +409,8 @@ class FittedCosts:
             overheads=overheads,
             kernel_waits=KernelWaits(**data.get("kernel_waits", {})),
             kernel_wake_ups={k: dict(v) for k, v in data.get("kernel_wake_ups", {}).items()},
+            efficiency=float(data.get("efficiency", 1.0)),
+            efficiency_fit=dict(data.get("efficiency_fit", {})),
             link=None if link is None else Link(link["bandwidth_gb_s"], link["latency_us"]),
             link_note=data.get("link_note", ""),
             map_us=data.get("map_us"),
@@ -434,6 +446,7 @@ class FittedCosts:
             "link_note": self.link_note,
             "overheads_us": self.to_dict()["overheads_us"],
             "kernel_waits": asdict(self.kernel_waits),
+            "efficiency": self.efficiency,
             "tasks": len(self.tasks),
         }
 

@@ -14,7 +14,7 @@ One module a concept:
 
 from ..errors import MachineError
 from ..transfers import inserted_rows
-from .clock import SimClock
+from .clock import SimClock, sharing_rate
 from .costs import WAKE_KINDS, CostModel, FixedCosts, KernelWaits, Overheads
 from .executor import ReplayExecutor
 from .machine import (
@@ -61,5 +61,6 @@ __all__ = [
     "plan_replay",
     "recorded_memory",
     "replay_memory",
+    "sharing_rate",
     "task_kind",
 ]
