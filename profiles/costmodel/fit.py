@@ -4,18 +4,18 @@ work under processor sharing, the overheads, and the link from the copies."""
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 
 import numpy as np
 
 from taskgraph import GPU_LANE_NAME, QUEUE_LANE_NAME
-from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes, sharing_rate
+from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes
 from taskgraph.task import task_family
 
 from ..stats import default_skip_steps, measured_steps
 from ..timeline import Event, Timeline
+from .contention import _Sharing, fit_efficiency
 from .costs import (
     _MEDIAN,
     QUANTILES,
@@ -26,7 +26,6 @@ from .costs import (
     _quantiles,
     _sync_group,
 )
-from .contention import EFFICIENCIES, _Sharing, fit_efficiency
 from .overheads import (
     _LATENCY_OVERHEADS,
     _NO_HOST_OVERHEADS,
@@ -169,7 +168,7 @@ def fit_costs(
         efficiency_fit.update(facts)
         efficiency = 1.0 if fitted is None else fitted
     efficiency_fit["efficiency"] = efficiency
-    for index, ((step, start, end), (evs, found, demands)) in enumerate(
+    for index, ((_, start, end), (evs, found, demands)) in enumerate(
         zip(steps, prepared, strict=True)
     ):
         sharing = _Sharing(demands, host_cores, efficiency)

@@ -41,9 +41,9 @@ class SimClock:
     until some process calls :meth:`wake`) or ``GIL`` (take the interpreter lock,
     waiting in line while another process holds it; :meth:`release_gil` gives it to the
     longest waiter). While ``D`` host threads of work are active, each progresses at
-    ``min(1, host_cores / D)`` (:func:`sharing_rate`); work with demand 0 at full speed. With ``gil`` False the
-    lock is always free. ``efficiency`` is :func:`sharing_rate`'s: with ``D`` above
-    ``host_cores`` each progresses at ``efficiency * host_cores / D``.
+    ``min(1, host_cores / D)``, or ``efficiency * host_cores / D`` with ``efficiency`` below
+    1 (:func:`sharing_rate`); work with demand 0 at full speed. With ``gil`` False the
+    lock is always free.
     """
 
     EPS = 1e-13  # s: work left below this is done

@@ -134,8 +134,9 @@ class ReplayExecutor:
         self.steps_done = 0
 
     def efficiency(self) -> float:
-        """The host cores' efficiency once threads outnumber them (:func:`~taskgraph.replay.clock.sharing_rate`):
-        the machine's, else the cost model's (``efficiency``, as fitted), else 1."""
+        """The host cores' efficiency once threads outnumber them
+        (:func:`~taskgraph.replay.clock.sharing_rate`): the machine's, else the cost
+        model's (``efficiency``, as fitted), else 1."""
         if self.machine.oversubscribed_efficiency is not None:
             return self.machine.oversubscribed_efficiency
         fitted = getattr(self.costs, "efficiency", None)
