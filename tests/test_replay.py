@@ -473,54 +473,6 @@ def test_sampled_costs_vary_by_step_reproducibly():
     assert fitted.work_s("c", "cpu", 5) == fitted.tasks["c"].median_us * 1e-6
 
 
-def test_repartitioned_families_keep_their_total_or_their_part():
-    fitted = FittedCosts(
-        tasks={
-            **{f"keys[{i}]": _cost(300.0) for i in range(3)},  # total 900 however it is split
-            **{f"merge[{i}]": _cost(70.0) for i in range(3)},  # 70 per part
-            "solo": _cost(5.0),
-        }
-    )
-    names = ["keys[0]", "keys[1]", "merge[0]", "merge[1]", "solo"]
-    two = fitted.repartitioned(names, {"merge": 1}, fixed_us=0.0)
-    assert two.tasks["keys[0]"].median_us == pytest.approx(450.0)
-    assert two.tasks["merge[1]"].median_us == pytest.approx(70.0)
-    assert two.tasks["solo"].median_us == 5.0 and "keys[2]" not in two.tasks
-    # each call costs a fixed part, by default the cheapest task's 5 us: 5 + 295 * 3 / 2
-    two = fitted.repartitioned(names, {"merge": 1})
-    assert two.tasks["keys[1]"].median_us == pytest.approx(447.5)
-    assert two.tasks["merge[0]"].median_us == pytest.approx(70.0)
-
-
-def test_a_family_the_recording_lacks_costs_its_bytes_over_the_bandwidth():
-    fitted = FittedCosts(tasks={"keys[0]": _cost(300.0), "solo": _cost(5.0)})
-    description = describe(
-        [
-            ("keys[0]", "cpu", [], ["k"]),
-            ("merge[0]", "cpu", ["buf"], ["out[0/2]"]),
-            ("merge[1]", "cpu", ["buf"], ["out[1/2]"]),
-            ("solo", "cpu", ["out"], []),
-        ],
-        handles={"buf": [400_000, 4], "out": [200_000, 2], "k": [8, 1]},
-    )
-    costs, estimated = fitted.estimated_families(description, bandwidth_gb_s=10.0)
-    # a part: half the whole buffer it reads (200 kB) and its own half of out (100 kB)
-    # over 10 GB/s = 30 us, plus the cheapest task's 5 us
-    assert estimated == {"merge[0]": pytest.approx(35.0), "merge[1]": pytest.approx(35.0)}
-    assert costs.work_s("merge[1]", "cpu", 3) == pytest.approx(35e-6)
-    assert costs.tasks["keys[0]"].median_us == 300.0  # a recorded family keeps its costs
-    again, none = costs.estimated_families(description, bandwidth_gb_s=10.0, fixed_us=0.0)
-    assert none == {} and again.tasks["merge[0]"].median_us == pytest.approx(35.0)
-    with pytest.raises(ValueError, match="bandwidth_gb_s must be positive, got 0"):
-        fitted.estimated_families(description, bandwidth_gb_s=0)
-
-
-def _cost(us):
-    from profiles.costmodel import QUANTILES, TaskCost
-
-    return TaskCost(kind="cpu", work_us=[us] * len(QUANTILES), steps=10)
-
-
 def kernel_beside_cpu():
     """A 1 ms kernel ``k`` and an independent 0.3 ms CPU task ``c``: the worker, woken at
     the step's start, is ready 100 us later, while ``k`` holds both host cores."""

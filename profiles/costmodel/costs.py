@@ -7,7 +7,7 @@ import json
 import random
 import re
 from collections import defaultdict
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, cast
@@ -82,12 +82,19 @@ class TaskCost:
         """``(p10, p90)`` of the work per step."""
         return self.work_us[_P10], self.work_us[_P90]
 
-    def rescaled(self, factor: float, fixed_us: float = 0.0) -> TaskCost:
-        """The same task with its work (and its commands) above ``fixed_us`` times
-        ``factor``: ``fixed + (w - fixed) * factor`` for each figure ``w`` (µs)."""
+    def rescaled(
+        self, factor: float, fixed_us: float = 0.0, new_fixed_us: float | None = None
+    ) -> TaskCost:
+        """The same task with its work above a fixed part ``fixed_us`` times ``factor``
+        and the fixed part replaced by ``new_fixed_us`` (default: kept): ``new_fixed + (w
+        - fixed) * factor`` for each figure ``w`` (µs); a figure below ``fixed_us`` is all
+        fixed part, scaled by ``new_fixed / fixed``. Its commands scale by ``factor``."""
+        new = fixed_us if new_fixed_us is None else new_fixed_us
 
         def f(v: float) -> float:
-            return fixed_us + (v - fixed_us) * factor if v > fixed_us else v
+            if v > fixed_us:
+                return new + (v - fixed_us) * factor
+            return v * new / fixed_us if fixed_us > 0 else v
 
         return replace(
             self,
@@ -109,12 +116,6 @@ class FittedCosts:
             waited for its end, by wake kind (``taskgraph.replay.KernelWaits``).
         kernel_wake_ups: the counts it comes from: per wake kind, ``waited`` (started at
             a kernel's end) and ``shared`` (started while the kernel ran).
-        efficiency: the fraction of the host cores' time that did work while the
-            recorded host threads outnumbered them (``taskgraph.replay.sharing_rate``;
-            1: ideal processor sharing), as the fit undid it and the replay applies it
-            unless the machine gives its own.
-        efficiency_fit: how it was fitted (``given`` when not; the spans scored, the
-            oversubscribed ones, each candidate's spread).
         link: the fitted link, or None when the timeline had no copies.
         link_note: how the link was fitted, or why there is none.
         map_us: median device time of a map or unmap command (µs), for map tasks the
@@ -141,8 +142,6 @@ class FittedCosts:
     overheads: Overheads = field(default_factory=Overheads)
     kernel_waits: KernelWaits = field(default_factory=KernelWaits)
     kernel_wake_ups: dict[str, dict[str, int]] = field(default_factory=dict)
-    efficiency: float = 1.0
-    efficiency_fit: dict[str, Any] = field(default_factory=dict)
     link: Link | None = None
     link_note: str = ""
     map_us: float | None = None
@@ -246,88 +245,77 @@ class FittedCosts:
 
     def repartitioned(
         self,
-        names: Iterable[str],
-        scaling: Mapping[str, float] | None = None,
+        recorded: Mapping[str, Any],
+        description: Mapping[str, Any],
+        bandwidth_gb_s: float,
         fixed_us: float | None = None,
-    ) -> FittedCosts:
-        """Costs for a graph whose task families (``family[i]``, ``i`` = 0..n-1) have
-        other sizes than the recorded graph's: a graph built for another worker count.
-
-        Each part of a family costs a fixed ``f`` (calling the task: ``fixed_us``, by
-        default the median of the recording's cheapest CPU task, which bounds it) plus a
-        share of the family's work. A family of ``n1`` recorded parts, the mean of which
-        costs ``c``, rebuilt with ``n2`` parts costs per part ``f + (c - f) * (n1 / n2)
-        * (n2 / n1) ** alpha`` with ``alpha = scaling.get(family, 0)``: 0 when the
-        family's work stays the same however it is split, 1 when each part's work does
-        (the total grows with the parts). Tasks outside such families keep their costs.
-        """
-        scaling = scaling or {}
-        if fixed_us is None:
-            cpu = [tc.median_us for tc in self.tasks.values() if tc.kind == "cpu"]
-            fixed_us = min(cpu) if cpu else 0.0
-        names = list(names)
-        wanted: dict[str, list[str]] = defaultdict(list)
-        for n in names:
-            m = _PART_TASK.match(n)
-            if m:
-                wanted[m["family"]].append(n)
-        recorded: dict[str, list[str]] = defaultdict(list)
-        for n in self.tasks:
-            m = _PART_TASK.match(n)
-            if m:
-                recorded[m["family"]].append(n)
-        tasks = dict(self.tasks)
-        for fam, new in wanted.items():
-            old = recorded.get(fam)
-            if not old or len(old) == len(new):
-                continue
-            n1, n2 = len(old), len(new)
-            factor = (n1 / n2) * (n2 / n1) ** float(scaling.get(fam, 0.0))
-            mean = _mean_cost([self.tasks[o] for o in old])
-            fixed = min(fixed_us, mean.median_us) if mean.kind == "cpu" else 0.0
-            for o in old:
-                tasks.pop(o, None)
-            for n in new:
-                tasks[n] = mean.rescaled(factor, fixed)
-        return replace(self, tasks=tasks)
-
-    def estimated_families(
-        self, description: Mapping[str, Any], bandwidth_gb_s: float, fixed_us: float | None = None
     ) -> tuple[FittedCosts, dict[str, float]]:
-        """Costs for the CPU tasks of split families (``family[i]``) in the graph
-        ``description`` (a ``run.structure``, handle sizes included) that the recording
-        has no part of (a 1-worker recording has no merge): each part costs the fixed
-        ``f`` of :meth:`repartitioned` plus the bytes it touches over ``bandwidth_gb_s``,
-        a whole handle it reads or writes counting ``1/n`` of its bytes for a family of
-        ``n`` parts (the parts split its rows), a part label (``x[i/n]``) its own bytes.
-        Returns the costs and the estimate of each such task (µs)."""
+        """Costs for the graph ``description`` whose task families (``family[i]``, ``i`` =
+        0..n-1) have other sizes than the ``recorded`` graph's: a graph built for another
+        worker count (both are ``run.structure`` descriptions, handle sizes included).
+
+        Each CPU part of a family costs a fixed ``f`` (calling the task: ``fixed_us``, by
+        default the median of the recording's cheapest CPU task, which bounds it), plus
+        the bytes it touches (:func:`family_part_bytes`, in its own graph) over
+        ``bandwidth_gb_s``, plus a share ``C / n`` of the family's compute ``C``, which
+        stays the same however the family is split. ``C`` is fitted so that the recorded
+        parts are reproduced: a recorded part of cost ``c`` (µs, each quantile and step)
+        with fixed part ``f + b1 / bw`` gives ``C = n1 * (c - f - b1 / bw)``, so a rebuilt
+        part costs ``f + b2 / bw + (c - f - b1 / bw) * n1 / n2``. A recorded figure below
+        its fixed part is all fixed part, scaled by the fixed parts' ratio. Bytes that
+        split with the parts act as compute; bytes each part touches whole (a part that
+        zeroes a buffer of its own, a merge slice that reads every group's rows) grow
+        the family's total with ``n``. A CPU family the recording has no part of (the
+        merge of a 1-worker recording) costs ``f + b2 / bw`` a part (``C = 0``), listed
+        in the second value returned (task -> µs). GPU families are rescaled by
+        ``n1 / n2``, every figure. Tasks outside families keep their costs.
+        """
         if bandwidth_gb_s <= 0:
             raise ValueError(f"bandwidth_gb_s must be positive, got {bandwidth_gb_s!r}")
         if fixed_us is None:
             cpu = [tc.median_us for tc in self.tasks.values() if tc.kind == "cpu"]
             fixed_us = min(cpu) if cpu else 0.0
-        recorded = {m["family"] for n in self.tasks if (m := _PART_TASK.match(n))}
-        rows = description.get("tasks", [])
-        parts: dict[str, int] = defaultdict(int)
-        for t in rows:
+        us_per_byte = 1.0 / (bandwidth_gb_s * 1e3)
+        old_bytes, new_bytes = family_part_bytes(recorded), family_part_bytes(description)
+        wanted: dict[str, list[str]] = defaultdict(list)
+        for t in description.get("tasks", []):
             m = _PART_TASK.match(t["name"])
-            if m and t.get("affinity") == "cpu":
-                parts[m["family"]] += 1
-        handles = description.get("handles", {})
+            if m:
+                wanted[m["family"]].append(t["name"])
+        have: dict[str, list[str]] = defaultdict(list)
+        for n in self.tasks:
+            m = _PART_TASK.match(n)
+            if m:
+                have[m["family"]].append(n)
         tasks = dict(self.tasks)
         estimates: dict[str, float] = {}
-        for t in rows:
-            m = _PART_TASK.match(t["name"])
-            if not m or t["name"] in tasks or m["family"] in recorded or t.get("affinity") != "cpu":
+        for fam, new in wanted.items():
+            old = have.get(fam)
+            cpu = all(t in new_bytes for t in new)
+            if not old:
+                if not cpu:
+                    continue
+                for n in new:
+                    us = fixed_us + new_bytes[n] * us_per_byte
+                    estimates[n] = us
+                    tasks[n] = TaskCost(kind="cpu", work_us=[us] * len(QUANTILES), steps=0)
                 continue
-            n = parts[m["family"]]
-            nbytes = 0.0
-            for label in [*t.get("reads", []), *t.get("writes", [])]:
-                whole = "[" not in label
-                nbytes += label_bytes(label, handles) / (n if whole else 1)
-            us = fixed_us + nbytes / (bandwidth_gb_s * 1e3)
-            estimates[t["name"]] = us
-            tasks[t["name"]] = TaskCost(kind="cpu", work_us=[us] * len(QUANTILES), steps=0)
+            if len(old) == len(new):
+                continue
+            n1, n2 = len(old), len(new)
+            mean = _mean_cost([self.tasks[o] for o in old])
+            for o in old:
+                tasks.pop(o, None)
+            if mean.kind != "cpu" or not cpu:
+                for n in new:
+                    tasks[n] = mean.rescaled(n1 / n2)
+                continue
+            f = min(fixed_us, mean.median_us)
+            b1 = float(np.mean([old_bytes.get(o, 0.0) for o in old]))
+            for n in new:
+                tasks[n] = mean.rescaled(
+                    n1 / n2, f + b1 * us_per_byte, f + new_bytes[n] * us_per_byte
+                )
         return replace(self, tasks=tasks), estimates
 
     # -- JSON -----------------------------------------------------------------------------
@@ -345,8 +333,6 @@ class FittedCosts:
             },
             "kernel_waits": asdict(self.kernel_waits),
             "kernel_wake_ups": self.kernel_wake_ups,
-            "efficiency": self.efficiency,
-            "efficiency_fit": self.efficiency_fit,
             "link": None
             if self.link is None
             else {"bandwidth_gb_s": self.link.bandwidth_gb_s, "latency_us": self.link.latency_us},
@@ -409,8 +395,6 @@ class FittedCosts:
             overheads=overheads,
             kernel_waits=KernelWaits(**data.get("kernel_waits", {})),
             kernel_wake_ups={k: dict(v) for k, v in data.get("kernel_wake_ups", {}).items()},
-            efficiency=float(data.get("efficiency", 1.0)),
-            efficiency_fit=dict(data.get("efficiency_fit", {})),
             link=None if link is None else Link(link["bandwidth_gb_s"], link["latency_us"]),
             link_note=data.get("link_note", ""),
             map_us=data.get("map_us"),
@@ -446,9 +430,34 @@ class FittedCosts:
             "link_note": self.link_note,
             "overheads_us": self.to_dict()["overheads_us"],
             "kernel_waits": asdict(self.kernel_waits),
-            "efficiency": self.efficiency,
             "tasks": len(self.tasks),
         }
+
+
+def family_part_bytes(description: Mapping[str, Any]) -> dict[str, float]:
+    """The bytes each CPU task of a split family (``family[i]``) of the graph
+    ``description`` (a ``run.structure``, handle sizes included) touches per call: a
+    part label (``x[i/n]``) its own bytes, a whole handle read or written ``1/n`` of its
+    bytes for a family of ``n`` parts (the parts split its rows; a 1-part family touches
+    its whole handles whole)."""
+    rows = description.get("tasks", [])
+    handles = description.get("handles", {})
+    parts: dict[str, int] = defaultdict(int)
+    for t in rows:
+        m = _PART_TASK.match(t["name"])
+        if m and t.get("affinity") == "cpu":
+            parts[m["family"]] += 1
+    out: dict[str, float] = {}
+    for t in rows:
+        m = _PART_TASK.match(t["name"])
+        if not m or t.get("affinity") != "cpu":
+            continue
+        n = parts[m["family"]]
+        out[t["name"]] = sum(
+            label_bytes(label, handles) / (1 if "[" in label else n)
+            for label in [*t.get("reads", []), *t.get("writes", [])]
+        )
+    return out
 
 
 def _sync_group(kind: str) -> str | None:

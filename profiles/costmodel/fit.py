@@ -4,18 +4,18 @@ work under processor sharing, the overheads, and the link from the copies."""
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 
 import numpy as np
 
 from taskgraph import GPU_LANE_NAME, QUEUE_LANE_NAME
-from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes
+from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes, sharing_rate
 from taskgraph.task import task_family
 
 from ..stats import default_skip_steps, measured_steps
 from ..timeline import Event, Timeline
-from .contention import _Sharing, fit_efficiency
 from .costs import (
     _MEDIAN,
     QUANTILES,
@@ -40,6 +40,48 @@ from .overheads import (
 )
 
 
+class _Sharing:
+    """The processor-sharing rate of one step's recorded spans, integrated: ``work(s, e)``
+    is the work (s) a span ``[s, e)`` (ns) did at the recorded sharing
+    (``taskgraph.replay.sharing_rate``)."""
+
+    def __init__(self, demands: list[tuple[int, int, int]], host_cores: int | None):
+        self.host_cores = host_cores
+        if host_cores is None:
+            return
+        delta: dict[int, int] = defaultdict(int)
+        for s, e, d in demands:
+            if e > s and d > 0:
+                delta[s] += d
+                delta[e] -= d
+        self.times = sorted(delta)
+        self.cumulative = [0.0]
+        level = 0
+        for i, t in enumerate(self.times[:-1]):
+            level += delta[t]
+            rate = sharing_rate(level, host_cores)
+            self.cumulative.append(self.cumulative[-1] + rate * (self.times[i + 1] - t))
+
+    def _at(self, t: int) -> float:
+        times = self.times
+        if not times or t <= times[0]:
+            return float(t - (times[0] if times else 0))
+        i = bisect_left(times, t)
+        if i < len(times) and times[i] == t:
+            return self.cumulative[i]
+        if i >= len(times):
+            return self.cumulative[-1] + (t - times[-1])
+        # inside piece i-1: interpolate
+        t0, t1 = times[i - 1], times[i]
+        c0, c1 = self.cumulative[i - 1], self.cumulative[i]
+        return c0 + (c1 - c0) * (t - t0) / (t1 - t0)
+
+    def work(self, start: int, end: int, demand: int) -> float:
+        if self.host_cores is None or demand <= 0:
+            return (end - start) * 1e-9
+        return max(0.0, self._at(end) - self._at(start)) * 1e-9
+
+
 def task_kinds(timeline: Timeline) -> dict[str, str]:
     """Each task of the graph that ran (``Timeline.run.tasks``) with its replay kind:
     ``cpu``, ``kernel``, or the inserted task's kind (``Timeline.run.inserted``)."""
@@ -62,7 +104,6 @@ def fit_costs(
     host_cores: int | None = None,
     device_host_threads: int = 0,
     python_gil: bool = False,
-    efficiency: float | None = None,
 ) -> FittedCosts:
     """Fit a :class:`FittedCosts` to a threaded-executor timeline.
 
@@ -80,10 +121,6 @@ def fit_costs(
             of its other steps' (within what the timeline allows: no shorter than the
             time to the start of that thread's hold, no longer than the span); see
             :data:`GIL_HANDOFF_NS`.
-        efficiency: the fraction of the host cores' time that did work while more host
-            threads were busy than ``host_cores`` (``taskgraph.replay.sharing_rate``);
-            None: fitted (:func:`~profiles.costmodel.contention.fit_efficiency`), 1 where
-            nothing ran oversubscribed; 1.0: ideal processor sharing.
 
     Raises:
         ValueError: for a timeline the fit cannot use (no task metadata, a serial
@@ -137,41 +174,14 @@ def fit_costs(
     per_step: list[_OverheadSamples] = []
     # wake-ups that landed in a host-occupying kernel, by wake kind: waited for its end
     verdicts: dict[str, dict[str, int]] = {k: {"waited": 0, "shared": 0} for k in WAKE_KINDS}
-    prepared = []
-    for step, start, end in steps:
+    for index, (step, start, end) in enumerate(steps):
         evs = sorted(by_step.get(step, []), key=lambda e: (e.start_ns, e.end_ns))
         # Overheads are intervals of a thread running the scheduler's own code: found
         # first, they count as host demand (1) beside the spans, then are deflated.
         found = _step_overheads(evs, start, end, control, queue, workers)
         demands = [(e.start_ns, e.end_ns, demand(e)) for e in evs]
         demands += [(s, e, 1) for key, s, e, _ in found if key not in _NO_HOST_OVERHEADS]
-        prepared.append((evs, found, demands))
-    efficiency_fit: dict[str, object] = {"given": efficiency}
-    if efficiency is None:
-        scored = [
-            (
-                demands,
-                [
-                    (
-                        e.task if e.kind == "cpu" else f"{e.task}/{e.detail}",
-                        e.start_ns,
-                        e.end_ns,
-                        demand(e),
-                    )
-                    for e in evs
-                    if e.kind == "cpu" or (e.lane == queue and e.kind == "gpu_kernel")
-                ],
-            )
-            for evs, _, demands in prepared
-        ]
-        fitted, facts = fit_efficiency(scored, host_cores)
-        efficiency_fit.update(facts)
-        efficiency = 1.0 if fitted is None else fitted
-    efficiency_fit["efficiency"] = efficiency
-    for index, ((_, start, end), (evs, found, demands)) in enumerate(
-        zip(steps, prepared, strict=True)
-    ):
-        sharing = _Sharing(demands, host_cores, efficiency)
+        sharing = _Sharing(demands, host_cores)
         own = _OverheadSamples()
         kernels = (
             [(e.start_ns, e.end_ns) for e in evs if e.lane == queue and e.kind == "gpu_kernel"]
@@ -304,8 +314,6 @@ def fit_costs(
         overheads=overheads,
         kernel_waits=kernel_waits,
         kernel_wake_ups=verdicts,
-        efficiency=efficiency,
-        efficiency_fit=efficiency_fit,
         link=link,
         link_note=note,
         map_us=_median(map_times) if map_times else None,

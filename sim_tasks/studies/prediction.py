@@ -80,13 +80,6 @@ from ..model.scene import Scene, SceneError, load_scene
 #: a 20,000-disc version of it and a 250-disc scene: see docs/replay.md.
 THIS_MACHINE_LINK = Link(bandwidth_gb_s=15.8, latency_us=0.1)
 
-#: How a family of tasks' work changes with its number of parts when the step graph is
-#: rebuilt for another worker count (see ``FittedCosts.repartitioned``): each merge slice
-#: sums every group's local buffer over its rows, so its arithmetic stays the same per
-#: part (1.0), but its memory traffic does not: fitted from the bench scene's 2- and
-#: 3-worker recordings (7 rounds, 2 slices 61 us in all, 3 slices 74 us), 0.3 either way.
-FAMILY_SCALING = {"merge": 0.3}
-
 #: The preset machines' files, one per preset named by its stem (``this-machine`` aside:
 #: it is read from the machine hetsim runs on).
 MACHINE_DIR = Path(__file__).resolve().parent / "machines"
@@ -253,7 +246,7 @@ def replay_timeline(
         cpu_workers: worker count (default: the machine's, else the recorded one). For a
             simulation run with another count than recorded, the step graph is rebuilt
             for it from the scene (``scene``, default the recorded preset) and the costs
-            of its split task families are rescaled (:data:`FAMILY_SCALING`).
+            of its split task families are rescaled (``FittedCosts.repartitioned``).
         variability: ``steps`` (each replayed step takes every task's cost and the
             overheads from one recorded step drawn at random, reproducibly from ``seed``:
             the predicted steps vary as the recorded ones did, slow steps included),
@@ -319,11 +312,11 @@ def replay_timeline(
         loaded = _scene_for(timeline, scene)
         _check_same_graph(recorded.structure, _simulation_graph(loaded, recorded_workers, mode)[0])
         description, hints = _simulation_graph(loaded, workers, mode)
-        costs = costs.repartitioned([t["name"] for t in description["tasks"]], FAMILY_SCALING)
-        # a family the recording lacks (no merge with one worker): its bytes over the
-        # recording machine's memory copies (the fitted link, else this machine's)
+        # a split family's parts: a fixed call cost, the bytes each touches over the
+        # recording machine's memory copies (the fitted link, else this machine's) and
+        # a share of the family's compute (a family the recording lacks: none)
         memory_bw = (costs.link or THIS_MACHINE_LINK).bandwidth_gb_s
-        costs, estimated = costs.estimated_families(description, memory_bw)
+        costs, estimated = costs.repartitioned(recorded.structure, description, memory_bw)
         rebuilt = True
     link_source = "machine" if machine.link is not None else "recording"
     if mode == "copy" and machine.link is None and costs.link is None:

@@ -17,15 +17,14 @@ def delay(seconds: float) -> tuple:
     return ("delay", max(0.0, seconds), 0)
 
 
-def sharing_rate(demand: int, host_cores: int | None, efficiency: float = 1.0) -> float:
+def sharing_rate(demand: int, host_cores: int | None) -> float:
     """The speed (0 to 1) of each busy host thread while ``demand`` host threads of work
-    share ``host_cores`` cores: 1 while they fit, else ``efficiency * host_cores /
-    demand``. ``efficiency`` (0 to 1) is the fraction of the cores' time that does work
-    once runnable threads outnumber the cores (the rest goes on switching between them);
-    1 is ideal processor sharing. ``host_cores`` None: every thread has a core."""
+    share ``host_cores`` cores (ideal processor sharing): 1 while they fit, else
+    ``host_cores / demand``. ``host_cores`` None: every thread has a core. The one
+    definition the fit (``profiles.costmodel.fit``) and the replay's clock share."""
     if host_cores is None or demand <= host_cores:
         return 1.0
-    return efficiency * host_cores / demand
+    return host_cores / demand
 
 
 def work(seconds: float, demand: int) -> tuple:
@@ -41,17 +40,15 @@ class SimClock:
     until some process calls :meth:`wake`) or ``GIL`` (take the interpreter lock,
     waiting in line while another process holds it; :meth:`release_gil` gives it to the
     longest waiter). While ``D`` host threads of work are active, each progresses at
-    ``min(1, host_cores / D)``, or ``efficiency * host_cores / D`` with ``efficiency`` below
-    1 (:func:`sharing_rate`); work with demand 0 at full speed. With ``gil`` False the
-    lock is always free.
+    ``min(1, host_cores / D)`` (:func:`sharing_rate`); work with demand 0 at full speed.
+    With ``gil`` False the lock is always free.
     """
 
     EPS = 1e-13  # s: work left below this is done
 
-    def __init__(self, host_cores: int | None, gil: bool = False, efficiency: float = 1.0):
+    def __init__(self, host_cores: int | None, gil: bool = False):
         self.now = 0.0
         self.host_cores = host_cores
-        self.efficiency = efficiency
         self.gil = gil
         self.gil_holder: Any = None
         self._gil_waiters: deque[Any] = deque()
@@ -100,7 +97,7 @@ class SimClock:
             self._push(self.now + seconds, proc)
 
     def _rate(self) -> float:
-        return sharing_rate(sum(j[1] for j in self._jobs), self.host_cores, self.efficiency)
+        return sharing_rate(sum(j[1] for j in self._jobs), self.host_cores)
 
     def run(self) -> None:
         while self._timers or self._jobs:

@@ -133,15 +133,6 @@ class ReplayExecutor:
         self.unmodelled: dict[str, str] = {}
         self.steps_done = 0
 
-    def efficiency(self) -> float:
-        """The host cores' efficiency once threads outnumber them
-        (:func:`~taskgraph.replay.clock.sharing_rate`): the machine's, else the cost
-        model's (``efficiency``, as fitted), else 1."""
-        if self.machine.oversubscribed_efficiency is not None:
-            return self.machine.oversubscribed_efficiency
-        fitted = getattr(self.costs, "efficiency", None)
-        return float(fitted) if isinstance(fitted, (int, float)) else 1.0
-
     def lanes(self) -> tuple[str, ...]:
         """The threaded executor's lane names for this worker count."""
         return Lanes.threaded(self.cpu_workers).names
@@ -214,9 +205,7 @@ class ReplayExecutor:
         return completed
 
     def _simulate(self, steps: int, first_step: int, stop: threading.Event | None) -> int:
-        self._clock = clock = SimClock(
-            self.machine.host_cores, gil=self.machine.python_gil, efficiency=self.efficiency()
-        )
+        self._clock = clock = SimClock(self.machine.host_cores, gil=self.machine.python_gil)
         self._state: StepState | None = None
         self._step_start = 0.0
         self._step_bounds: dict[int, tuple[float, float]] = {}

@@ -80,10 +80,6 @@ class Machine:
             that replaces ``cpu_speed`` (CPU tasks) or ``gpu_speed`` (GPU kernels).
         zero_copy: the device works on host memory in place, so the zero-copy modes are possible
             (an APU, or PoCL's CPU device); False for a discrete GPU.
-        oversubscribed_efficiency: the fraction (0 to 1] of the host cores' time that does
-            work while more host threads are busy than ``host_cores`` (the rest goes on
-            switching between them: ``taskgraph.replay.sharing_rate``); None: as the cost
-            model fitted it from the recording (``FittedCosts.efficiency``), else 1.
         link: the copy link (copy mode); None: as fitted from the recording.
         map_us: device time of one map or unmap command in µs; None: as recorded.
         python_gil: model the interpreter lock the threads share (hetsim on CPython)
@@ -104,7 +100,6 @@ class Machine:
     gpu_speed: float = 1.0
     task_speed: Mapping[str, float] = field(default_factory=dict)
     zero_copy: bool = True
-    oversubscribed_efficiency: float | None = None
     link: Link | None = None
     map_us: float | None = None
     python_gil: bool = False
@@ -181,13 +176,6 @@ MACHINE_FIELDS = Table(
         Field("gpu_speed", _POSITIVE, default=OMIT, doc="speed of the device's kernels"),
         Field("task_speed", Entries(_POSITIVE, "task name"), default=OMIT, doc="per task"),
         Field("zero_copy", Boolean(), default=OMIT, doc="the device works on host memory"),
-        Field(
-            "oversubscribed_efficiency",
-            Number(low=0, low_open=True, high=1),
-            default=OMIT,
-            nullable=True,
-            doc="cores' useful fraction once threads outnumber them",
-        ),
         Field(
             "link",
             Table(
