@@ -291,9 +291,9 @@ class FittedCosts:
         estimates: dict[str, float] = {}
         for fam, new in wanted.items():
             old = have.get(fam)
-            cpu = all(t in new_bytes for t in new)
+            all_cpu = all(t in new_bytes for t in new)
             if not old:
-                if not cpu:
+                if not all_cpu:
                     continue
                 for n in new:
                     us = fixed_us + new_bytes[n] * us_per_byte
@@ -306,7 +306,7 @@ class FittedCosts:
             mean = _mean_cost([self.tasks[o] for o in old])
             for o in old:
                 tasks.pop(o, None)
-            if mean.kind != "cpu" or not cpu:
+            if mean.kind != "cpu" or not all_cpu:
                 for n in new:
                     tasks[n] = mean.rescaled(n1 / n2)
                 continue
