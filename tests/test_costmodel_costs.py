@@ -96,8 +96,8 @@ def test_the_recorded_part_count_keeps_its_costs():
 
 
 def test_a_part_cheaper_than_its_fixed_part_is_all_fixed_part():
-    # 30 µs recorded against a fixed part of 2 + (160 + 133) kB / 16 GB/s = 20.3 µs: fine;
-    # 15 µs is below it, so all of it scales with the fixed part (to 2 + 35 = 37 µs: x 1.82)
+    # 15 µs recorded, below its fixed part of 2 + (160 + 133) kB / 16 GB/s = 20.3 µs: all
+    # of it scales with the fixed part, to 2 + 560 kB / 16 GB/s = 37 µs (x 1.82)
     cost = TaskCost(kind="cpu", work_us=[15.0] * len(QUANTILES), steps=3)
     fitted = FittedCosts(tasks={f"ls[{i}]": cost for i in range(3)})
     costs, _ = fitted.repartitioned(family(3), family(1), BANDWIDTH_GB_S, fixed_us=FIXED_US)
