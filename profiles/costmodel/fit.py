@@ -11,7 +11,7 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 
 from taskgraph import GPU_LANE_NAME, QUEUE_LANE_NAME
-from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes
+from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes, sharing_rate
 from taskgraph.task import task_family
 
 from ..stats import default_skip_steps, measured_steps
@@ -42,7 +42,8 @@ from .overheads import (
 
 class _Sharing:
     """The processor-sharing rate of one step's recorded spans, integrated: ``work(s, e)``
-    is the work (s) a span ``[s, e)`` (ns) did at the recorded sharing."""
+    is the work (s) a span ``[s, e)`` (ns) did at the recorded sharing
+    (``taskgraph.replay.sharing_rate``)."""
 
     def __init__(self, demands: list[tuple[int, int, int]], host_cores: int | None):
         self.host_cores = host_cores
@@ -58,7 +59,7 @@ class _Sharing:
         level = 0
         for i, t in enumerate(self.times[:-1]):
             level += delta[t]
-            rate = min(1.0, host_cores / level) if level > 0 else 1.0
+            rate = sharing_rate(level, host_cores)
             self.cumulative.append(self.cumulative[-1] + rate * (self.times[i + 1] - t))
 
     def _at(self, t: int) -> float:
