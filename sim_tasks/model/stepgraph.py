@@ -368,9 +368,9 @@ class StepGraph:
             local = cl_kernels.chunk_local_size(parts, self.layout.compute_units)
             # One work item per chunk of discs: work-groups of one, so each chunk may
             # go to a compute unit of its own.
-            count = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, rows, Out("cell_of"))
+            counted = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, rows, Out("cell_of"))
             calls = [
-                KernelCall("count_chunks", (*count, Out("chunk_count")), self.grid_rows,
+                KernelCall("count_chunks", (*counted, Out("chunk_count")), self.grid_rows,
                            local=1),
                 KernelCall("chunk_totals", (In("chunk_count"), cells, rows, ranges,
                            Out("scan_sum")), parts, local=local),
@@ -390,7 +390,7 @@ class StepGraph:
         # cell_count is Out: counted up from zero, which it is at every step's start (it
         # starts so, and order_cells zeroes each count after the scan has read it;
         # Simulation.run zeroes it again after a failed run): no value enters the task.
-        count = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, Out("cell_of"))
+        count: tuple[Any, ...] = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, Out("cell_of"))
         count += (Out("rank_in_cell"), Out("cell_count"))
         scatter = (In("cell_of"), In("rank_in_cell"), In("cell_start"), i32(n))
         order = (In("cell_of"), In("cell_start"), In("scattered_idx"), i32(n))
