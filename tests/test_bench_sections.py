@@ -19,9 +19,13 @@ def test_paper_section_on_the_paper_scene(device):
     )
     section, figs = bench_paper(config, device)
     assert section["particles"] == [50_000, 512]
-    # grid: count, 2 scan kernels, scatter, in-cell sort; collision, guard's minima,
-    # integration (the double-buffered state needs no copy kernel)
-    assert figs[f"paper.{mode}.launches.kernels_per_step"]["value"] == 8
+    # grid: on a CPU device count, 2 scan kernels and scatter; on a GPU count, 2 scan
+    # kernels, scatter and the in-cell sort; collision, guard's minima, integration (the
+    # double-buffered state needs no copy kernel)
+    from sim_tasks.model.stepgraph import DeviceLayout
+
+    grid = 4 if DeviceLayout.of(device).shape == "chunks" else 5
+    assert figs[f"paper.{mode}.launches.kernels_per_step"]["value"] == grid + 3
     assert figs[f"paper.{mode}.reference_ms"]["value"] > 0
     assert section[mode]["critical_path_of_median_step"]
     assert section[mode]["device"] == device.name  # the device it was given

@@ -129,9 +129,13 @@ def test_results_carry_machine_versions_commit_and_every_section(results, device
         assert figs["paper.shared.launches.maps_per_step"]["value"] == 0
     assert figs["paper.mapped.launches.maps_per_step"]["value"] > 0
     assert figs["paper.copy.launches.copies_per_step"]["value"] > 0
-    # grid: count, 2 scan kernels, scatter, in-cell sort; collision, guard's minima,
-    # integration (the double-buffered state needs no copy kernel)
-    assert figs["paper.copy.launches.kernels_per_step"]["value"] == 8
+    # grid: on a CPU device count, 2 scan kernels and scatter; on a GPU count, 2 scan
+    # kernels, scatter and the in-cell sort; collision, guard's minima, integration (the
+    # double-buffered state needs no copy kernel)
+    from sim_tasks.model.stepgraph import DeviceLayout
+
+    grid = 4 if DeviceLayout.of(device).shape == "chunks" else 5
+    assert figs["paper.copy.launches.kernels_per_step"]["value"] == grid + 3
     for name in (
         "recording.fraction",
         "recording.model_fraction",

@@ -144,7 +144,8 @@ def device_grid(
     empty = lambda count: cl.Buffer(queue.context, MF.READ_WRITE, 4 * max(count, 1))  # noqa: E731
     cell_of, cell_start, sorted_idx = empty(n), empty(n_cells + 1), empty(n)
     if (shape or shape_for(queue.device)) == "chunks":
-        rows = grid_rows(n, queue.device.max_compute_units) if rows is None else rows
+        units = queue.device.max_compute_units
+        rows = grid_rows(n, units, n_cells) if rows is None else rows
         count = empty(rows * n_cells) if count is None else count
         one_each = ((rows,), (1,))
         i_rows = np.int32(rows)
@@ -307,7 +308,8 @@ def test_grid_matches_cpu_random_positions(queue, programs, cell, shape):
 @pytest.mark.parametrize("n_cells", [1, 2, 63, 64, 65, 1023, 1024, 1025, 4096 * 3 + 5, 139251])
 def test_block_scan_is_the_exclusive_prefix_sum_with_the_total_last(queue, programs, n_cells):
     """The "blocks" scan against numpy, for lengths around block boundaries (a block is
-    GROUP_SIZE * 4 cells) and the paper scene's grid, counts up to 50 a cell."""
+    GROUP_SIZE * 4 cells) and about the paper scene's grid (140,000 cells), counts up to
+    50 a cell."""
     program = programs["float", False]
     counts = np.random.default_rng(n_cells).integers(0, 50, n_cells).astype(np.int32)
     start = cl.Buffer(queue.context, MF.READ_WRITE, 4 * (n_cells + 1))
@@ -319,10 +321,10 @@ def test_block_scan_is_the_exclusive_prefix_sum_with_the_total_last(queue, progr
 @pytest.mark.parametrize("rows", [1, 2, 3])
 @pytest.mark.parametrize("n_cells", [1, 2, 63, 64, 65, 1025, 4096 * 3 + 5, 139251])
 def test_chunk_scan_gives_each_row_its_first_slots(queue, programs, n_cells, rows):
-    """The "chunks" scan against numpy, for lengths around the range boundaries and the
-    paper scene's grid: cell_start is the exclusive prefix sum of the cells' totals over
-    every row, and row u's count of cell c becomes the slot after the cell's members in
-    the cells below c and in rows below u."""
+    """The "chunks" scan against numpy, for lengths around the range boundaries and about
+    the paper scene's grid (140,000 cells): cell_start is the exclusive prefix sum of the
+    cells' totals over every row, and row u's count of cell c becomes the slot after the
+    cell's members in the cells below c and in rows below u."""
     program = programs["float", False]
     counts = np.random.default_rng(n_cells + rows).integers(0, 20, (rows, n_cells))
     counts = counts.astype(np.int32)
@@ -794,3 +796,13 @@ def test_compensated_walls_see_the_exact_radius_and_position(any_device, queue, 
     # 1e-5 is a round-off bound (the kind's factor); the plain one is the rounding of the
     # positions and radius themselves, a fixed 0.1.
     assert err_c < 1e-5 * ulp_factor(any_device) and err_p > 0.1
+
+
+def test_grid_rows_follow_the_units_within_the_discs_and_the_memory_cap():
+    from kernels.opencl import GRID_ROW_ENTRIES
+
+    assert grid_rows(50_000, 2, 140_000) == 2  # the paper scene on 2 cores
+    assert grid_rows(50_000, 64, 140_000) == GRID_ROW_ENTRIES // 140_000  # 29 rows
+    assert grid_rows(3, 8, 100) == 3  # no more chunks than discs
+    assert grid_rows(0, 8, 100) == 1
+    assert grid_rows(10**6, 16, 10**7) == 1  # a box of many cells: one row

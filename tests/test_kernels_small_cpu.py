@@ -84,12 +84,17 @@ class State:
 
 
 # -- the numba side ---------------------------------------------------------------------
-def cpu_grid(state):
+def cpu_grid(state, rows=1):
+    """The numba grid on scratch counts of ``rows`` rows of the cells full of garbage (as a
+    "chunks" GPU build leaves them): the first row comes back zero, the rest untouched."""
     n_cells = GRID_W * GRID_H
-    cell_of, count = np.zeros(state.n, np.int32), np.zeros(n_cells, np.int32)
+    cell_of = np.zeros(state.n, np.int32)
+    count = np.random.default_rng(rows).integers(-5, 900, rows * n_cells).astype(np.int32)
+    rest = count[n_cells:].copy()
     cell_start, sorted_idx = np.zeros(n_cells + 1, np.int32), np.zeros(state.n, np.int32)
     small_cpu.build_grid(state.pos, *state.grid_scalars, cell_of, count, cell_start, sorted_idx)
-    assert not count.any()  # left zero for the next build, as order_cells leaves it
+    assert not count[:n_cells].any()  # left zero for the next build, as order_cells leaves it
+    assert np.array_equal(count[n_cells:], rest)
     return cell_start, sorted_idx
 
 
@@ -210,9 +215,10 @@ def test_phases_agree_with_opencl(any_device, build, shear):
     force_ls = rng.normal(0.0, 1e-3, (state.n, 2)).astype(state.dtype)
     perm = rng.permutation(state.n).astype(np.int32)
     grid, (d_force, d_nearest), d_step = device_phases(any_device, state, force_ls, perm)
-    c_grid = cpu_grid(state)
-    np.testing.assert_array_equal(c_grid[0], grid[0])
-    np.testing.assert_array_equal(c_grid[1], grid[1])
+    for rows in (1, 2):  # exactly n_cells counts, or a "chunks" build's two rows
+        c_grid = cpu_grid(state, rows)
+        np.testing.assert_array_equal(c_grid[0], grid[0])
+        np.testing.assert_array_equal(c_grid[1], grid[1])
     force, nearest = cpu_collide(state, grid)
     f_tol, v_tol, x_tol = tolerances(state)
     assert_agree(any_device, force, d_force, f_tol)

@@ -53,6 +53,9 @@ def test_constants_match_their_sources():
 
     assert footprint.HOST_ALIGNMENT == HOST_ALIGNMENT
     assert footprint.NEAREST_CHUNK == simulation.NEAREST_CHUNK
+    from kernels.opencl import GRID_ROW_ENTRIES
+
+    assert footprint.GRID_ROW_ENTRIES == GRID_ROW_ENTRIES
     assert footprint.default_workers() == default_cpu_workers()
 
 

@@ -310,6 +310,7 @@ def test_each_step_leaves_the_block_grid_counts_zero_for_the_next_build(device, 
     The "chunks" build (a CPU device's) zeroes its rows itself and keeps no cell counts."""
     from sim_tasks.model import simulation
 
+    monkeypatch.setattr(simulation.cl_kernels, "shape_for", lambda dev: "chunks")
     assert "cell_count" not in Simulation(load_scene("pile"), cpu_workers=1, device=device).data
     monkeypatch.setattr(simulation.cl_kernels, "shape_for", lambda dev: "blocks")
     sim = Simulation(load_scene("pile"), cpu_workers=1, device=device)

@@ -62,9 +62,10 @@ def test_the_device_free_graph_is_the_bound_simulations(device, case):
     specs = {name: (spec.shape, spec.dtype) for name, spec in steps.handles.items()}
     assert specs == {name: (a.shape, a.dtype) for name, a in sim.data.items()}
     assert steps.describe() == describe_graph(sim.graph, sim.data)
-    # Without a device the graph is the same; only the scan's partial sums and the grid's
-    # rows of counts (one per compute unit) may differ.
-    free = StepGraph(scene, workers, compensate)
+    # Without a device, with the device's layout, the graph is the same; only the scan's
+    # partial sums and the grid's rows of counts (one per compute unit) may differ.
+    shape = DeviceLayout.of(device).shape
+    free = StepGraph(scene, workers, compensate, DeviceLayout(shape, cl_kernels.MAX_GROUP_SIZE))
     assert rows(free.graph) == rows(sim.graph) and free.graph.swaps == sim.graph.swaps
     assert set(free.handles) == set(steps.handles)
     sized = ("scan_sum", "chunk_count")
@@ -101,8 +102,8 @@ def test_derived_reads_and_writes_are_the_hand_written_ones(layout, compensate):
     keep = (lambda h: True) if compensate else (lambda h: "_lo" not in h)
     access = dict(GPU_ACCESS)
     if layout.shape == "chunks":
-        access["build_grid"] = (["pos_s"], ["cell_of", "chunk_count", "scan_sum", "cell_start"])
-        access["build_grid"][1].append("sorted_idx")
+        grid_writes = ["cell_of", "chunk_count", "scan_sum", "cell_start", "sorted_idx"]
+        access["build_grid"] = (["pos_s"], grid_writes)
     for name, (reads, writes) in access.items():
         task = steps.graph[name]
         assert list(task.reads) == [h for h in reads if keep(h)], name
@@ -276,3 +277,19 @@ def test_graph_and_replay_work_without_an_opencl_platform_and_run_says_why_not(t
     assert run.returncode == 2 and run.stdout == ""
     assert run.stderr.startswith("hetsim run: error: no OpenCL platform found")
     assert len(run.stderr.strip().splitlines()) == 1
+
+
+def test_a_recorded_layout_rebuilds_the_recorded_graph():
+    """The layout a run recorded, or for an older recording the one its handles show:
+    the rebuilt graph has the recorded grid build (a GPU's recording stays a GPU's)."""
+    scene = load_scene("paper")
+    for layout in (DeviceLayout("chunks", 1, 4), DeviceLayout("blocks", 256, 80)):
+        recorded = StepGraph(scene, 3, layout=layout).describe()
+        for given in (layout.as_dict(), None):  # recorded, or read off the handles
+            rebuilt = DeviceLayout.recorded(given, recorded["handles"])
+            assert rebuilt.shape == layout.shape
+            assert StepGraph(scene, 3, layout=rebuilt).describe()["tasks"] == recorded["tasks"]
+        if layout.shape == "chunks":
+            assert DeviceLayout.recorded(None, recorded["handles"]) == layout
+    with pytest.raises(GraphError, match="grid_layout: expected shape, group and compute_units"):
+        DeviceLayout.recorded({"shape": "chunks"}, {})

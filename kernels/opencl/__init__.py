@@ -2,9 +2,9 @@
 
 Sources (concatenated in this order): common.cl (REAL types, cell coordinate,
 pair and wall forces), grid.cl (uniform grid by counting sort, in two shapes:
-count_chunks, chunk_totals, chunk_scan, scatter_chunks; or fill_int, count_cells,
-scan_blocks, add_block_offsets, scatter, order_cells; the call sequences are
-documented at the top of grid.cl),
+count_chunks, chunk_totals, chunk_scan, scatter_chunks; or count_cells,
+scan_blocks, add_block_offsets, scatter, order_cells, with fill_int to zero the counts
+once; the call sequences are documented at the top of grid.cl),
 small.cl (collide_small, integrate_small) and reduce.cl (nearest_chunks or
 nearest_blocks). A second program, :func:`build_large_program`, holds the large-disc
 kernels: common.cl and large.cl (collide_large_large, integrate_large), the OpenCL
@@ -119,12 +119,18 @@ def chunk_plan(length, compute_units):
     return -(-int(length) // chunk), chunk
 
 
-def grid_rows(n, compute_units):
+GRID_ROW_ENTRIES = 1 << 22
+"""The most cell counts the "chunks" grid build keeps in all (16 MiB of ints): a box of
+many cells gets fewer rows (at least one) rather than a histogram per compute unit."""
+
+
+def grid_rows(n, compute_units, n_cells):
     """Chunks of discs of the "chunks" grid build (count_chunks, scatter_chunks): one
-    per compute unit (at most one per disc, at least one). Each is a histogram row of
-    every cell, zeroed and scanned at every build, so more rows than units cost more
-    than the balance they buy."""
-    return max(1, min(int(n), int(compute_units)))
+    per compute unit, at most one per disc and at most GRID_ROW_ENTRIES cells in all, at
+    least one. Each is a histogram row of every cell, zeroed and scanned at every build,
+    so more rows than units cost more than the balance they buy."""
+    by_memory = GRID_ROW_ENTRIES // max(1, int(n_cells))
+    return max(1, min(int(n), int(compute_units), by_memory))
 
 
 def chunk_local_size(chunks, compute_units):

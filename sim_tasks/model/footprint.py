@@ -45,6 +45,9 @@ NEAREST_CHUNK = 1024
 #: float64 and plain float32, with the "blocks" grid build (a GPU's); compensated float32
 #: adds ``pos_s_lo_next``, the "chunks" build (a CPU device's) has two fewer.
 SIMULATION_ARRAYS = 31
+#: ``kernels.opencl.GRID_ROW_ENTRIES``: the "chunks" grid build's cell counts in all, at most
+#: (a row of every cell per compute unit, fewer rows in a box of many cells).
+GRID_ROW_ENTRIES = 1 << 22
 #: Sites generated at a time when the small discs fill a lattice.
 LATTICE_CHUNK = 1 << 16
 #: Bytes of Python objects per byte of TOML text, an upper bound for data-like files.
@@ -118,7 +121,8 @@ def footprint(
     with a row per core for "chunks".
     """
     if grid_rows is None:
-        rows = max(1, min(size.n_small, os.cpu_count() or 1))
+        by_memory = GRID_ROW_ENTRIES // max(1, size.n_cells)
+        rows = max(1, min(size.n_small, os.cpu_count() or 1, by_memory))
         layouts = [footprint(size, cpu_workers, g) for g in (0, rows)]
         return max(layouts, key=lambda parts: parts["simulation"])
     workers = default_workers() if cpu_workers is None else cpu_workers

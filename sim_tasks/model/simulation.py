@@ -148,8 +148,9 @@ class Simulation:
         self.scene, self.cpu_workers = scene, workers
         self.real, self.compensated = steps.real, steps.compensated
         self.dt, self.zeta = steps.dt, steps.zeta
-        # The scan's and the guard reduction's shape (kernels.opencl.shape_for): serial
-        # chunks on a CPU device, work-groups in local memory on a GPU.
+        # The grid build's and the guard reduction's shape (kernels.opencl.shape_for):
+        # serial chunks on a CPU device, atomics and work-groups on a GPU.
+        self.layout = steps.layout
         self.shape = steps.layout.shape
         self.group, self.compute_units = steps.layout.group, steps.layout.compute_units
         self.cell, self.grid_w, self.grid_h = steps.cell, steps.grid_w, steps.grid_h
@@ -238,6 +239,8 @@ class Simulation:
             "dt": self.dt,
             "precision": self.scene.precision,
             "particles": {"small": self.scene.n_small, "large": self.scene.n_large},
+            # the graph's one device fact, so that a replay rebuilds this graph
+            "grid_layout": self.layout.as_dict(),
         }
         if self.placement is not None:
             meta["placement"] = self.placement.as_dict()

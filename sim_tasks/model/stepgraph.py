@@ -23,8 +23,10 @@ functions, compiled at their first call), each GPU task is a list of :class:`Ker
 declarations whose arguments say their access mode once (``taskgraph.In``, ``Out``...),
 its reads and writes derived from them (``taskgraph.kernel_access``). Binding the
 kernels to a device is ``sim_tasks.model.simulation``'s step. The device's only say in
-the graph is the scan's shape (:class:`DeviceLayout`), which sets the length of
-``scan_sum``.
+the graph is the shape of the grid build and the guard's reduction (:class:`DeviceLayout`):
+the grid's kernels and scratch handles (``build_grid``'s writes) and the length of
+``scan_sum``. A run records its layout, so that a replay rebuilds the same graph
+(:meth:`DeviceLayout.recorded`).
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from taskgraph.scheduler import describe_graph
 
 from .contact import time_step
 from .guard import check_state, energy_budget, guard_reads
+from .layout import DeviceLayout, KernelCall, grid_calls, grid_scratch
 from .phases import (
     PLACEABLE_PHASES,
     large_body,
@@ -83,30 +86,6 @@ def checked_workers(cpu_workers: Any) -> int:
 
 
 @dataclass(frozen=True)
-class DeviceLayout:
-    """How the scan and the guard's reduction are cut for a device
-    (``kernels.opencl.shape_for``): ``chunks`` (serial chunks, a CPU device, one per
-    compute unit's share) or ``groups`` (work-groups of ``group`` items in local memory,
-    a GPU). Without a device: chunks on one compute unit."""
-
-    shape: str = "chunks"
-    group: int = 1
-    compute_units: int = 1
-
-    @classmethod
-    def of(cls, device: Any) -> DeviceLayout:
-        """The layout of a ``taskgraph.Device`` (or of no device, for None)."""
-        if device is None:
-            return cls()
-        cl_device = device.cl_device
-        return cls(
-            cl_kernels.shape_for(cl_device),
-            cl_kernels.group_size([cl_device]),
-            cl_device.max_compute_units,
-        )
-
-
-@dataclass(frozen=True)
 class HandleSpec:
     """One handle of the data store: its shape, dtype and the value it starts with
     (``fill``, unless the initial state sets it: ``sim_tasks.model.state``)."""
@@ -118,24 +97,6 @@ class HandleSpec:
     @property
     def nbytes(self) -> int:
         return int(np.prod(self.shape, dtype=np.int64)) * self.dtype.itemsize
-
-
-@dataclass(frozen=True)
-class KernelCall:
-    """One kernel launch of a GPU task: the kernel's name, its arguments in order
-    (``taskgraph.In``/``Out``/``InOut``/``Unused`` for buffers, numpy scalars), and its
-    size: ``items`` work items in groups of the kernel's preferred size (element-wise),
-    ``groups`` work-groups of ``DeviceLayout.group`` items, or ``items`` items in groups
-    of ``local`` (the chunked kernels), from the program ``program`` names."""
-
-    kernel: str
-    args: tuple[Any, ...]
-    items: int = 0
-    groups: int | None = None
-    local: int | None = None
-    #: which program holds the kernel: ``small`` (``kernels.opencl.build_program``) or
-    #: ``large`` (``build_large_program``)
-    program: str = "small"
 
 
 def _unbound(ctx: Any) -> None:
@@ -151,7 +112,8 @@ class StepGraph:
             for ``taskgraph.default_cpu_workers()``.
         compensate: in float32, carry each position's rounding error (``*_lo`` handles,
             see ``sim_tasks.model.simulation``). No effect in float64.
-        layout: the device's cut of the scan (:class:`DeviceLayout`); None: no device.
+        layout: the device's shape of the grid build and the guard's reduction
+            (:class:`DeviceLayout`); None: no device.
         placeable: declare the phases that have a second implementation
             (:data:`PLACEABLE_PHASES`) as ``any`` tasks, for a ``taskgraph.Placement`` to
             pin: True for all of them, or a collection of their names (the others stay
@@ -192,7 +154,9 @@ class StepGraph:
             self.scan_parts, self.scan_chunk = cl_kernels.chunk_plan(
                 self.n_cells, self.layout.compute_units
             )
-            self.grid_rows = cl_kernels.grid_rows(scene.n_small, self.layout.compute_units)
+            self.grid_rows = cl_kernels.grid_rows(
+                scene.n_small, self.layout.compute_units, self.n_cells
+            )
         else:
             self.scan_parts = cl_kernels.n_scan_blocks(self.n_cells, self.layout.group)
         self.groups = min(workers, max(scene.n_large, 1))
@@ -258,17 +222,8 @@ class StepGraph:
         return {k: HandleSpec(shape, dt, fills.get(k, 0.0)) for k, (shape, dt) in shapes.items()}
 
     def _grid_scratch(self) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-        """The grid build's scratch handles, by shape (grid.cl): a histogram row of
-        ``n_cells`` ints per chunk of discs for "chunks"; for "blocks" the cell counts
-        and each disc's rank in its cell and slot before the in-cell sort."""
-        i32, n = np.dtype(np.int32), self.scene.n_small
-        if self.layout.shape == "chunks":
-            return {"chunk_count": ((self.grid_rows * self.n_cells,), i32)}
-        return {
-            "rank_in_cell": ((n,), i32),
-            "cell_count": ((self.n_cells,), i32),
-            "scattered_idx": ((n,), i32),
-        }
+        """The grid build's scratch handles (:func:`~sim_tasks.model.layout.grid_scratch`)."""
+        return grid_scratch(self.layout, self.scene.n_small, self.n_cells, self.grid_rows)
 
     def describe(self) -> dict[str, Any]:
         """The graph as ``taskgraph.scheduler.describe_graph`` writes it into a timeline,
@@ -360,46 +315,10 @@ class StepGraph:
 
     # -- GPU tasks -----------------------------------------------------------------------
     def _add_grid(self) -> None:
-        n, r, i32 = self.scene.n_small, self.real.type, np.int32
-        cells, w, h = i32(self.n_cells), i32(self.grid_w), i32(self.grid_h)
-        parts = self.scan_parts
-        if self.layout.shape == "chunks":
-            rows, ranges = i32(self.grid_rows), i32(self.scan_chunk)
-            local = cl_kernels.chunk_local_size(parts, self.layout.compute_units)
-            # One work item per chunk of discs: work-groups of one, so each chunk may
-            # go to a compute unit of its own.
-            counted = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, rows, Out("cell_of"))
-            calls = [
-                KernelCall("count_chunks", (*counted, Out("chunk_count")), self.grid_rows,
-                           local=1),
-                KernelCall("chunk_totals", (In("chunk_count"), cells, rows, ranges,
-                           Out("scan_sum")), parts, local=local),
-                KernelCall("chunk_scan", (InOut("chunk_count"), cells, rows, ranges,
-                           In("scan_sum"), Out("cell_start")), parts, local=local),
-                KernelCall("scatter_chunks", (In("cell_of"), i32(n), cells, rows,
-                           InOut("chunk_count"), Out("sorted_idx")), self.grid_rows, local=1),
-            ]  # fmt: skip
-            self._add_gpu("build_grid", calls, 5e-4)
-            return
-        scan = [
-            KernelCall("scan_blocks", (In("cell_count"), cells, Out("cell_start"),
-                       Out("scan_sum")), groups=parts),
-            KernelCall("add_block_offsets", (InOut("cell_start"), cells, In("scan_sum")),
-                       groups=parts),
-        ]  # fmt: skip
-        # cell_count is Out: counted up from zero, which it is at every step's start (it
-        # starts so, and order_cells zeroes each count after the scan has read it;
-        # Simulation.run zeroes it again after a failed run): no value enters the task.
-        count: tuple[Any, ...] = (In("pos_s"), i32(n), r(1.0 / self.cell), w, h, Out("cell_of"))
-        count += (Out("rank_in_cell"), Out("cell_count"))
-        scatter = (In("cell_of"), In("rank_in_cell"), In("cell_start"), i32(n))
-        order = (In("cell_of"), In("cell_start"), In("scattered_idx"), i32(n))
-        calls = [
-            KernelCall("count_cells", count, n),
-            *scan,
-            KernelCall("scatter", (*scatter, Out("scattered_idx")), n),
-            KernelCall("order_cells", (*order, Out("sorted_idx"), InOut("cell_count")), n),
-        ]
+        calls = grid_calls(
+            self.layout, self.scene.n_small, self.real.type(1.0 / self.cell), self.grid_w,
+            self.grid_h, self.grid_rows, self.scan_parts, self.scan_chunk,
+        )  # fmt: skip
         self._add_gpu("build_grid", calls, 5e-4)
 
     def _add_small_small(self) -> None:

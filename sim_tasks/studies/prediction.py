@@ -58,6 +58,7 @@ from profiles import (
     write_report,
 )
 from profiles.costmodel import FittedCosts, fit_costs
+from taskgraph import GraphError
 from taskgraph.replay import (
     MEMORY_MODES,
     ZERO_COPY_MODES,
@@ -176,11 +177,14 @@ def fit_timeline(timeline: Timeline, variability: str = "median", seed: int = 0)
 _GRAPHS: dict[tuple, tuple[dict, dict[str, float]]] = {}
 
 
-def _simulation_graph(scene: Scene, workers: int, mode: str) -> tuple[dict, dict[str, float]]:
+def _simulation_graph(
+    scene: Scene, workers: int, mode: str, layout: Any = None
+) -> tuple[dict, dict[str, float]]:
     """The step graph of ``scene`` for ``workers`` workers, as ``describe_graph`` writes it
     into a timeline, and its tasks' cost hints (s). Built without a device
-    (``sim_tasks.model.stepgraph``); ``mode`` does not change it (the replay plans the
-    mode's tasks). Kept per scene and worker count."""
+    (``sim_tasks.model.stepgraph``) with the recorded run's ``layout`` (a
+    ``DeviceLayout``; None: a CPU device's on one unit); ``mode`` does not change it (the
+    replay plans the mode's tasks). Kept per scene, worker count and layout."""
     from ..model.stepgraph import StepGraph
 
     key = (
@@ -192,11 +196,25 @@ def _simulation_graph(scene: Scene, workers: int, mode: str) -> tuple[dict, dict
         scene.small_radius,
         scene.precision,
         workers,
+        layout,
     )
     if key not in _GRAPHS:
-        steps = StepGraph(scene, cpu_workers=workers)
+        steps = StepGraph(scene, cpu_workers=workers, layout=layout)
         _GRAPHS[key] = (steps.describe(), {t.name: t.cost_hint for t in steps.graph})
     return _GRAPHS[key]
+
+
+def recorded_layout(recorded: Any) -> Any:
+    """The ``DeviceLayout`` a run (a ``profiles.RunDescription``) built its step graph
+    with: the one it recorded (``extra["grid_layout"]``), else read off its handles."""
+    from ..model.stepgraph import DeviceLayout
+
+    try:
+        return DeviceLayout.recorded(
+            recorded.extra.get("grid_layout"), (recorded.structure or {}).get("handles") or {}
+        )
+    except GraphError as exc:
+        raise InputFileError(f"the timeline's run: {exc}") from None
 
 
 def _scene_for(timeline: Timeline, scene: Scene | str | Path | None) -> Scene:
@@ -310,8 +328,10 @@ def replay_timeline(
     estimated: dict[str, float] = {}
     if workers != recorded_workers and recorded.scene is not None:
         loaded = _scene_for(timeline, scene)
-        _check_same_graph(recorded.structure, _simulation_graph(loaded, recorded_workers, mode)[0])
-        description, hints = _simulation_graph(loaded, workers, mode)
+        layout = recorded_layout(recorded)
+        built = _simulation_graph(loaded, recorded_workers, mode, layout)[0]
+        _check_same_graph(recorded.structure, built)
+        description, hints = _simulation_graph(loaded, workers, mode, layout)
         # a split family's parts: a fixed call cost, the bytes each touches over the
         # recording machine's memory copies (the fitted link, else this machine's) and
         # a share of the family's compute (a family the recording lacks: none)
