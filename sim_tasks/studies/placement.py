@@ -134,7 +134,9 @@ def round_steps(steps: int, rounds: int) -> list[int]:
     first round also runs the warm-up step, the measured ones are shared out as evenly as
     they go, the earlier rounds taking one more (never a round of none)."""
     if steps < 1 or rounds < 1:
-        raise ValueError(f"calibration needs 1 step and 1 round or more, got {steps}, {rounds}")
+        raise ValueError(
+            f"calibration needs 1 step and 1 round or more, got steps={steps}, rounds={rounds}"
+        )
     measured, warm = max(steps - 1, 0), min(steps, 1)
     rounds = max(1, min(rounds, measured))
     share = [measured // rounds + (1 if i < measured % rounds else 0) for i in range(rounds)]
