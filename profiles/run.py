@@ -73,6 +73,9 @@ class RunDescription:
             None: the graph had none).
         release, wait_first: how the threaded executor handed GPU results to CPU tasks
             (``taskgraph.ThreadedExecutor``; None: another executor).
+        grid_layout: the device's shape of the simulation's grid build (``shape``,
+            ``group``, ``compute_units``: ``sim_tasks.model.layout.DeviceLayout``), so that
+            a replay rebuilds the same graph (None: not recorded).
         extra: any other fact given at the run's start, by name.
     """
 
@@ -98,6 +101,7 @@ class RunDescription:
     placement: dict[str, str] | None = None
     release: str | None = None
     wait_first: bool | None = None
+    grid_layout: dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -166,10 +170,12 @@ class RunDescription:
         check("predicted", bool)
         check("cpu_workers", int)
         check("dt_s", int, float)
-        for name in ("device_memory", "structure", "clock", "machine", "replay", "placement"):
+        mappings = ("device_memory", "structure", "clock", "machine", "replay", "placement")
+        mappings += ("grid_layout",)
+        for name in mappings:
             check(name, Mapping)
         out: dict[str, Any] = dict(values)
-        for name in ("device_memory", "structure", "clock", "machine", "replay", "placement"):
+        for name in mappings:
             if out.get(name) is not None:
                 out[name] = dict(out[name])
         if out.get("dt_s") is not None:

@@ -441,13 +441,13 @@ def test_a_gpu_shaped_recording_rebuilds_with_its_own_grid_build(monkeypatch):
     monkeypatch.setattr(simulation.cl_kernels, "shape_for", lambda dev: "blocks")
     scene = replay_scene()
     recorded = run_scene(scene, 3, cpu_workers=2, mode="shared", progress=False).timeline
-    assert recorded.run.extra["grid_layout"]["shape"] == "blocks"
+    assert recorded.run.grid_layout["shape"] == "blocks"
     tl = replay_timeline(recorded, "this-machine", cpu_workers=1, scene=scene, steps=2)
     assert tl.run.replay["graph_rebuilt_for_workers"] is True
     grid = next(t for t in tl.run.structure["tasks"] if t["name"] == "build_grid")
     assert "rank_in_cell" in grid["writes"] and "chunk_count" not in grid["writes"]
     older = Timeline.from_dict(json.loads(json.dumps(recorded.to_dict())))
-    del older.run.extra["grid_layout"]
+    older.run = dataclasses.replace(older.run, grid_layout=None)
     replay_timeline(older, "this-machine", cpu_workers=1, scene=scene, steps=2)
 
 

@@ -32,7 +32,7 @@ class DeviceLayout:
     compute_units: int = 1
 
     def as_dict(self) -> dict[str, Any]:
-        """What a run records of it (``run.extra["grid_layout"]``)."""
+        """What a run records of it (``profiles.RunDescription.grid_layout``)."""
         return {"shape": self.shape, "group": self.group, "compute_units": self.compute_units}
 
     @classmethod

@@ -206,13 +206,11 @@ def _simulation_graph(
 
 def recorded_layout(recorded: Any) -> Any:
     """The ``DeviceLayout`` a run (a ``profiles.RunDescription``) built its step graph
-    with: the one it recorded (``extra["grid_layout"]``), else read off its handles."""
-    from ..model.stepgraph import DeviceLayout
+    with: the one it recorded (``grid_layout``), else read off its handles."""
+    from ..model.layout import DeviceLayout
 
     try:
-        return DeviceLayout.recorded(
-            recorded.extra.get("grid_layout"), (recorded.structure or {}).get("handles") or {}
-        )
+        return DeviceLayout.recorded(recorded.grid_layout, recorded.handles)
     except GraphError as exc:
         raise InputFileError(f"the timeline's run: {exc}") from None
 
