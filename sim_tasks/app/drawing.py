@@ -58,15 +58,22 @@ def planned_graph(steps: StepGraph, mode: str = "none") -> TaskGraph:
     With ``mode`` ``mapped`` or ``copy``, the graph that runs, with the memory mode's
     inserted tasks, planned as the memory policies plan them (``taskgraph.plan_replay``);
     ``shared`` is the device's best zero-copy mechanism, so it asks the device which
-    (SVM inserts no task; mapped buffers insert maps). ``none``: the graph as built.
+    (SVM inserts no task; mapped buffers insert maps), unless no task can run on the
+    device (a scene without small discs): then neither inserts a task, and no device is
+    asked. ``none``: the graph as built.
 
     Raises:
-        DeviceError: ``mode`` ``shared`` and no OpenCL device to ask.
+        DeviceError: ``mode`` ``shared``, a task that can run on the device, and no
+            OpenCL device to ask.
         GraphError: ``mode`` ``shared`` on a device without zero-copy memory.
     """
     if mode == "none":
         return steps.graph
-    memory = _shared_mechanism() if mode == "shared" else mode
+    if mode == "shared":
+        on_device = any(t.affinity.value in ("gpu", "any") for t in steps.graph)
+        memory = _shared_mechanism() if on_device else "svm"
+    else:
+        memory = mode
     return plan_replay(steps.describe(), memory).graph
 
 
