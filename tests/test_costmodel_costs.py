@@ -20,18 +20,17 @@ COMPUTE_US = 300.0  # the family's arithmetic, split among its parts
 FIXED_US = 2.0  # calling one part
 
 
-def family(parts):
-    """A ``run.structure`` with a family ``ls[i]`` of ``parts`` parts, each reading its
-    share of ``pos`` and writing a whole buffer of its own (``local[i/parts]``; one part
-    writes ``force`` itself), then a task ``use`` of their results."""
+def family(parts, affinity="cpu"):
+    """A ``run.structure`` with a family ``ls[i]`` of ``parts`` parts of ``affinity``,
+    each reading its share of ``pos`` and writing a whole buffer of its own
+    (``local[i/parts]``; one part writes ``force`` itself), then a task ``use`` of their
+    results."""
     own = [f"local[{i}/{parts}]" for i in range(parts)] if parts > 1 else ["force"]
     tasks = [
-        {"name": f"ls[{i}]", "affinity": "cpu", "reads": ["pos"], "writes": [own[i]], "after": []}
+        {"name": f"ls[{i}]", "affinity": affinity, "reads": ["pos"], "writes": [own[i]]}
         for i in range(parts)
     ]
-    tasks.append(
-        {"name": "use", "affinity": "cpu", "reads": ["local", "force"], "writes": [], "after": []}
-    )
+    tasks.append({"name": "use", "affinity": "cpu", "reads": ["local", "force"], "writes": []})
     handles = {
         "pos": [READ_BYTES, 1000],
         "local": [LOCAL_BYTES * parts, parts] if parts > 1 else [0, 0],
@@ -66,6 +65,8 @@ def test_a_part_touches_its_own_labels_whole_and_a_whole_handle_by_its_share():
     three = family_part_bytes(family(3))
     assert three == {f"ls[{i}]": pytest.approx(LOCAL_BYTES + READ_BYTES / 3) for i in range(3)}
     assert family_part_bytes(family(1)) == {"ls[0]": LOCAL_BYTES + READ_BYTES}
+    # where a part ran is its recorded kind, not its affinity: an ``any`` part counts too
+    assert family_part_bytes(family(3, affinity="any")) == three
 
 
 @pytest.mark.parametrize(("source", "target"), [(3, 1), (1, 3), (3, 2), (2, 3)])
@@ -84,8 +85,12 @@ def test_a_family_whose_parts_each_zero_a_buffer_is_reproduced_at_both_part_coun
         by_step = costs.tasks[name].work_by_step_us
         assert by_step and all(v == pytest.approx(true_part_us(target), abs=0.01) for v in by_step)
     # the family's total grows by the buffer each added part zeroes, and its call
-    total = {n: true_part_us(n) * n for n in (1, 3)}
-    assert total[3] - total[1] == pytest.approx(2 * (FIXED_US + LOCAL_BYTES / 16e3))
+    rebuilt_total = sum(costs.tasks[n].median_us for n in names)
+    recorded_total = sum(fitted.tasks[f"ls[{i}]"].median_us for i in range(source))
+    per_added_part = FIXED_US + LOCAL_BYTES / 16e3
+    assert rebuilt_total - recorded_total == pytest.approx(
+        (target - source) * per_added_part, abs=0.03
+    )
     assert costs.tasks["use"] == fitted.tasks["use"]
 
 
@@ -149,3 +154,61 @@ def test_a_gpu_family_splits_its_device_time():
     assert estimated == {}
     assert costs.tasks["g[2]"].median_us == pytest.approx(60.0)
     assert costs.tasks["g[2]"].commands == [["k", "gpu_kernel", pytest.approx(60.0)]]
+
+
+def test_a_cpu_family_keeps_its_fixed_part_whatever_its_parts_affinity():
+    # the rebuilt graph's parts may run on either side (``any``): they were recorded as
+    # CPU tasks, so they keep the call and the bytes, as ``cpu`` parts do
+    fitted, description = recorded(3)
+    for affinity in ("cpu", "any"):
+        costs, estimated = fitted.repartitioned(
+            recorded_structure=description,
+            description=family(1, affinity),
+            bandwidth_gb_s=BANDWIDTH_GB_S,
+            fixed_us=FIXED_US,
+        )
+        assert estimated == {}
+        assert costs.tasks["ls[0]"].median_us == pytest.approx(true_part_us(1), abs=0.01)
+
+
+def test_a_cpu_part_the_recorded_structure_lacks_is_refused():
+    fitted = FittedCosts(tasks={f"ls[{i}]": _cost(30.0) for i in range(3)})
+    with pytest.raises(ValueError, match=r"CPU task 'ls\[2\]' is not a task of the recorded"):
+        fitted.repartitioned(family(2), family(1), BANDWIDTH_GB_S, fixed_us=FIXED_US)
+
+
+def test_a_family_the_recording_lacks_gets_no_estimate_if_a_part_may_run_on_the_device():
+    fitted = FittedCosts(tasks={"solo": _cost(5.0)})
+    parts = [
+        {"name": f"merge[{i}]", "affinity": a, "reads": ["buf"], "writes": []}
+        for i, a in enumerate(("cpu", "any"))
+    ]
+    after = {"tasks": parts, "handles": {"buf": [400_000, 4]}}
+    costs, estimated = fitted.repartitioned({"tasks": []}, after, bandwidth_gb_s=10.0)
+    assert estimated == {} and set(costs.tasks) == {"solo"}
+
+
+def _figures(*work_us):
+    return TaskCost(
+        kind="cpu",
+        work_us=list(work_us),
+        commands=[["k", "gpu_kernel", 8.0]],
+        work_by_step_us=[work_us[0], None],
+    )
+
+
+def test_rescaled_replaces_the_fixed_part_and_scales_the_rest():
+    cost = _figures(1.0, 4.0, 10.0)
+    # above the fixed part of 4: new fixed 6 + (w - 4) * 0.5; below it: w * 6 / 4
+    scaled = cost.rescaled(0.5, fixed_us=4.0, new_fixed_us=6.0)
+    assert scaled.work_us == [1.5, 6.0, 9.0]
+    assert scaled.work_by_step_us == [1.5, None]
+    assert scaled.commands == [["k", "gpu_kernel", 4.0]]
+    assert cost.rescaled(0.5).work_us == [0.5, 2.0, 5.0]  # no fixed part: all scales
+
+
+def test_rescaled_with_no_fixed_part_adds_the_new_one_to_every_figure():
+    # a free recorded figure (0 µs) still costs the new fixed part
+    scaled = _figures(0.0, 4.0, 10.0).rescaled(0.5, fixed_us=0.0, new_fixed_us=3.0)
+    assert scaled.work_us == [3.0, 5.0, 8.0]
+    assert scaled.work_by_step_us == [3.0, None]

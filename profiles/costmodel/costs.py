@@ -82,19 +82,17 @@ class TaskCost:
         """``(p10, p90)`` of the work per step."""
         return self.work_us[_P10], self.work_us[_P90]
 
-    def rescaled(
-        self, factor: float, fixed_us: float = 0.0, new_fixed_us: float | None = None
-    ) -> TaskCost:
+    def rescaled(self, factor: float, fixed_us: float = 0.0, new_fixed_us: float = 0.0) -> TaskCost:
         """The same task with its work above a fixed part ``fixed_us`` times ``factor``
-        and the fixed part replaced by ``new_fixed_us`` (default: kept): ``new_fixed + (w
-        - fixed) * factor`` for each figure ``w`` (µs); a figure below ``fixed_us`` is all
-        fixed part, scaled by ``new_fixed / fixed``. Its commands scale by ``factor``."""
-        new = fixed_us if new_fixed_us is None else new_fixed_us
+        and the fixed part replaced by ``new_fixed_us``: ``new_fixed + (w - fixed) *
+        factor`` for each figure ``w`` (µs); with the defaults, every figure times
+        ``factor``. A figure below a positive ``fixed_us`` is all fixed part, scaled by
+        ``new_fixed / fixed``. Its commands scale by ``factor``."""
 
         def f(v: float) -> float:
-            if v > fixed_us:
-                return new + (v - fixed_us) * factor
-            return v * new / fixed_us if fixed_us > 0 else v
+            if v > fixed_us or fixed_us == 0:
+                return new_fixed_us + (v - fixed_us) * factor
+            return v * new_fixed_us / fixed_us
 
         return replace(
             self,
@@ -245,16 +243,19 @@ class FittedCosts:
 
     def repartitioned(
         self,
-        recorded: Mapping[str, Any],
+        recorded_structure: Mapping[str, Any],
         description: Mapping[str, Any],
         bandwidth_gb_s: float,
         fixed_us: float | None = None,
     ) -> tuple[FittedCosts, dict[str, float]]:
         """Costs for the graph ``description`` whose task families (``family[i]``, ``i`` =
-        0..n-1) have other sizes than the ``recorded`` graph's: a graph built for another
-        worker count (both are ``run.structure`` descriptions, handle sizes included).
+        0..n-1) have other sizes than the ``recorded_structure`` graph's: a graph built for
+        another worker count (both are ``run.structure`` descriptions, handle sizes
+        included).
 
-        Each CPU part of a family costs a fixed ``f`` (calling the task: ``fixed_us``, by
+        A family is a CPU family when its recorded parts are CPU tasks (their kind, not
+        the graph's affinity string: an ``any`` part that ran on a worker is one). Each
+        CPU part of a family costs a fixed ``f`` (calling the task: ``fixed_us``, by
         default the median of the recording's cheapest CPU task, which bounds it), plus
         the bytes it touches (:func:`family_part_bytes`, in its own graph) over
         ``bandwidth_gb_s``, plus a share ``C / n`` of the family's compute ``C``, which
@@ -267,8 +268,14 @@ class FittedCosts:
         zeroes a buffer of its own, a merge slice that reads every group's rows) grow
         the family's total with ``n``. A CPU family the recording has no part of (the
         merge of a 1-worker recording) costs ``f + b2 / bw`` a part (``C = 0``), listed
-        in the second value returned (task -> µs). GPU families are rescaled by
-        ``n1 / n2``, every figure. Tasks outside families keep their costs.
+        in the second value returned (task -> µs), when all its parts have affinity
+        ``cpu``; one with a ``gpu`` or ``any`` part, which may run on the device, gets no
+        cost here. GPU families are rescaled by ``n1 / n2``, every figure. Tasks outside
+        families keep their costs.
+
+        Raises:
+            ValueError: ``bandwidth_gb_s`` not positive, or a recorded CPU part that
+                ``recorded_structure`` lacks (a cost model fitted to another graph).
         """
         if bandwidth_gb_s <= 0:
             raise ValueError(f"bandwidth_gb_s must be positive, got {bandwidth_gb_s!r}")
@@ -276,12 +283,15 @@ class FittedCosts:
             cpu = [tc.median_us for tc in self.tasks.values() if tc.kind == "cpu"]
             fixed_us = min(cpu) if cpu else 0.0
         us_per_byte = 1.0 / (bandwidth_gb_s * 1e3)
-        old_bytes, new_bytes = family_part_bytes(recorded), family_part_bytes(description)
+        old_bytes = family_part_bytes(recorded_structure)
+        new_bytes = family_part_bytes(description)
         wanted: dict[str, list[str]] = defaultdict(list)
+        affinity: dict[str, str | None] = {}
         for t in description.get("tasks", []):
             m = _PART_TASK.match(t["name"])
             if m:
                 wanted[m["family"]].append(t["name"])
+                affinity[t["name"]] = t.get("affinity")
         have: dict[str, list[str]] = defaultdict(list)
         for n in self.tasks:
             m = _PART_TASK.match(n)
@@ -291,9 +301,8 @@ class FittedCosts:
         estimates: dict[str, float] = {}
         for fam, new in wanted.items():
             old = have.get(fam)
-            all_cpu = all(t in new_bytes for t in new)
             if not old:
-                if not all_cpu:
+                if not all(affinity[n] == "cpu" for n in new):
                     continue
                 for n in new:
                     us = fixed_us + new_bytes[n] * us_per_byte
@@ -306,12 +315,18 @@ class FittedCosts:
             mean = _mean_cost([self.tasks[o] for o in old])
             for o in old:
                 tasks.pop(o, None)
-            if mean.kind != "cpu" or not all_cpu:
+            if mean.kind != "cpu":
                 for n in new:
                     tasks[n] = mean.rescaled(n1 / n2)
                 continue
+            missing = [o for o in old if o not in old_bytes]
+            if missing:
+                raise ValueError(
+                    f"the cost model's CPU task {missing[0]!r} is not a task of the recorded "
+                    "structure: the costs were fitted to another graph"
+                )
             f = min(fixed_us, mean.median_us)
-            b1 = float(np.mean([old_bytes.get(o, 0.0) for o in old]))
+            b1 = float(np.mean([old_bytes[o] for o in old]))
             for n in new:
                 tasks[n] = mean.rescaled(
                     n1 / n2, f + b1 * us_per_byte, f + new_bytes[n] * us_per_byte
@@ -435,22 +450,23 @@ class FittedCosts:
 
 
 def family_part_bytes(description: Mapping[str, Any]) -> dict[str, float]:
-    """The bytes each CPU task of a split family (``family[i]``) of the graph
-    ``description`` (a ``run.structure``, handle sizes included) touches per call: a
-    part label (``x[i/n]``) its own bytes, a whole handle read or written ``1/n`` of its
-    bytes for a family of ``n`` parts (the parts split its rows; a 1-part family touches
-    its whole handles whole)."""
+    """The bytes each task of a split family (``family[i]``) of the graph
+    ``description`` (a ``run.structure``, handle sizes included) touches per call,
+    whatever its affinity (where it ran is its recorded kind): a part label (``x[i/n]``)
+    its own bytes, a whole handle read or written ``1/n`` of its bytes for a family of
+    ``n`` parts (the parts split its rows; a 1-part family touches its whole handles
+    whole)."""
     rows = description.get("tasks", [])
     handles = description.get("handles", {})
     parts: dict[str, int] = defaultdict(int)
     for t in rows:
         m = _PART_TASK.match(t["name"])
-        if m and t.get("affinity") == "cpu":
+        if m:
             parts[m["family"]] += 1
     out: dict[str, float] = {}
     for t in rows:
         m = _PART_TASK.match(t["name"])
-        if not m or t.get("affinity") != "cpu":
+        if not m:
             continue
         n = parts[m["family"]]
         out[t["name"]] = sum(
