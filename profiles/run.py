@@ -170,8 +170,8 @@ class RunDescription:
         check("predicted", bool)
         check("cpu_workers", int)
         check("dt_s", int, float)
-        mappings = ("device_memory", "structure", "clock", "machine", "replay", "placement")
-        mappings += ("grid_layout",)
+        mappings: tuple[str, ...] = ("device_memory", "structure", "clock", "machine")
+        mappings += ("replay", "placement", "grid_layout")
         for name in mappings:
             check(name, Mapping)
         out: dict[str, Any] = dict(values)

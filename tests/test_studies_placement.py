@@ -66,5 +66,5 @@ def test_calibration_rounds_share_the_steps_and_run_the_warm_up_first():
     assert round_steps(4, 3) == [2, 1, 1]
     assert round_steps(2, 3) == [2] and round_steps(1, 3) == [1]
     assert sum(round_steps(26, 4)) == 26
-    with pytest.raises(ValueError, match="1 step and 1 round or more, got 0, 3"):
+    with pytest.raises(ValueError, match="1 step and 1 round or more, got steps=0, rounds=3"):
         round_steps(0, 3)
