@@ -14,8 +14,8 @@ Choosing one, as StarPU's ``dmda`` does, from measured costs:
    recording every task's compute, dispatch and device time per side
    (:class:`SideCosts`). Each ``any`` task is then measured on both sides. The caller runs
    the steps on scratch data, so the calibration does not touch the run's results. A
-   task's cost is the median of its steps once the steps beyond :data:`OUTLIER_MADS`
-   median absolute deviations of the median are dropped (:func:`inliers`): a step another
+   task's cost is the median of its steps once the steps beyond ``OUTLIER_MADS``
+   median absolute deviations of the median are dropped (``taskgraph.samples``): a step another
    process slowed down does not move it.
 2. *Predict* (:func:`predict_step`): replay one placement's step on a machine with the
    measured costs (``taskgraph.replay``): the control thread's dispatches, the device
@@ -49,6 +49,7 @@ from .observer import Observer, SpanKind
 from .replay import FixedCosts, Link, Machine, ReplayExecutor, plan_replay
 from .replay.costs import Command, CostModel, Overheads
 from .replay.rebuild import handle_bytes
+from .samples import prediction_spread, robust_cost
 from .scheduler import describe_graph
 from .task import SIDES, Affinity
 
@@ -59,12 +60,6 @@ from .task import SIDES, Affinity
 #: with a coefficient of variation of 0.14-0.41 from 3 or 12 measured steps, 0.03-0.08
 #: from 24 and 0.06 from 48 (docs/simulation.md, "Placement"), at 0.5 s a side for 24.
 CALIBRATION_STEPS = 25
-#: Samples beyond this many median absolute deviations (scaled to a normal standard
-#: deviation) from a task's median are dropped before its cost is taken: a step another
-#: process preempted lies far out, while 99.7% of normal noise lies within 3.
-OUTLIER_MADS = 3.0
-#: The normal distribution's standard deviation over its median absolute deviation.
-_MAD_SCALE = 1.4826
 #: How much faster (a fraction of its step) a placement must be predicted than the start
 #: placement to replace it: below this the difference is within the replay's error.
 MARGIN = 0.02
@@ -204,32 +199,11 @@ class Placement:
 
 
 # -- measured costs -----------------------------------------------------------------------
-def inlier_mask(values: Sequence[float], mads: float = OUTLIER_MADS) -> list[bool]:
-    """For each of ``values``, whether it lies within ``mads`` scaled median absolute
-    deviations of their median. With no deviation (more than half the values equal) the
-    values off the median are the outliers; fewer than 3 values are all kept."""
-    if len(values) < 3:
-        return [True] * len(values)
-    mid = statistics.median(values)
-    spread = _MAD_SCALE * statistics.median(abs(v - mid) for v in values)
-    return [abs(v - mid) <= mads * spread for v in values]
-
-
-def inliers(values: Sequence[float], mads: float = OUTLIER_MADS) -> list[float]:
-    """``values`` without the outliers of :func:`inlier_mask`, in their order."""
-    return [v for v, keep in zip(values, inlier_mask(values, mads), strict=True) if keep]
-
-
-def robust_cost(values: Sequence[float], mads: float = OUTLIER_MADS) -> float:
-    """The median of :func:`inliers` of ``values`` (one task's samples, any unit)."""
-    return float(statistics.median(inliers(values, mads)))
-
-
 @dataclass
 class SideCosts:
-    """Measured costs per task and side, in seconds (:func:`robust_cost` of the measured steps):
-    ``cpu[task]`` a CPU task's compute, ``dispatch[task]`` and ``device[task]`` a GPU
-    task's enqueue on the control thread and its device commands."""
+    """Measured costs per task and side, in seconds (``taskgraph.samples.robust_cost`` of
+    the measured steps): ``cpu[task]`` a CPU task's compute, ``dispatch[task]`` and
+    ``device[task]`` a GPU task's enqueue on the control thread and its device commands."""
 
     cpu: dict[str, float] = field(default_factory=dict)
     dispatch: dict[str, float] = field(default_factory=dict)
@@ -256,7 +230,7 @@ class SideCosts:
 
 class CostRecorder(Observer):
     """Records every task's compute, dispatch and device time per step (an observer for
-    calibration runs); :meth:`costs` gives each task's :func:`robust_cost` of the steps
+    calibration runs); :meth:`costs` gives each task's ``robust_cost`` of the steps
     from step ``skip`` on."""
 
     wants_device_times = True
@@ -310,7 +284,7 @@ def calibrate(
     scratch data, reporting to ``observer``. It is called for ``start`` (default: every
     ``any`` task on the GPU) and for its flip, so each ``any`` task runs ``steps`` steps on
     each side; the first of each is dropped (warm-up). Returns each task's
-    :func:`robust_cost` per side."""
+    ``robust_cost`` per side."""
     start = start or Placement.uniform(graph, "gpu")
     merged = SideCosts()
     for placement in (start, start.flipped()):
@@ -513,15 +487,6 @@ class Choice:
         }
 
 
-def prediction_spread(draws: Sequence[float]) -> float:
-    """The spread of a placement's predicted steps under draws of calibration samples (s):
-    their interquartile range (0 for fewer than 2 draws)."""
-    if len(draws) < 2:
-        return 0.0
-    q1, _, q3 = statistics.quantiles(draws, n=4, method="inclusive")
-    return float(q3 - q1)
-
-
 def choose(
     graph: TaskGraph,
     predict: Callable[[Placement], float],
@@ -539,7 +504,7 @@ def choose(
     step. The best is chosen when predicted ``margin`` faster than ``start`` and, with
     ``confirm`` (a placement's predicted steps, s, under each of a fixed series of draws
     of the calibration samples), when its gain also exceeds the larger
-    :func:`prediction_spread` of the two placements' draws; else ``start``."""
+    ``taskgraph.samples.prediction_spread`` of the two placements' draws; else ``start``."""
     free = graph.unplaced()
     start = start or Placement.uniform(graph, "gpu")
     start.check(graph)

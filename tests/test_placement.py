@@ -22,13 +22,10 @@ from taskgraph.placement import (
     choose,
     crossing_transfers,
     heft,
-    inlier_mask,
-    inliers,
     predict_step,
-    prediction_spread,
-    robust_cost,
 )
 from taskgraph.replay import Link
+from taskgraph.samples import prediction_spread, robust_cost
 from taskgraph.task import Affinity
 from taskgraph.transfers import plan_copies
 
@@ -194,19 +191,6 @@ def test_the_search_keeps_the_start_within_the_margin():
 
 # -- calibration against disturbed steps -------------------------------------------------------
 CLEAN_US = [100.0, 103.0, 98.0, 101.0, 99.0, 102.0, 97.0, 100.5]
-
-
-def test_an_outlying_sample_does_not_move_the_robust_cost():
-    disturbed = [*CLEAN_US[:3], 2500.0, *CLEAN_US[3:]]
-    assert inliers(disturbed) == CLEAN_US
-    assert robust_cost(disturbed) == robust_cost(CLEAN_US) == pytest.approx(100.25)
-    # the plain median moves
-    assert float(np.median(disturbed)) != robust_cost(CLEAN_US)
-    # a slow sample within the spread is kept; few samples are kept as they are
-    assert all(inlier_mask([*CLEAN_US, 104.0]))
-    assert inliers([1.0, 50.0]) == [1.0, 50.0]
-    # no spread at all: what differs from the majority is the outlier
-    assert inliers([5.0, 5.0, 5.0, 9.0]) == [5.0, 5.0, 5.0]
 
 
 #: Synthetic compute (CPU) or device (GPU) seconds per (task, side); a is faster on the

@@ -27,7 +27,6 @@ from profiles.costmodel import QUANTILES, FittedCosts, TaskCost
 from taskgraph import Machine, Observers, Placement
 from taskgraph.placement import (
     CALIBRATION_STEPS,
-    OUTLIER_MADS,
     Choice,
     CostRecorder,
     PlacedCosts,
@@ -35,10 +34,10 @@ from taskgraph.placement import (
     choose,
     crossing_transfers,
     heft,
-    inlier_mask,
     predict_step,
 )
 from taskgraph.replay import replay_memory
+from taskgraph.samples import OUTLIER_MADS, inlier_mask
 
 from ..app.outputs import write_json
 from ..model.phases import PLACEABLE_PHASES, SMALL_PHASES
