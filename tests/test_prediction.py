@@ -451,6 +451,16 @@ def test_a_gpu_shaped_recording_rebuilds_with_its_own_grid_build(monkeypatch):
     replay_timeline(older, "this-machine", cpu_workers=1, scene=scene, steps=2)
 
 
+def test_a_cost_model_for_another_graph_is_one_line_for_another_worker_count(recordings):
+    scene, runs = recordings
+    costs = fit_costs(runs["shared"])
+    costs.tasks["collide_ls[7]"] = costs.tasks["collide_ls[0]"]  # a part this graph lacks
+    with pytest.raises(
+        InputFileError, match=r"cannot rebuild the costs for cpu_workers=1: .*ls\[7\]"
+    ):
+        replay_timeline(runs["shared"], "this-machine", cpu_workers=1, scene=scene, costs=costs)
+
+
 def test_another_worker_count_needs_the_recorded_graph(recordings):
     scene, runs = recordings
     changed = Timeline.from_dict(json.loads(json.dumps(runs["shared"].to_dict())))

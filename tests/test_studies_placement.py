@@ -59,6 +59,28 @@ def test_undisturbed_costs_are_kept_as_fitted():
     assert without_outliers(raw) == raw
 
 
+def test_a_disturbed_steps_overheads_take_the_others_median():
+    """A wake-up latency 20 times the others in one step is replaced by the others'
+    median; a field no step disturbs, and a field only some steps have, stay as fitted."""
+    raw = fitted(CLEAN_US)
+    latency = [30e-6, 31e-6, 29e-6, 600e-6, 30.5e-6, 30e-6, 29.5e-6, 31e-6]
+    raw = FittedCosts(
+        tasks=raw.tasks,
+        step_numbers=raw.step_numbers,
+        overheads_by_step=[
+            {"wake_s": w, "loop_s": 5e-6 + i * 1e-7, **({"late_s": 1e-6} if i < 2 else {})}
+            for i, w in enumerate(latency)
+        ],
+    )
+    steady = without_outliers(raw).overheads_by_step
+    others = [w for i, w in enumerate(latency) if i != 3]
+    assert steady[3]["wake_s"] == pytest.approx(float(np.median(others)))
+    assert [o["wake_s"] for i, o in enumerate(steady) if i != 3] == others
+    assert [o["loop_s"] for o in steady] == [o["loop_s"] for o in raw.overheads_by_step]
+    assert [o.get("late_s") for o in steady] == [o.get("late_s") for o in raw.overheads_by_step]
+    assert raw.overheads_by_step[3]["wake_s"] == 600e-6  # the fitted costs are not changed
+
+
 def test_calibration_rounds_share_the_steps_and_run_the_warm_up_first():
     from sim_tasks.studies.placement import round_steps
 

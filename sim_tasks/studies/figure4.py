@@ -169,7 +169,8 @@ def run_figure4(
     # PoCL reads its thread cap once, when it loads: confine it as the runs will
     # (run_scene) before this first device use.
     confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
-    device = open_device(device_name) if scene.n_small else None
+    # A placement may put the large-disc phases on the device: one is opened for it too.
+    device = open_device(device_name) if scene.n_small or placement is not None else None
     if device is not None and not device.zero_copy:
         raise DeviceError(
             f"figure4 compares zero-copy shared memory with copies, and {device.name} has "

@@ -80,9 +80,12 @@ def _without_outlying(
 
 def without_outliers(fitted: FittedCosts, mads: float = OUTLIER_MADS) -> FittedCosts:
     """``fitted`` with each task's work and dispatch taken from its steps within ``mads``
-    scaled median absolute deviations of its median (``taskgraph.placement.inlier_mask``):
+    scaled median absolute deviations of its median (``taskgraph.samples.inlier_mask``):
     their quantiles, the others None in the per-step values, the device commands scaled
-    to the new median. Tasks measured in fewer than 3 steps are kept as fitted."""
+    to the new median. Tasks measured in fewer than 3 steps are kept as fitted. Each
+    per-step overhead (a wake-up latency, the control loop, ...) outlying among the
+    steps' values is replaced by the median of the others, so that a disturbed step's
+    overheads do not widen the predictions drawn from the steps either."""
     tasks: dict[str, TaskCost] = {}
     for name, tc in fitted.tasks.items():
         work_us, work_by_step = _without_outlying(tc.work_us, tc.work_by_step_us, mads)
@@ -100,7 +103,24 @@ def without_outliers(fitted: FittedCosts, mads: float = OUTLIER_MADS) -> FittedC
             dispatch_by_step_us=dispatch_by_step,
             commands=[[lab, kind, us * scale] for lab, kind, us in tc.commands],
         )
-    return replace(fitted, tasks=tasks)
+    return replace(fitted, tasks=tasks, overheads_by_step=_steady_overheads(fitted, mads))
+
+
+def _steady_overheads(fitted: FittedCosts, mads: float) -> list[dict[str, float]]:
+    """``fitted.overheads_by_step`` with each field's outlying values (among the steps
+    that have the field) replaced by the median of its others."""
+    steps = [dict(own) for own in fitted.overheads_by_step]
+    for key in sorted({k for own in steps for k in own}):
+        having = [own for own in steps if key in own]
+        keep = inlier_mask([own[key] for own in having], mads)
+        kept = [own[key] for own, k in zip(having, keep, strict=True) if k]
+        if len(kept) == len(having):
+            continue
+        typical = statistics.median(kept)
+        for own, k in zip(having, keep, strict=True):
+            if not k:
+                own[key] = typical
+    return steps
 
 
 def hand_placement(scene: Scene, phases: str = "all") -> Placement:

@@ -334,7 +334,12 @@ def replay_timeline(
         # recording machine's memory copies (the fitted link, else this machine's) and
         # a share of the family's compute (a family the recording lacks: none)
         memory_bw = (costs.link or THIS_MACHINE_LINK).bandwidth_gb_s
-        costs, estimated = costs.repartitioned(recorded.structure, description, memory_bw)
+        try:
+            costs, estimated = costs.repartitioned(recorded.structure, description, memory_bw)
+        except ValueError as exc:  # a cost model given for another graph
+            raise InputFileError(
+                f"cannot rebuild the costs for cpu_workers={workers}: {exc}"
+            ) from None
         rebuilt = True
     link_source = "machine" if machine.link is not None else "recording"
     if mode == "copy" and machine.link is None and costs.link is None:
