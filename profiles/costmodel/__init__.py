@@ -19,26 +19,41 @@ Where threads shared the host's cores with each other and with the device (PoCL'
 device on a small machine), pass ``host_cores`` and ``device_host_threads``: every span's
 duration is then converted to the work it would have taken alone, assuming processor
 sharing (while ``D`` host threads were busy, each progressed at ``min(1, host_cores /
-D)``), which the replay applies again under its own schedule.
+D)``), which the replay applies again under its own schedule. A CPU task's span is
+converted instead by a slowdown curve fitted from the recording's own CPU spans
+(:func:`cpu_slowdown`: by a kernel beside it or not and 0, 1 or 2 other busy CPU tasks),
+which the replay applies to CPU tasks in place of sharing.
 
 Times are seconds in the API, µs in the JSON (:meth:`FittedCosts.save`).
 """
 
 from .costs import FORMAT, QUANTILES, SYNC_PREFIXES, VARIABILITIES, VERSION, FittedCosts, TaskCost
-from .fit import KERNEL_FREE_FRACTION, cpu_contention, fit_costs, fit_link, task_kinds
+from .contention import (
+    KERNEL_FREE_FRACTION,
+    MIN_SPANS,
+    cpu_bins,
+    cpu_contention,
+    cpu_slowdown,
+    curve_work,
+)
+from .fit import fit_costs, fit_link, task_kinds
 from .overheads import GIL_HANDOFF_NS
 
 __all__ = [
     "FORMAT",
     "GIL_HANDOFF_NS",
     "KERNEL_FREE_FRACTION",
+    "MIN_SPANS",
     "QUANTILES",
     "SYNC_PREFIXES",
     "VARIABILITIES",
     "VERSION",
     "FittedCosts",
     "TaskCost",
+    "cpu_bins",
     "cpu_contention",
+    "cpu_slowdown",
+    "curve_work",
     "fit_costs",
     "fit_link",
     "task_kinds",

@@ -131,6 +131,9 @@ class FittedCosts:
             ``steps`` (each replayed step takes every task's cost, and the overheads,
             from one recorded step drawn at random: a step slowed down as a whole, by a
             busy machine, stays so).
+        cpu_slowdown: a CPU task's slowdown by what ran beside it
+            (:func:`~profiles.costmodel.cpu_slowdown`; empty: processor sharing), which
+            the replay applies (``taskgraph.replay.SimClock``).
         step_numbers: the measured steps of the recording, in order.
         overheads_by_step: per measured step, the overheads fitted from that step alone
             (field name -> s; fields with no sample in the step are left out).
@@ -144,6 +147,7 @@ class FittedCosts:
     link_note: str = ""
     map_us: float | None = None
     sync_dispatch_us: dict[str, float] = field(default_factory=dict)
+    cpu_slowdown: dict[str, float] = field(default_factory=dict)
     recorded: dict[str, Any] = field(default_factory=dict)
     variability: str = "median"
     seed: int = 0
@@ -354,6 +358,7 @@ class FittedCosts:
             "link_note": self.link_note,
             "map_us": self.map_us,
             "sync_dispatch_us": self.sync_dispatch_us,
+            "cpu_slowdown": self.cpu_slowdown,
             "tasks": {
                 name: {
                     "kind": t.kind,
@@ -414,6 +419,7 @@ class FittedCosts:
             link_note=data.get("link_note", ""),
             map_us=data.get("map_us"),
             sync_dispatch_us=dict(data.get("sync_dispatch_us", {})),
+            cpu_slowdown={k: float(v) for k, v in data.get("cpu_slowdown", {}).items()},
             recorded=dict(data.get("recorded", {})),
             variability=data.get("variability", "median"),
             seed=int(data.get("seed", 0)),

@@ -16,6 +16,7 @@ from taskgraph.task import task_family
 
 from ..stats import default_skip_steps, measured_steps
 from ..timeline import Event, Timeline
+from .contention import cpu_slowdown, curve_work
 from .costs import (
     _MEDIAN,
     QUANTILES,
@@ -104,6 +105,7 @@ def fit_costs(
     host_cores: int | None = None,
     device_host_threads: int = 0,
     python_gil: bool = False,
+    slowdown: bool = True,
 ) -> FittedCosts:
     """Fit a :class:`FittedCosts` to a threaded-executor timeline.
 
@@ -121,6 +123,10 @@ def fit_costs(
             of its other steps' (within what the timeline allows: no shorter than the
             time to the start of that thread's hold, no longer than the span); see
             :data:`GIL_HANDOFF_NS`.
+        slowdown: with ``host_cores``, fit a CPU task's slowdown by what ran beside it
+            (:func:`~profiles.costmodel.cpu_slowdown`) and take each CPU span's work as
+            its duration under that curve (:func:`~profiles.costmodel.curve_work`);
+            False: under processor sharing, as every other span.
 
     Raises:
         ValueError: for a timeline the fit cannot use (no task metadata, a serial
@@ -172,6 +178,11 @@ def fit_costs(
     commands: dict[str, list[list[tuple[str, str, float]]]] = defaultdict(list)
     launch: dict[str, list[float]] = defaultdict(list)
     per_step: list[_OverheadSamples] = []
+    curve = (
+        cpu_slowdown(timeline, skip_steps, host_kernels=device_host_threads > 0)
+        if slowdown and host_cores is not None
+        else {}
+    )
     # wake-ups that landed in a host-occupying kernel, by wake kind: waited for its end
     verdicts: dict[str, dict[str, int]] = {k: {"waited": 0, "shared": 0} for k in WAKE_KINDS}
     for index, (step, start, end) in enumerate(steps):
@@ -205,11 +216,24 @@ def fit_costs(
         device: dict[str, list[Event]] = defaultdict(list)
         dispatch_span: dict[str, tuple[int, int]] = {}
         held = _gil_holds(evs, start, end, control, workers) if python_gil else {}
+        cpu_busy = [(e.start_ns, e.end_ns, e.lane) for e in evs if e.kind == "cpu"]
+
+        def shared(a: int, b: int, sharing: _Sharing = sharing) -> float:
+            return sharing.work(a, b, 1)
+
         for e in evs:
             if e.kind == "cpu":
                 lower = _gil_delayed_from(e, held) if python_gil else None
-                whole = sharing.work(e.start_ns, e.end_ns, 1)
-                least = whole if lower is None else sharing.work(e.start_ns, lower, 1)
+                if curve:
+                    whole = curve_work(e, kernels, cpu_busy, curve, shared)
+                    least = (
+                        whole
+                        if lower is None
+                        else curve_work(e, kernels, cpu_busy, curve, shared, end_ns=lower)
+                    )
+                else:
+                    whole = sharing.work(e.start_ns, e.end_ns, 1)
+                    least = whole if lower is None else sharing.work(e.start_ns, lower, 1)
                 cpu_spans[e.task].append((index, least, whole, lower is not None))
             elif e.kind == "dispatch" and e.lane == control:
                 per_dispatch[e.task] += sharing.work(e.start_ns, e.end_ns, 1)
@@ -321,6 +345,7 @@ def fit_costs(
         recorded=recorded,
         step_numbers=[n for n, _, _ in steps],
         overheads_by_step=overheads_by_step,
+        cpu_slowdown=curve,
     )
 
 
@@ -377,64 +402,3 @@ def fit_link(
     if not math.isfinite(slope) or slope <= 0:
         return None, f"{how}: no positive bandwidth fits; take it from a machine description"
     return Link(float(1.0 / slope / 1e9), 0.0), f"{how}; latency not separable, set to 0"
-
-
-#: A CPU span overlapped by kernels for less than this fraction of it ran beside none;
-#: for more than ``1 - KERNEL_FREE_FRACTION``, beside kernels throughout.
-KERNEL_FREE_FRACTION = 0.05
-
-
-def cpu_contention(
-    timeline: Timeline, skip_steps: int | None = None
-) -> dict[str, dict[str, dict[str, float]]]:
-    """The recorded durations of each CPU task family, by what ran beside each span: the
-    data against which to judge the fit's processor-sharing rule.
-
-    A span's ``kernel`` is ``none`` (device kernels overlapped less than
-    :data:`KERNEL_FREE_FRACTION` of it), ``throughout`` (all but that fraction) or
-    ``partly`` (kernels started, ended or paused inside it); its ``others`` is the time the
-    other lanes' CPU tasks and dispatches were busy during it, over its length, rounded
-    (0, 1, 2; more counts as 2). Returns ``{family: {"<kernel>/<others>": {"n": spans,
-    "median_us": median duration (µs)}}}`` over the measured steps (``skip_steps`` as in
-    :func:`fit_costs`), families and keys in sorted order.
-    """
-    if skip_steps is None:
-        skip_steps = default_skip_steps(timeline)
-    numbers = {s for s, _, _ in measured_steps(timeline, skip_steps)}
-    queue = timeline.lanes.index(QUEUE_LANE_NAME) if QUEUE_LANE_NAME in timeline.lanes else -1
-    by_step: dict[int, list[Event]] = defaultdict(list)
-    for e in timeline.events:
-        if e.step in numbers:
-            by_step[e.step].append(e)
-
-    def overlap(a: int, b: int, spans: Iterable[tuple[int, int]]) -> int:
-        return sum(max(0, min(b, e) - max(a, s)) for s, e in spans)
-
-    durations: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
-    for evs in by_step.values():
-        kernels = [
-            (e.start_ns, e.end_ns) for e in evs if e.lane == queue and e.kind == "gpu_kernel"
-        ]
-        for e in evs:
-            length = e.end_ns - e.start_ns
-            if e.kind != "cpu" or length <= 0:
-                continue
-            covered = overlap(e.start_ns, e.end_ns, kernels) / length
-            kernel = (
-                "none"
-                if covered < KERNEL_FREE_FRACTION
-                else "throughout"
-                if covered > 1 - KERNEL_FREE_FRACTION
-                else "partly"
-            )
-            busy = [
-                (x.start_ns, x.end_ns)
-                for x in evs
-                if x.kind in ("cpu", "dispatch") and x.lane != e.lane
-            ]
-            others = min(2, round(overlap(e.start_ns, e.end_ns, busy) / length))
-            durations[task_family(e.task)][f"{kernel}/{others}"].append(length * 1e-3)
-    return {
-        family: {key: {"n": len(v), "median_us": _median(v)} for key, v in sorted(by_key.items())}
-        for family, by_key in sorted(durations.items())
-    }

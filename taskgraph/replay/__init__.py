@@ -8,13 +8,14 @@ One module a concept:
   (:class:`Overheads`, :class:`KernelWaits`, :class:`CostModel`, :class:`FixedCosts`);
 * :mod:`~taskgraph.replay.rebuild`: graphs rebuilt from a timeline and planned for
   another memory mode (:func:`plan_replay`);
-* :mod:`~taskgraph.replay.clock`: the simulated clock with processor sharing;
+* :mod:`~taskgraph.replay.clock`: the simulated clock with processor sharing and a CPU
+  task's slowdown curve;
 * :mod:`~taskgraph.replay.executor`: :class:`ReplayExecutor` and the model of one step.
 """
 
 from ..errors import MachineError
 from ..transfers import inserted_rows
-from .clock import SimClock, sharing_rate
+from .clock import SLOWDOWN_OTHERS, SimClock, sharing_rate, slowdown_key
 from .costs import WAKE_KINDS, CostModel, FixedCosts, KernelWaits, Overheads
 from .executor import ReplayExecutor
 from .machine import (
@@ -40,6 +41,7 @@ from .rebuild import (
 __all__ = [
     "MEMORY_MODES",
     "OLD_MEMORY_NAMES",
+    "SLOWDOWN_OTHERS",
     "SYNC_KINDS",
     "TASK_KINDS",
     "WAKE_KINDS",
@@ -62,5 +64,6 @@ __all__ = [
     "recorded_memory",
     "replay_memory",
     "sharing_rate",
+    "slowdown_key",
     "task_kind",
 ]

@@ -96,8 +96,9 @@ class CostModel(Protocol):
     overheads: Overheads
     link: Link | None
 
-    # Optional (read with ``getattr``; absent: :class:`KernelWaits` all zero):
-    # ``kernel_waits: KernelWaits``.
+    # Optional (read with ``getattr``; absent: :class:`KernelWaits` all zero, no curve):
+    # ``kernel_waits: KernelWaits``; ``cpu_slowdown: Mapping[str, float]`` (a CPU task's
+    # slowdown by what runs beside it, ``clock.slowdown_key`` -> s; see ``SimClock``).
 
     def work_s(self, task: str, kind: str, step: int) -> float | None:
         """A CPU task's compute time."""
@@ -129,6 +130,8 @@ class FixedCosts:
         overheads, link: as :class:`CostModel`.
         kernel_waits: how often a woken thread waits for a running kernel's end
             (:class:`KernelWaits`; default never).
+        cpu_slowdown: a CPU task's slowdown by what runs beside it (``SimClock``;
+            default none: processor sharing).
     """
 
     cpu: Mapping[str, float] = field(default_factory=dict)
@@ -139,6 +142,7 @@ class FixedCosts:
     link: Link | None = None
     default_dispatch_s: float = 0.0
     kernel_waits: KernelWaits = field(default_factory=KernelWaits)
+    cpu_slowdown: Mapping[str, float] = field(default_factory=dict)
 
     def work_s(self, task: str, kind: str, step: int) -> float | None:
         return self.cpu.get(task)

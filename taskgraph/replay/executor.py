@@ -34,6 +34,9 @@ task's work divided by ``cpu_speed``.
 one each, a device command ``device_host_threads``), everything busy progresses at
 ``min(1, host_cores / D)`` of its speed. This is what PoCL's CPU device does to the
 workers on a small machine; a GPU (``device_host_threads = 0``) takes no host core.
+A cost model with a ``cpu_slowdown`` curve (``profiles.costmodel.cpu_slowdown``) slows a
+CPU task instead by what runs beside it: a kernel taking host cores or not, 0, 1 or 2
+other busy CPU tasks (``SimClock``); what the curve lacks falls back to sharing.
 
 *Overheads* (:class:`Overheads`): the threads' wake-up latencies, the control thread's
 loop, the wait's return, the gaps between device commands and between steps, fitted from
@@ -205,7 +208,10 @@ class ReplayExecutor:
         return completed
 
     def _simulate(self, steps: int, first_step: int, stop: threading.Event | None) -> int:
-        self._clock = clock = SimClock(self.machine.host_cores, gil=self.machine.python_gil)
+        curve = getattr(self.costs, "cpu_slowdown", None)
+        self._clock = clock = SimClock(
+            self.machine.host_cores, gil=self.machine.python_gil, cpu_slowdown=curve
+        )
         self._state: StepState | None = None
         self._step_start = 0.0
         self._step_bounds: dict[int, tuple[float, float]] = {}
@@ -478,7 +484,7 @@ class ReplayExecutor:
             t0 = clock.now
             holds_cores = kind == "gpu_kernel" and demand > 0
             self._kernel_running = holds_cores
-            yield work(seconds, demand)
+            yield work(seconds, demand, "kernel" if holds_cores else "")
             self._kernel_running = False
             if holds_cores and self._kernel_waiters and not self._kernel_follows(t0):
                 for proc in self._kernel_waiters:  # the run of kernels ends: the cores free
@@ -536,7 +542,7 @@ class ReplayExecutor:
                 )
             last_step = state.step
             clock.release_gil(self._worker_procs[index])  # the kernel is nogil
-            yield work(self._cpu_seconds(name, state.step), 1)
+            yield work(self._cpu_seconds(name, state.step), 1, "cpu")
             yield GIL  # back in Python to return from the kernel
             t1 = last_end = clock.now
             self._worker_last[index] = (last_step, last_end)
