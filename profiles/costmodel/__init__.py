@@ -27,7 +27,6 @@ which the replay applies to CPU tasks in place of sharing.
 Times are seconds in the API, µs in the JSON (:meth:`FittedCosts.save`).
 """
 
-from .costs import FORMAT, QUANTILES, SYNC_PREFIXES, VARIABILITIES, VERSION, FittedCosts, TaskCost
 from .contention import (
     KERNEL_FREE_FRACTION,
     MIN_SPANS,
@@ -36,6 +35,7 @@ from .contention import (
     cpu_slowdown,
     curve_work,
 )
+from .costs import FORMAT, QUANTILES, SYNC_PREFIXES, VARIABILITIES, VERSION, FittedCosts, TaskCost
 from .fit import fit_costs, fit_link, task_kinds
 from .overheads import GIL_HANDOFF_NS
 

@@ -12,7 +12,6 @@ import numpy as np
 
 from taskgraph import GPU_LANE_NAME, QUEUE_LANE_NAME
 from taskgraph.replay import WAKE_KINDS, KernelWaits, Link, Overheads, label_bytes, sharing_rate
-from taskgraph.task import task_family
 
 from ..stats import default_skip_steps, measured_steps
 from ..timeline import Event, Timeline

@@ -139,13 +139,15 @@ class SimClock:
     def run(self) -> None:
         while self._timers or self._jobs:
             rates = self._rates()
-            t_job = min((j[0] / r for j, r in zip(self._jobs, rates)), default=math.inf)
+            t_job = min(
+                (j[0] / r for j, r in zip(self._jobs, rates, strict=True)), default=math.inf
+            )
             t_job += self.now
             t_timer = self._timers[0][0] if self._timers else math.inf
             t_next = min(t_job, t_timer)
             if self._jobs:
                 dt = t_next - self.now
-                for j, r in zip(self._jobs, rates):
+                for j, r in zip(self._jobs, rates, strict=True):
                     j[0] -= dt * r
                 done = [j for j in self._jobs if j[0] <= self.EPS]
                 if done:
