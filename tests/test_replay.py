@@ -518,7 +518,8 @@ def test_the_fit_finds_how_often_a_wake_up_waited_for_the_kernel(fraction):
     machine = Machine(cpu_workers=1, host_cores=2, device_host_threads=2)
     first = ReplayExecutor(machine, true, recorder)
     first.run(graph, steps=6, meta={"memory": "host", "graph": description})
-    fitted = fit_costs(recorder.timeline(), host_cores=2, device_host_threads=2)
+    # recorded under processor sharing: fitted under it (no slowdown curve)
+    fitted = fit_costs(recorder.timeline(), host_cores=2, device_host_threads=2, slowdown=False)
     assert fitted.kernel_waits.worker_start == fraction
     assert fitted.kernel_wake_ups["worker_start"] == {
         "waited": 5 * int(fraction),
@@ -530,6 +531,14 @@ def test_the_fit_finds_how_often_a_wake_up_waited_for_the_kernel(fraction):
     second = ReplayExecutor(machine, fitted, Recorder())
     second.run(graph, steps=6, meta={"memory": "host"})
     assert second.step_times_s[1:] == pytest.approx(first.step_times_s[1:], abs=1e-9)
+    # with the slowdown curve (the task alone beside a kernel or nothing: full speed) the
+    # task's work is its recorded span, and the replay gives the recording back as well
+    curved = fit_costs(recorder.timeline(), host_cores=2, device_host_threads=2)
+    assert curved.cpu_slowdown == {"throughout/0" if fraction == 0 else "none/0": 1.0}
+    assert curved.tasks["c"].median_us == pytest.approx(450 if fraction == 0 else 300, abs=1e-3)
+    third = ReplayExecutor(machine, curved, Recorder())
+    third.run(graph, steps=6, meta={"memory": "host"})
+    assert third.step_times_s[1:] == pytest.approx(first.step_times_s[1:], abs=1e-9)
 
 
 def test_cpu_contention_bins_each_cpu_span_by_the_kernels_and_threads_beside_it():

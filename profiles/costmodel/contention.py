@@ -34,8 +34,8 @@ def cpu_bins(
     skip_steps: int | None = None,
     busy_kinds: tuple[str, ...] = ("cpu", "dispatch"),
     host_kernels: bool = True,
-) -> list[tuple[str, str, float]]:
-    """``(task, "<kernel>/<others>", duration s)`` per CPU span of the measured steps
+) -> list[tuple[str, str, int]]:
+    """``(task, "<kernel>/<others>", duration ns)`` per CPU span of the measured steps
     (``skip_steps``: default ``profiles.default_skip_steps``). ``kernel`` is ``none``
     (device kernels overlapped less than :data:`KERNEL_FREE_FRACTION` of it),
     ``throughout`` (all but that fraction) or ``partly``; ``others`` is the time the other
@@ -74,7 +74,7 @@ def cpu_bins(
             ]
             share = _overlap(e.start_ns, e.end_ns, busy) / length
             others = min(SLOWDOWN_OTHERS, round(share))
-            out.append((e.task, f"{kernel}/{others}", length * 1e-9))
+            out.append((e.task, f"{kernel}/{others}", length))
     return out
 
 
@@ -86,8 +86,8 @@ def cpu_contention(
     against which to judge the fit's rules. Returns ``{family: {"<kernel>/<others>":
     {"n": spans, "median_us": median duration (µs)}}}``, families and keys sorted."""
     durations: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
-    for task, key, seconds in cpu_bins(timeline, skip_steps):
-        durations[task_family(task)][key].append(seconds * 1e6)
+    for task, key, ns in cpu_bins(timeline, skip_steps):
+        durations[task_family(task)][key].append(ns * 1e-3)
     return {
         family: {key: {"n": len(v), "median_us": _median(v)} for key, v in sorted(by_key.items())}
         for family, by_key in sorted(durations.items())
@@ -112,8 +112,8 @@ def cpu_slowdown(
     """
     spans = cpu_bins(timeline, skip_steps, busy_kinds=("cpu",), host_kernels=host_kernels)
     by_task: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
-    for task, key, seconds in spans:
-        by_task[task][key].append(seconds)
+    for task, key, ns in spans:
+        by_task[task][key].append(float(ns))
     alone_keys = (slowdown_key(True, 0), slowdown_key(False, 0))
     ratios: dict[str, list[float]] = defaultdict(list)
     for bins in by_task.values():
