@@ -196,22 +196,9 @@ def test_figure4_runs_on_the_device_it_is_given(tmp_path, device, capsys):
     for mode in summary["modes"]:
         assert Timeline.load(tmp_path / "named" / mode / "timeline.json").run.device == device.name
     # no small discs, but a placement may put the large-disc phases on the device
-    from sim_tasks.model.scene import scene_from_dict
+    from simscenes import large_only_scene
 
-    large_only = scene_from_dict(
-        {
-            "name": "large-only",
-            "gravity": [0.0, -9.81],
-            "box": {"width": 0.1, "height": 0.1},
-            "material": {"stiffness": 1000.0, "restitution": 0.5, "density": 1.0},
-            "small": {"radius": 0.001, "count": 0},
-            "large": {
-                "radii": [0.004, 0.006],
-                "positions": [[0.03, 0.03], [0.07, 0.05]],
-                "velocities": [[0.0, 0.0], [0.0, 0.0]],
-            },
-        }
-    )
+    large_only = large_only_scene()
     with pytest.raises(DeviceError, match="no-such-device"):
         figure4.run_figure4(
             large_only, tmp_path / "large", steps=3, placement="hand", device_name="no-such-device"

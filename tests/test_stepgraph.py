@@ -10,12 +10,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from simscenes import dense_scene, gas_scene
+from simscenes import dense_scene, gas_scene, large_only_scene
 
 from kernels import opencl as cl_kernels
 from sim_tasks.app.cli import main
 from sim_tasks.app.drawing import step_graph_text
-from sim_tasks.model.scene import load_scene, scene_from_dict
+from sim_tasks.model.scene import load_scene
 from sim_tasks.model.simulation import Simulation
 from sim_tasks.model.stepgraph import DeviceLayout, StepGraph
 from sim_tasks.studies.prediction import preset_names
@@ -118,19 +118,7 @@ def test_only_the_phases_a_scene_needs_are_built():
         "collide_ss",
         "integrate_small",
     ]
-    large_only = {
-        "name": "large-only",
-        "gravity": [0.0, -9.81],
-        "box": {"width": 0.1, "height": 0.1},
-        "material": {"stiffness": 1000.0, "restitution": 0.5, "density": 1.0},
-        "small": {"radius": 0.001, "count": 0},
-        "large": {
-            "radii": [0.004, 0.006],
-            "positions": [[0.03, 0.03], [0.07, 0.05]],
-            "velocities": [[0.0, 0.0], [0.0, 0.0]],
-        },
-    }
-    steps = StepGraph(scene_from_dict(large_only), 2)
+    steps = StepGraph(large_only_scene(), 2)
     assert steps.graph.names == ["guard", "collide_ll", "integrate_large"] and not steps.kernels
 
 
