@@ -42,8 +42,22 @@ def test_the_placement_section_measures_hand_and_chosen_against_the_reference(de
         for label in ("hand", "placed", "reference"):
             assert len(sec["blocks_ms"][label]) == TINY.paper_repeats
         assert sec["predicted_ms"]["hand"] > 0 and sec["candidates"]
+        for label in ("hand", "placed", "reference"):
+            assert len(sec["cpu_ms_per_step"][label]) == TINY.paper_repeats
+            assert all(v > 0 for v in sec["wall_ms_per_step"][label])
+        split = sec["work_and_packing"]
+        for name in (
+            "placed_cpu_per_reference",
+            "placed_cores_busy",
+            "reference_cores_busy",
+            "placed_packed_per_reference",
+        ):
+            fig = figs[f"paper.{mode}.{name}"]
+            assert fig["kind"] == "info" and fig["gate"] is None and fig["value"] >= 0
+        assert figs[f"paper.{mode}.placed_cores_busy"]["value"] == split["cores_busy"]
     target = results["targets"][-1]
     assert target["figure"] == "paper.shared.placed_step_per_reference"
     assert target["limit"] == TARGET_PLACED_RATIO and target["met"] in (True, False)
     text = format_results(results)
     assert "placement (pile, 2 worker(s))" in text and "chosen/hand" in text
+    assert "(mean steps) = CPU per step x" in text and "with every core busy" in text
