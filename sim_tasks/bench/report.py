@@ -11,7 +11,7 @@ from typing import Any
 from .environment import BUSY_CORES
 from .results import MACHINE_KEYS, Comparison
 from .sections.placement import format_placement
-from .sections.replay import REPLAY_PREDICTIONS
+from .sections.replay import format_replay
 
 #: Figures the comparison table always lists (besides every regression and improvement).
 HEADLINE_FIGURES = (
@@ -276,26 +276,7 @@ def format_results(results: dict[str, Any]) -> str:
                 f"{gas['steps']} steps): energy drift {gas['drift']:+.2e}, "
                 f"max deviation {gas['max_deviation']:.2e}"
             )
-    rp = results.get("replay")
-    if rp:
-        lines += [
-            "",
-            f"replay ({rp['particles'][0]} + {rp['particles'][1]} discs, {rp['rounds']} rounds "
-            f"of {rp['steps']} steps): each recording replayed on this-machine as another "
-            "run, predicted / measured median step (median of the rounds; within "
-            f"{rp['tolerance']:.0%}?):",
-        ]
-        for key, (source, target) in REPLAY_PREDICTIONS.items():
-            sec = rp[key]
-            measured = ", ".join(f"{x:.3f}" for x in rp["measured_ms"][key])
-            lines.append(
-                f"  {source + ' -> ' + target:<18} measured {measured}"
-                f"  predicted {', '.join(f'{x:.3f}' for x in rp['predicted_ms'][key])} ms"
-                f"  ratio {sec['predicted_over_measured']:.3f} "
-                f"({'within' if sec['within_tolerance'] else 'OUTSIDE'})"
-            )
-        if rp.get("link_source"):
-            lines.append(f"  copy-mode link: {rp['link_source']}")
+    lines += format_replay(results)
     load = results.get("load", {})
     if load:
         parts, busy = [], []
