@@ -163,6 +163,11 @@ def test_results_carry_machine_versions_commit_and_every_section(results, device
         assert len(ratios) == 2 and fig["value"] == pytest.approx(sum(ratios) / 2)  # median
         assert section[key]["within_tolerance"] == (abs(fig["value"] - 1) <= REPLAY_TOLERANCE)
     assert "15.8 GB/s" in results["replay"]["link_source"]  # a shared run fits no link
+    repeat = results["replay"]["repeat"]
+    for key in results["replay"]["runs_ms"]:  # each run measured again in its round
+        assert len(results["replay"]["repeat_ms"][key]) == len(repeat["ratios"][key]) == 2
+        assert figs[f"replay.{key}_repeat_over_first"]["kind"] == "info"
+    assert figs["replay.repeat_spread"]["value"] == repeat["spread"] >= 1
     targets = {t["figure"]: t for t in results["targets"]}
     assert targets["paper.shared.step_ms"]["limit"] == TARGET_STEP_MS
     assert targets["scaling.small_step_per_reference"]["limit"] == TARGET_SMALL_RATIO
