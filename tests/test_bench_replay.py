@@ -134,10 +134,8 @@ def test_each_round_runs_the_configurations_then_again_in_reverse(numbered_runs)
     for key, (source, target) in REPLAY_PREDICTIONS.items():
         assert section["measured_ms"][key] == section["runs_ms"][target]
         assert section["predicted_ms"][key] == [10 * x for x in section["runs_ms"][source]]
-        spread = section["repeat"]["spread_by_run"][target]
-        assert section[key]["target_repeat_spread"] == spread
         assert section[key]["within_repeat_spread"] == within_repeat_spread(
-            section[key]["predicted_over_measured"], spread
+            section[key]["predicted_over_measured"], section["repeat"]["spread"]
         )
     assert section["predicted_memory"]["copy3_to_shared1"] == "svm"
 
@@ -184,7 +182,7 @@ def test_report_lists_each_run_twice_and_the_spread_under_the_table():
         assert "(median 0.950, spread x1.173)" in line
     assert new[-1] == (
         "  same configuration measured twice in a round: typically x1.17 apart (median over "
-        "runs and rounds); predictions within their target's: 4 of 11"
+        "runs and rounds); predictions within that: 4 of 11"
     )
     text = format_results({"replay": fabricated_section()})
     assert "\n".join(lines) in text

@@ -12,9 +12,10 @@ run of each configuration is the one recorded, replayed and divided by; the seco
 measures the machine's own repeatability: its median step over the first's is the
 *repeat ratio* (:func:`repeat_ratios`), and ``exp(median |log r|)`` over the ratios is the
 *repeat spread* (:func:`repeat_spread`), the factor by which two measurements of one
-configuration, seconds apart, typically differ. A prediction whose miss is within its
-target's spread (:func:`within_repeat_spread`) is as close as a second measurement
-would be."""
+configuration, seconds apart, typically differ. A prediction whose miss is within the
+spread (:func:`within_repeat_spread`) is as close as a second measurement typically is.
+The spread pooled over every run and round is the yardstick: one run's own, a median of
+a few rounds, moves too much from one suite run to the next."""
 
 from __future__ import annotations
 
@@ -198,9 +199,8 @@ def bench_replay(config: SuiteConfig, device: Any, progress=None) -> tuple[dict,
             "ratios": ratios,
             "predicted_over_measured": ratio,
             "within_tolerance": bool(abs(ratio - 1.0) <= REPLAY_TOLERANCE),
-            # an extra judgement: as close as the target measured twice typically is
-            "target_repeat_spread": repeat["spread_by_run"][target],
-            "within_repeat_spread": within_repeat_spread(ratio, repeat["spread_by_run"][target]),
+            # an extra judgement: as close as one configuration measured twice typically is
+            "within_repeat_spread": within_repeat_spread(ratio, repeat["spread"]),
         }
         figures[f"replay.{key}_predicted_over_measured"] = figure(
             ratio,
@@ -276,7 +276,7 @@ def format_replay(results: dict[str, Any]) -> list[str]:
     lines.append(
         "  same configuration measured twice in a round: typically "
         f"x{_number(repeat['spread'], 2)} apart (median over runs and rounds); predictions "
-        f"within their target's: {sum(1 for j in judged if j)} of {len(judged)}"
+        f"within that: {sum(1 for j in judged if j)} of {len(judged)}"
     )
     return lines
 
