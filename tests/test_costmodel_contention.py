@@ -7,6 +7,7 @@ from profiles import Timeline
 from profiles.costmodel import FittedCosts, cpu_bins, cpu_slowdown, curve_work
 from profiles.timeline import Event
 from taskgraph import GPU_LANE_NAME, QUEUE_LANE_NAME
+from taskgraph.replay import Machine
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -122,3 +123,26 @@ def test_the_curve_is_saved_with_the_cost_model(tmp_path):
         "none/0": 1.0,
         "none/1": 1.8,
     }
+
+
+def test_the_fitted_curve_says_which_cores_it_describes(tmp_path):
+    curve = {"none/0": 1.0, "none/1": 1.8}
+    costs = FittedCosts(
+        tasks={}, cpu_slowdown=curve, recorded={"host_cores": 2, "device_host_threads": 2}
+    )
+    assert costs.slowdown_fitted_on == (2, 2)
+    assert FittedCosts.load(costs.save(tmp_path / "costs.json")).slowdown_fitted_on == (2, 2)
+    # a model saved before the fit noted them: unknown, the replay keeps the curve
+    assert FittedCosts(tasks={}, cpu_slowdown=curve).slowdown_fitted_on is None
+    here = Machine(name="here", host_cores=2, device_host_threads=2)
+    there = Machine(name="there", host_cores=8, device_host_threads=0)
+    assert costs.slowdown_note(curve, here) == "the recording's slowdown curve"
+    assert costs.slowdown_note({}, there) == (
+        "processor sharing: the slowdown curve was fitted on 2 host cores with 2 device "
+        "host threads, there has 8 and 0"
+    )
+    assert (
+        FittedCosts(tasks={})
+        .slowdown_note({}, there)
+        .startswith("processor sharing (the cost model has no slowdown curve)")
+    )

@@ -536,7 +536,10 @@ def test_hetsim_replay_writes_its_files(recordings, tmp_path):
     assert summary["predicted"]["memory"] == "copy"  # no zero-copy over PCIe
     assert summary["predicted"]["step_ms"]["median"] > 0
     assert summary["machine"]["name"] == "pcie2-x16"
-    assert Timeline.load(out / "timeline.json").run.predicted is True
+    predicted = Timeline.load(out / "timeline.json")
+    assert predicted.run.predicted is True
+    # a curve fitted on this machine's cores says nothing of pcie2-x16's four beside a GPU
+    assert predicted.run.replay["cpu_slowdown"].startswith("processor sharing")
     assert "PREDICTED" in (out / "report.html").read_text()
     args = parser.parse_args(["replay", str(path), "--machine", "nowhere", "--out", str(out)])
     with pytest.raises(MachineError, match="no machine 'nowhere'"):

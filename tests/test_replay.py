@@ -29,7 +29,13 @@ from taskgraph import (
     TaskGraph,
     plan_replay,
 )
-from taskgraph.replay import graph_from_description, label_bytes, recorded_memory, replay_memory
+from taskgraph.replay import (
+    graph_from_description,
+    label_bytes,
+    recorded_memory,
+    replay_memory,
+    slowdown_for,
+)
 from taskgraph.task import task_family
 
 pytestmark = pytest.mark.timeout(300)
@@ -249,6 +255,26 @@ def test_busy_threads_share_the_host_cores():
     assert ex.step_times_s[0] == pytest.approx(2 * MS, abs=1e-12)
     ex, _ = replay(g, costs, workers=1, host_cores=1, device_host_threads=0)  # a real GPU
     assert ex.step_times_s[0] == pytest.approx(2 * MS, abs=1e-12)
+
+
+def test_a_slowdown_curve_applies_only_on_the_cores_it_was_fitted_on():
+    g = graph_from_description(describe([("t0", "cpu", [], ["a"]), ("t1", "cpu", [], ["b"])]))
+    curve = {"none/0": 1.0, "none/1": 2.0}  # side by side, each at half speed
+    fitted = FixedCosts(cpu={"t0": 1 * MS, "t1": 1 * MS}, cpu_slowdown=curve)
+    fitted.slowdown_fitted_on = (2, 0)
+    # on the cores it was measured on: the curve
+    ex, _ = replay(g, fitted, workers=2, host_cores=2)
+    assert ex.cpu_slowdown == curve and ex.step_times_s[0] == pytest.approx(2 * MS, abs=1e-12)
+    assert slowdown_for(fitted, Machine(host_cores=2)) == curve
+    # eight cores, or a device taking host threads: the cores are shared by the rule
+    for machine in ({"host_cores": 8}, {"host_cores": 2, "device_host_threads": 2}):
+        ex, _ = replay(g, fitted, workers=2, **machine)
+        assert ex.cpu_slowdown == {} and ex.step_times_s[0] == pytest.approx(MS, abs=1e-12)
+    # a model that does not say where its curve comes from keeps it everywhere
+    anywhere = FixedCosts(cpu={"t0": 1 * MS, "t1": 1 * MS}, cpu_slowdown=curve)
+    ex, _ = replay(g, anywhere, workers=2, host_cores=8)
+    assert ex.cpu_slowdown == curve and ex.step_times_s[0] == pytest.approx(2 * MS, abs=1e-12)
+    assert slowdown_for(FixedCosts(), Machine(host_cores=2)) == {}
 
 
 def test_a_kernel_ending_while_the_control_thread_dispatches_waits_for_the_lock():

@@ -133,7 +133,8 @@ class FittedCosts:
             busy machine, stays so).
         cpu_slowdown: a CPU task's slowdown by what ran beside it
             (:func:`~profiles.costmodel.cpu_slowdown`; empty: processor sharing), which
-            the replay applies (``taskgraph.replay.SimClock``).
+            the replay applies (``taskgraph.replay.SimClock``) on a machine with the
+            recording's host cores and device host threads (:attr:`slowdown_fitted_on`).
         step_numbers: the measured steps of the recording, in order.
         overheads_by_step: per measured step, the overheads fitted from that step alone
             (field name -> s; fields with no sample in the step are left out).
@@ -155,6 +156,30 @@ class FittedCosts:
     overheads_by_step: list[dict[str, float]] = field(default_factory=list)
 
     # -- taskgraph.replay.CostModel --------------------------------------------------------
+    @property
+    def slowdown_fitted_on(self) -> tuple[int | None, int] | None:
+        """The host cores and device host threads of the recording :attr:`cpu_slowdown` was
+        fitted on (``recorded``), where the replay may use it
+        (``taskgraph.replay.slowdown_for``); None for a model saved without them."""
+        if "host_cores" not in self.recorded:
+            return None
+        return self.recorded["host_cores"], int(self.recorded.get("device_host_threads") or 0)
+
+    def slowdown_note(self, used: Mapping[str, float], machine: Any) -> str:
+        """How a replay on ``machine`` ran the CPU tasks, given the curve it ``used``
+        (``ReplayExecutor.cpu_slowdown``): under this model's slowdown curve, or sharing
+        the cores, and why."""
+        if used:
+            return "the recording's slowdown curve"
+        if not self.cpu_slowdown:
+            return "processor sharing (the cost model has no slowdown curve)"
+        cores, threads = self.slowdown_fitted_on or (None, 0)
+        return (
+            f"processor sharing: the slowdown curve was fitted on {cores} host cores with "
+            f"{threads} device host threads, {machine.name} has {machine.host_cores} and "
+            f"{machine.device_host_threads}"
+        )
+
     def _recorded_index(self, step: int) -> int:
         """The recorded step (an index into :attr:`step_numbers`) replayed step ``step``
         takes its costs from under ``steps`` variability."""

@@ -390,7 +390,11 @@ def replay_timeline(
     )
     executor.run(plan.graph, steps=len(timeline.steps) if steps is None else steps, meta=run_meta)
     out = recorder.timeline()
-    replayed = {**(out.run.replay or {}), "unmodelled": dict(executor.unmodelled)}
+    replayed = {
+        **(out.run.replay or {}),
+        "unmodelled": dict(executor.unmodelled),
+        "cpu_slowdown": costs.slowdown_note(executor.cpu_slowdown, machine),
+    }
     out.run = replace(out.run, replay=replayed)
     return out
 
@@ -482,6 +486,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     unmodelled = (predicted.run.replay or {}).get("unmodelled")
     if unmodelled:
         print(f"no recorded cost for: {', '.join(sorted(unmodelled))} (cost hints used)")
+    print(f"CPU tasks: {(predicted.run.replay or {}).get('cpu_slowdown', 'processor sharing')}")
     print(f"\nwrote {out / 'timeline.json'}, trace.json, report.html and summary.json")
     return 0
 

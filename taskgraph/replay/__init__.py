@@ -16,7 +16,7 @@ One module a concept:
 from ..errors import MachineError
 from ..transfers import inserted_rows
 from .clock import SLOWDOWN_OTHERS, SimClock, sharing_rate, slowdown_key
-from .costs import WAKE_KINDS, CostModel, FixedCosts, KernelWaits, Overheads
+from .costs import WAKE_KINDS, CostModel, FixedCosts, KernelWaits, Overheads, slowdown_for
 from .executor import ReplayExecutor
 from .machine import (
     MEMORY_MODES,
@@ -64,6 +64,7 @@ __all__ = [
     "recorded_memory",
     "replay_memory",
     "sharing_rate",
+    "slowdown_for",
     "slowdown_key",
     "task_kind",
 ]

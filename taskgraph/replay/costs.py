@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Protocol, cast, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 from .machine import Link
 
@@ -98,7 +98,9 @@ class CostModel(Protocol):
 
     # Optional (read with ``getattr``; absent: :class:`KernelWaits` all zero, no curve):
     # ``kernel_waits: KernelWaits``; ``cpu_slowdown: Mapping[str, float]`` (a CPU task's
-    # slowdown by what runs beside it, ``clock.slowdown_key`` -> s; see ``SimClock``).
+    # slowdown by what runs beside it, ``clock.slowdown_key`` -> s; see ``SimClock``);
+    # ``slowdown_fitted_on: tuple[int | None, int] | None`` (the host cores and device
+    # host threads of the machine the curve was measured on; see :func:`slowdown_for`).
 
     def work_s(self, task: str, kind: str, step: int) -> float | None:
         """A CPU task's compute time."""
@@ -117,6 +119,21 @@ class CostModel(Protocol):
         :attr:`overheads`)."""
 
 
+def slowdown_for(costs: Any, machine: Any) -> dict[str, float]:
+    """The CPU tasks' slowdown curve to replay ``costs`` with on ``machine`` (a
+    :class:`~taskgraph.replay.Machine`): the model's ``cpu_slowdown``, unless the model
+    says it was measured on other cores (``slowdown_fitted_on``, host cores and device
+    host threads, differs from the machine's): a curve measured on two cores shared with
+    the OpenCL device says nothing of eight cores beside a GPU, so there the cores are
+    shared by the rule (``SimClock``). Empty: no curve."""
+    curve = getattr(costs, "cpu_slowdown", None) or {}
+    fitted_on = getattr(costs, "slowdown_fitted_on", None)
+    if curve and fitted_on is not None:
+        if tuple(fitted_on) != (machine.host_cores, machine.device_host_threads):
+            return {}
+    return dict(curve)
+
+
 @dataclass
 class FixedCosts:
     """A cost model from plain tables, in seconds: for graphs built by hand and tests.
@@ -132,6 +149,8 @@ class FixedCosts:
             (:class:`KernelWaits`; default never).
         cpu_slowdown: a CPU task's slowdown by what runs beside it (``SimClock``;
             default none: processor sharing).
+        slowdown_fitted_on: the host cores and device host threads the curve describes
+            (:func:`slowdown_for`; default None: any machine).
     """
 
     cpu: Mapping[str, float] = field(default_factory=dict)
@@ -143,6 +162,7 @@ class FixedCosts:
     default_dispatch_s: float = 0.0
     kernel_waits: KernelWaits = field(default_factory=KernelWaits)
     cpu_slowdown: Mapping[str, float] = field(default_factory=dict)
+    slowdown_fitted_on: tuple[int | None, int] | None = None
 
     def work_s(self, task: str, kind: str, step: int) -> float | None:
         return self.cpu.get(task)

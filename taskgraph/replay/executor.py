@@ -36,7 +36,10 @@ one each, a device command ``device_host_threads``), everything busy progresses 
 workers on a small machine; a GPU (``device_host_threads = 0``) takes no host core.
 A cost model with a ``cpu_slowdown`` curve (``profiles.costmodel.cpu_slowdown``) slows a
 CPU task instead by what runs beside it: a kernel taking host cores or not, 0, 1 or 2
-other busy CPU tasks (``SimClock``); what the curve lacks falls back to sharing.
+other busy CPU tasks (``SimClock``); what the curve lacks falls back to sharing. The curve
+describes the cores it was measured on: a model that says where (``slowdown_fitted_on``:
+host cores and device host threads) uses it only on a machine with the same two, and
+shares the cores by the rule elsewhere (:func:`slowdown_for`).
 
 *Overheads* (:class:`Overheads`): the threads' wake-up latencies, the control thread's
 loop, the wait's return, the gaps between device commands and between steps, fitted from
@@ -90,7 +93,7 @@ from ..scheduler import (
     run_info,
 )
 from .clock import BLOCK, GIL, SimClock, delay, work
-from .costs import WAKE_KINDS, CostModel, KernelWaits, Overheads
+from .costs import WAKE_KINDS, CostModel, KernelWaits, Overheads, slowdown_for
 from .machine import Machine
 from .rebuild import Placeholder, task_kind
 
@@ -109,7 +112,8 @@ class ReplayExecutor:
 
     Attributes after :meth:`run`: ``step_times_s`` (each step's duration in s),
     ``durations`` (the last step's measured durations, as the threaded executor keeps
-    them), ``unmodelled`` (tasks the cost model had no figure for), ``steps_done``.
+    them), ``unmodelled`` (tasks the cost model had no figure for), ``steps_done``,
+    ``cpu_slowdown`` (the curve the CPU tasks ran under; empty: sharing).
     """
 
     name = "replay"
@@ -135,6 +139,7 @@ class ReplayExecutor:
         self.step_times_s: list[float] = []
         self.unmodelled: dict[str, str] = {}
         self.steps_done = 0
+        self.cpu_slowdown: dict[str, float] = {}
 
     def lanes(self) -> tuple[str, ...]:
         """The threaded executor's lane names for this worker count."""
@@ -208,7 +213,7 @@ class ReplayExecutor:
         return completed
 
     def _simulate(self, steps: int, first_step: int, stop: threading.Event | None) -> int:
-        curve = getattr(self.costs, "cpu_slowdown", None)
+        self.cpu_slowdown = curve = slowdown_for(self.costs, self.machine)
         self._clock = clock = SimClock(
             self.machine.host_cores, gil=self.machine.python_gil, cpu_slowdown=curve
         )

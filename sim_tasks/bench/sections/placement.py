@@ -22,6 +22,7 @@ schedule of it does better). All four are information, never gated."""
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 from profiles.stats import median
@@ -72,7 +73,7 @@ def bench_placement(config: SuiteConfig, device: Any, progress=None) -> tuple[di
         for _ in range(config.paper_repeats):
             for label, sim in sims.items():
                 times, use = with_use(
-                    lambda sim=sim: step_periods(sim, config.paper_steps), config.paper_steps
+                    partial(step_periods, sim, config.paper_steps), config.paper_steps
                 )
                 blocks[label].append(low(times))
                 medians[label].append(median(times))
