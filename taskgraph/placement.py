@@ -307,14 +307,19 @@ def calibrate(
 class PlacedCosts:
     """A replay cost model for every placement: a free task placed on a side asks the
     model ``models[(task, side)]`` (a fit of a run that had it on that side), every other
-    question goes to ``base`` (the pinned tasks, the overheads and the link)."""
+    question goes to ``base`` (the pinned tasks, the overheads, the link, the kernel
+    waits and the CPU tasks' slowdown curve)."""
 
     def __init__(self, base: CostModel, models: Mapping[tuple[str, str], CostModel]):
         self.base, self.models = base, dict(models)
         self.overheads = base.overheads
         self.link = base.link
-        # The fitted waits for a host-occupying kernel (the replay reads them if present).
+        # The fitted waits for a host-occupying kernel and the CPU tasks' slowdown curve
+        # (the replay reads them if present): a fit that took its CPU work out under a
+        # curve is replayed under it.
         self.kernel_waits = getattr(base, "kernel_waits", None)
+        self.cpu_slowdown = getattr(base, "cpu_slowdown", None) or {}
+        self.slowdown_fitted_on = getattr(base, "slowdown_fitted_on", None)
 
     def _model(self, task: str, kind: str) -> CostModel:
         return self.models.get((task, "cpu" if kind == "cpu" else "gpu"), self.base)

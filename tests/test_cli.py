@@ -402,3 +402,28 @@ def test_a_reader_that_goes_away_is_no_traceback(tmp_path):
     assert proc.wait(timeout=100) == 1
     assert "Traceback" not in stderr and "BrokenPipeError" not in stderr, stderr
     assert (tmp_path / "state.npz").exists()
+
+
+@pytest.mark.parametrize("workers", [None, 2])
+def test_run_placement_auto_is_calibrated_with_the_runs_workers_and_device(
+    monkeypatch, tmp_path, workers
+):
+    import sim_tasks.studies.placement as placement
+    from taskgraph import default_cpu_workers
+
+    seen = {}
+    real = placement.resolve_placement
+
+    def resolve(value, scene, mode, cpu_workers, phases="all", device=None):
+        seen.update(workers=cpu_workers, device=device)
+        return real(value, scene, mode, cpu_workers, phases=phases, device=device)
+
+    monkeypatch.setattr(placement, "resolve_placement", resolve)
+    args = ["run", "--scene", "pile", "--steps", "3", "--placement", "auto", "--no-progress"]
+    if workers:
+        args += ["--cpu-workers", str(workers)]
+    assert main([*args, "--out", str(tmp_path / "run")]) == 0
+    assert seen["workers"] == (workers or default_cpu_workers())
+    assert seen["device"] is not None
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["cpu_workers"] == seen["workers"]

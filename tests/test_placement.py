@@ -18,6 +18,7 @@ from taskgraph import (
 from taskgraph.observer import SpanKind
 from taskgraph.placement import (
     CostRecorder,
+    PlacedCosts,
     calibrate,
     choose,
     crossing_transfers,
@@ -273,3 +274,15 @@ def test_the_confirm_guard_keeps_the_start_when_the_gain_is_within_the_spread():
     assert narrow.chosen.placement == best and narrow.spread_s == pytest.approx(0.2e-3)
     assert "more than the spread" in narrow.reason
     assert choose(g, predict, start=start).spread_s is None
+
+
+def test_placed_costs_replay_under_the_base_models_slowdown_curve():
+    curve = {"none/0": 1.0, "none/1": 2.0}
+    base = FixedCosts(cpu={"t": 1e-3}, cpu_slowdown=curve, slowdown_fitted_on=(2, 0))
+    side = FixedCosts(cpu={"t": 5e-4})
+    placed = PlacedCosts(base, {("t", "cpu"): side})
+    assert placed.cpu_slowdown == curve and placed.slowdown_fitted_on == (2, 0)
+    assert placed.work_s("t", "cpu", 0) == 5e-4  # the side's own figure
+    # a base model without a curve: none, and the replay shares the cores
+    bare = PlacedCosts(FixedCosts(), {})
+    assert bare.cpu_slowdown == {} and bare.slowdown_fitted_on is None

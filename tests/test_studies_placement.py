@@ -1,4 +1,5 @@
-"""``sim_tasks.studies.placement``: the calibration's fitted costs without outlying steps."""
+"""``sim_tasks.studies.placement``: the calibration's fitted costs without outlying steps, and
+``hetsim place`` calibrating on the device and workers ``hetsim run`` runs with."""
 
 import numpy as np
 import pytest
@@ -90,3 +91,31 @@ def test_calibration_rounds_share_the_steps_and_run_the_warm_up_first():
     assert sum(round_steps(26, 4)) == 26
     with pytest.raises(ValueError, match="1 step and 1 round or more, got steps=0, rounds=3"):
         round_steps(0, 3)
+
+
+@pytest.mark.timeout(300)
+def test_hetsim_place_calibrates_as_hetsim_run_runs(monkeypatch, tmp_path):
+    import sim_tasks.studies.placement as placement
+    from sim_tasks.app.cli import main
+    from taskgraph import default_cpu_workers
+
+    seen = {}
+    real_open, real_calibrate = placement.open_run_device, placement.calibrate_scene
+
+    def open_device(pocl_threads=None, device_name=None):
+        seen["open"] = (pocl_threads, device_name)
+        seen["device"] = real_open(None, device_name)  # the cap in force: no warning
+        return seen["device"]
+
+    def calibrate(scene, mode, workers, **options):
+        seen["calibrated"] = (workers, options.get("device"))
+        return real_calibrate(scene, mode, workers, **options)
+
+    monkeypatch.setattr(placement, "open_run_device", open_device)
+    monkeypatch.setattr(placement, "calibrate_scene", calibrate)
+    args = ["place", "--scene", "pile", "--no-measure", "--pocl-threads", "2"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    assert seen["open"] == (2, None)
+    # the run's default workers, on the device the run opens
+    assert seen["calibrated"] == (default_cpu_workers(), seen["device"])
+    assert (tmp_path / "placement.json").exists()

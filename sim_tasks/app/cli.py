@@ -165,7 +165,19 @@ def add_place_parser(subparsers) -> argparse.ArgumentParser:
         "instead of this machine (nothing is measured then)",
     )
     place.add_argument("--mode", choices=["shared", "mapped", "svm", "copy"], default=None)
-    place.add_argument("--workers", type=_positive, default=None, help="CPU workers (default 2)")
+    place.add_argument(
+        "--workers",
+        type=_positive,
+        default=None,
+        help="CPU workers (default: as hetsim run, the cores less one, at least 1)",
+    )
+    place.add_argument(
+        "--pocl-threads",
+        type=_positive,
+        default=None,
+        help="PoCL's thread cap (default: as hetsim run, every core)",
+    )
+    place.add_argument("--device", default=None, help=DEVICE_HELP)
     place.add_argument("--pairs", type=_positive, default=3, help="measured pairs (default 3)")
     place.add_argument("--steps", type=_positive, default=12, help="steps per measured run")
     place.add_argument(

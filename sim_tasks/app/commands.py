@@ -33,9 +33,16 @@ def cmd_run(args) -> int:
         if args.cpu_workers is None:
             args.cpu_workers = chosen["cpu_workers"]
             check_memory(scene, args.cpu_workers, limit)
-    from ..studies.placement import resolve_placement
+    from taskgraph import default_cpu_workers
 
-    placement, choice = resolve_placement(args.placement, scene, args.mode, args.cpu_workers or 2)
+    from ..studies.placement import resolve_placement
+    from .runner import open_run_device
+
+    # An automatic placement is calibrated as the run will run: its workers, on its
+    # device with its PoCL thread cap.
+    device = open_run_device(args.pocl_threads, args.device) if args.placement == "auto" else None
+    workers = args.cpu_workers or default_cpu_workers()
+    placement, choice = resolve_placement(args.placement, scene, args.mode, workers, device=device)
     if choice is not None:
         print(f"placement: {choice.chosen.placement.label()} ({choice.reason})")
     with StopOnSignal(ignore_after=True) as interrupt:

@@ -41,6 +41,16 @@ def default_pocl_threads() -> int:
     return os.cpu_count() or 1
 
 
+def open_run_device(pocl_threads: int | None = None, device_name: str | None = None) -> Any:
+    """The OpenCL device a run uses, as :func:`run_scene` opens it: PoCL's CPU device capped
+    at ``pocl_threads`` threads (default :func:`default_pocl_threads`; the cap takes only
+    before PoCL first loads in the process), then ``taskgraph.open_device(device_name)``.
+    A placement calibrated on it (``--placement auto``, ``hetsim place``) is chosen for
+    the device the run then has."""
+    confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
+    return open_device(device_name, pocl_threads=None)
+
+
 def summarise(sim: Simulation, timeline: Timeline, steps: int, warmup: int) -> dict[str, Any]:
     """The ``summary.json`` of a run (keys documented in ``docs/simulation.md``): the
     timeline's run description, the step times of the ``steps`` steps of this run less
@@ -145,10 +155,13 @@ def run_scene(
         OutputError: ``out`` cannot take the results (raised before any compute).
     """
     out = prepare_out(out, force=force, resume=resume) if out is not None else None
-    confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
     # A placement may put large-disc phases on the device, so it needs one too.
     needs_device = scene.n_small or placement is not None
-    device = open_device(device_name, pocl_threads=None) if needs_device else None
+    if needs_device:
+        device = open_run_device(pocl_threads, device_name)
+    else:
+        confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
+        device = None
     sim = Simulation(scene, cpu_workers=cpu_workers, device=device, mode=mode, placement=placement)
     if resume is not None:
         step = sim.load_checkpoint(resume)

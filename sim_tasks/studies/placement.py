@@ -24,7 +24,7 @@ import numpy as np
 
 from profiles import Recorder
 from profiles.costmodel import QUANTILES, FittedCosts, TaskCost
-from taskgraph import Machine, Observers, Placement
+from taskgraph import Machine, Observers, Placement, default_cpu_workers
 from taskgraph.placement import (
     CALIBRATION_STEPS,
     Choice,
@@ -40,6 +40,7 @@ from taskgraph.replay import replay_memory
 from taskgraph.samples import OUTLIER_MADS, inlier_mask
 
 from ..app.outputs import write_json
+from ..app.runner import open_run_device
 from ..model.phases import PLACEABLE_PHASES, SMALL_PHASES
 from ..model.scene import Scene, load_scene
 from ..model.simulation import Simulation
@@ -262,12 +263,15 @@ def measure_pairs(
     placements: dict[str, Placement],
     pairs: int,
     steps: int,
+    device: Any = None,
 ) -> dict[str, list[float]]:
     """Median step (s) of each placement, ``pairs`` times interleaved, each a fresh
-    simulation run ``steps`` steps (the first dropped)."""
+    simulation run ``steps`` steps (the first dropped), on ``device`` (default: the
+    default device)."""
     out: dict[str, list[float]] = {k: [] for k in placements}
     sims = {
-        k: Simulation(scene, cpu_workers, mode=mode, placement=p) for k, p in placements.items()
+        k: Simulation(scene, cpu_workers, device, mode=mode, placement=p)
+        for k, p in placements.items()
     }
     for _ in range(pairs):
         for label, sim in sims.items():
@@ -297,8 +301,11 @@ def _table(choice: Choice) -> list[str]:
 def cmd_place(args: argparse.Namespace) -> int:
     """``hetsim place``: the search on this machine (or ``--machine``) and the link presets."""
     scene = load_scene(args.scene)
-    workers = args.workers or 2
-    cal = calibrate_scene(scene, args.mode, workers, phases=args.phases)
+    # Calibrated and measured as `hetsim run` runs: its default workers, its device
+    # with its PoCL thread cap.
+    workers = args.workers or default_cpu_workers()
+    device = open_run_device(args.pocl_threads, args.device)
+    cal = calibrate_scene(scene, args.mode, workers, device=device, phases=args.phases)
     machines: list[tuple[str, Machine]] = [
         ("this-machine", load_machine(args.machine or "this-machine"))
     ]
@@ -329,6 +336,7 @@ def cmd_place(args: argparse.Namespace) -> int:
             {"chosen": chosen_here, "hand": cal.hand},
             args.pairs,
             args.steps,
+            device=device,
         )
         ratios = [c / h for c, h in zip(pairs["chosen"], pairs["hand"], strict=True)]
         report["measured_s"] = pairs
@@ -348,16 +356,22 @@ def cmd_place(args: argparse.Namespace) -> int:
 
 
 def resolve_placement(
-    value: str | None, scene: Scene, mode: str | None, workers: int, phases: str = "all"
+    value: str | None,
+    scene: Scene,
+    mode: str | None,
+    workers: int,
+    phases: str = "all",
+    device: Any = None,
 ):
-    """``--placement``: None (the seed's pinned graph), ``hand``, ``auto`` (calibrate and
-    search on this machine now) or a placement file."""
+    """``--placement``: None (the seed's pinned graph), ``hand``, ``auto`` (calibrate on
+    ``device`` with ``workers`` workers, default the default device, and search on this
+    machine now) or a placement file."""
     if value is None:
         return None, None
     if value == "hand":
         return "hand", None
     if value == "auto":
-        cal = calibrate_scene(scene, mode, workers, phases=phases)
+        cal = calibrate_scene(scene, mode, workers, device=device, phases=phases)
         choice = search(cal, load_machine("this-machine"))
         return choice.chosen.placement, choice
     return Placement.load(value), None
