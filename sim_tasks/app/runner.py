@@ -41,13 +41,19 @@ def default_pocl_threads() -> int:
     return os.cpu_count() or 1
 
 
-def open_run_device(pocl_threads: int | None = None, device_name: str | None = None) -> Any:
-    """The OpenCL device a run uses, as :func:`run_scene` opens it: PoCL's CPU device capped
-    at ``pocl_threads`` threads (default :func:`default_pocl_threads`; the cap takes only
-    before PoCL first loads in the process), then ``taskgraph.open_device(device_name)``.
-    A placement calibrated on it (``--placement auto``, ``hetsim place``) is chosen for
-    the device the run then has."""
+def confine_run_pocl(pocl_threads: int | None = None) -> None:
+    """Cap PoCL's CPU device at ``pocl_threads`` threads, default
+    :func:`default_pocl_threads` (the cap takes only before PoCL first loads in the
+    process)."""
     confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
+
+
+def open_run_device(pocl_threads: int | None = None, device_name: str | None = None) -> Any:
+    """The OpenCL device a run uses, as :func:`run_scene` opens it: PoCL capped
+    (:func:`confine_run_pocl`), then ``taskgraph.open_device(device_name)``. A placement
+    calibrated on it (``--placement auto``, ``hetsim place``) is chosen for the device the
+    run then has."""
+    confine_run_pocl(pocl_threads)
     return open_device(device_name, pocl_threads=None)
 
 
@@ -155,13 +161,10 @@ def run_scene(
         OutputError: ``out`` cannot take the results (raised before any compute).
     """
     out = prepare_out(out, force=force, resume=resume) if out is not None else None
+    confine_run_pocl(pocl_threads)
     # A placement may put large-disc phases on the device, so it needs one too.
     needs_device = scene.n_small or placement is not None
-    if needs_device:
-        device = open_run_device(pocl_threads, device_name)
-    else:
-        confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
-        device = None
+    device = open_device(device_name, pocl_threads=None) if needs_device else None
     sim = Simulation(scene, cpu_workers=cpu_workers, device=device, mode=mode, placement=placement)
     if resume is not None:
         step = sim.load_checkpoint(resume)

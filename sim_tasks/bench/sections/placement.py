@@ -129,7 +129,7 @@ def bench_placement(config: SuiteConfig, device: Any, progress=None) -> tuple[di
             note="best placed block / best reference block (lower quartiles of their steps)",
         )
         figures[f"{p}.hand_step_per_reference"] = figure(hand_per_ref, "1", "info")
-        for key, name, note in (
+        for key, name, about in (
             ("cpu_per_reference", "placed_cpu_per_reference", "CPU time per step, all threads"),
             ("cores_busy", "placed_cores_busy", f"CPU time / (wall time x {cores} cores)"),
             ("reference_cores_busy", "reference_cores_busy", "the reference's, the same way"),
@@ -139,7 +139,7 @@ def bench_placement(config: SuiteConfig, device: Any, progress=None) -> tuple[di
                 f"the chosen step's CPU time over {cores} cores / the reference's mean step",
             ),
         ):
-            figures[f"{p}.{name}"] = figure(use_split[key], "1", "info", note=note)
+            figures[f"{p}.{name}"] = figure(use_split[key], "1", "info", note=about)
     return section, figures
 
 
