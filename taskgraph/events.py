@@ -93,6 +93,16 @@ def plain_events(events: list[Any]) -> list[Any]:
 _KIND_BY_COMMAND: dict[int, SpanKind | None] = {}
 
 
+def profile_times(event: Any) -> tuple[int, int]:
+    """A finished command's device start and end (ns, the device's clock), from its OpenCL
+    profiling information; raises for an event without it (a user event). Asked of the
+    event directly: ``event.profile.start`` costs about 15 times as much in pyopencl."""
+    import pyopencl as cl
+
+    info = cl.profiling_info
+    return event.get_profiling_info(info.START), event.get_profiling_info(info.END)
+
+
 def span_kind(event: Any) -> SpanKind | None:
     """The span kind of an OpenCL command: kernel, copy or map; None for a marker or
     barrier, which does no work of its own."""

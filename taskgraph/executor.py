@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 from .errors import GraphError
-from .events import span_kind
+from .events import profile_times, span_kind
 from .graph import TaskGraph
 from .memory import DataStore
 from .observer import Observer, as_observer
@@ -172,7 +172,7 @@ class DeviceExecutor:
         for item in events:
             label, ev = item if isinstance(item, tuple) else ("", item)
             try:
-                start, end = ev.profile.start, ev.profile.end
+                start, end = profile_times(ev)
             except Exception:  # a user event without profiling information
                 continue
             total += end - start

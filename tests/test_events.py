@@ -168,3 +168,19 @@ def test_a_cpu_task_may_return_anything(device):
     g.add_task("b", lambda ctx: object(), "cpu", reads=["y"])
     for ex in EXECUTORS.values():
         assert ex(device).run(g, zero_copy_store(device), steps=2) == 2
+
+
+def test_profile_times_are_the_events_profiling_start_and_end(device):
+    import pyopencl as cl
+
+    from taskgraph.events import profile_times
+
+    buf = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 1024)
+    event = cl.enqueue_fill_buffer(device.queue, buf, np.int32(0), 0, 1024)
+    event.wait()
+    start, end = profile_times(event)
+    assert (start, end) == (event.profile.start, event.profile.end) and end >= start
+    user = cl.UserEvent(device.context)
+    user.set_status(cl.command_execution_status.COMPLETE)
+    with pytest.raises(cl.Error):  # a user event has no profiling information
+        profile_times(user)
