@@ -171,13 +171,7 @@ def add_place_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="CPU workers (default: as hetsim run, the cores less one, at least 1)",
     )
-    place.add_argument(
-        "--pocl-threads",
-        type=_positive,
-        default=None,
-        help="PoCL's thread cap (default: as hetsim run, every core)",
-    )
-    place.add_argument("--device", default=None, help=DEVICE_HELP)
+    add_device_arguments(place)
     place.add_argument("--pairs", type=_positive, default=3, help="measured pairs (default 3)")
     place.add_argument("--steps", type=_positive, default=12, help="steps per measured run")
     place.add_argument(
@@ -186,6 +180,18 @@ def add_place_parser(subparsers) -> argparse.ArgumentParser:
     place.add_argument("--out", default=None, help="write placement.json and place.json here")
     add_phases_argument(place)
     return place
+
+
+def add_device_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--pocl-threads N`` and ``--device NAME``: the device a run opens
+    (``sim_tasks.app.runner.open_run_device``)."""
+    parser.add_argument(
+        "--pocl-threads",
+        type=_positive,
+        default=None,
+        help="thread cap of PoCL's CPU device (default: every core)",
+    )
+    parser.add_argument("--device", default=None, help=DEVICE_HELP)
 
 
 def add_phases_argument(parser: argparse.ArgumentParser) -> None:
@@ -286,13 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="CPU worker threads (default: cores - 1, at least 1)",
     )
-    run.add_argument(
-        "--pocl-threads",
-        type=_positive,
-        default=None,
-        help="thread cap of PoCL's CPU device (default: every core)",
-    )
-    run.add_argument("--device", default=None, help=DEVICE_HELP)
+    add_device_arguments(run)
     run.add_argument("--placement", default=None, metavar="hand|auto|FILE", help=PLACEMENT_HELP)
     run.add_argument("--out", default="out/run", help="output folder")
     run.add_argument(
@@ -356,8 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument(
         "--cpu-workers", type=_positive, default=3, help="CPU worker threads (the seed used three)"
     )
-    fig.add_argument("--pocl-threads", type=_positive, default=None)
-    fig.add_argument("--device", default=None, help=DEVICE_HELP)
+    add_device_arguments(fig)
     fig.add_argument("--step", default="median", help=STEP_HELP)
     fig.add_argument(
         "--repeat",

@@ -56,16 +56,14 @@ def run_suite(
     ``device`` defaults to :func:`taskgraph.open_device` with PoCL given every core (set
     before PoCL loads, as ``hetsim run`` does; a cap already in the environment is kept).
     """
-    from sim_tasks.app.runner import default_pocl_threads
-    from taskgraph import confine_pocl, open_device
+    from sim_tasks.app.runner import open_run_device
 
     chosen = list(SECTIONS if sections is None else sections)
     unknown = [s for s in chosen if s not in SECTION_FUNCTIONS]
     if unknown:
         raise ValueError(f"unknown section(s) {unknown}; the sections are {list(SECTIONS)}")
     if device is None:
-        confine_pocl(default_pocl_threads())
-        device = open_device(pocl_threads=None)
+        device = open_run_device()
     t0 = time.perf_counter()
     results = results_header(config.name, dataclasses.asdict(config), chosen)
     figures: dict[str, Any] = {}

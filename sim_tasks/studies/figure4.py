@@ -33,10 +33,10 @@ from profiles import (
 from profiles.recorder import DEFAULT_KEEP_FIRST, DEFAULT_KEEP_LAST
 from profiles.report.compare import comparison_table, ratio_of_medians, ratio_text, step_ms
 from profiles.report.styles import fmt
-from taskgraph import DeviceError, GraphError, Placement, confine_pocl, open_device
+from taskgraph import DeviceError, GraphError, Placement, open_device
 
 from ..app.outputs import write_json
-from ..app.runner import default_pocl_threads, run_scene
+from ..app.runner import confine_run_pocl, run_scene
 from ..errors import OptionError
 from ..model.scene import Scene
 
@@ -168,7 +168,7 @@ def run_figure4(
     check_step(step, steps)
     # PoCL reads its thread cap once, when it loads: confine it as the runs will
     # (run_scene) before this first device use.
-    confine_pocl(pocl_threads if pocl_threads is not None else default_pocl_threads())
+    confine_run_pocl(pocl_threads)
     # A placement may put the large-disc phases on the device: one is opened for it too.
     device = open_device(device_name) if scene.n_small or placement is not None else None
     if device is not None and not device.zero_copy:

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
+from profiles.stats import median
 from taskgraph import AfterStep
 
 from ..config import SuiteConfig
@@ -65,8 +66,6 @@ def work_and_packing(
     kept every core busy, its CPU per step over ``cores``, over the reference's mean step
     (no schedule of that work does better while the reference runs as it did).
     Raises ``ValueError`` for no rounds or lists of different lengths."""
-    from profiles.stats import median
-
     if not blocks or len(blocks) != len(reference):
         raise ValueError(
             f"work_and_packing needs one reference block per block, got {len(blocks)} "
