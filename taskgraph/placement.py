@@ -55,10 +55,9 @@ from .task import SIDES, Affinity
 
 #: Steps each calibration placement runs. The first is warm-up (numba compiles, kernels
 #: are built and bound, buffers first mapped) and dropped; the other 24 give each task 24
-#: samples per side (StarPU asks 10 per task and processor). On the loaded 2-core
-#: development machine the paper scene's predicted hand step varied between calibrations
-#: with a coefficient of variation of 0.14-0.41 from 3 or 12 measured steps, 0.03-0.08
-#: from 24 and 0.06 from 48 (docs/simulation.md, "Placement"), at 0.5 s a side for 24.
+#: samples per side (StarPU asks 10 per task and processor). Fewer let the choice move
+#: with the machine's load; more no longer steadied it (the measured spreads of the
+#: predicted step by sample count: docs/simulation.md, "Placement").
 CALIBRATION_STEPS = 25
 #: How much faster (a fraction of its step) a placement must be predicted than the start
 #: placement to replace it: below this the difference is within the replay's error.
@@ -314,12 +313,14 @@ class PlacedCosts:
         self.base, self.models = base, dict(models)
         self.overheads = base.overheads
         self.link = base.link
-        # The fitted waits for a host-occupying kernel and the CPU tasks' slowdown curve
-        # (the replay reads them if present): a fit that took its CPU work out under a
-        # curve is replayed under it.
-        self.kernel_waits = getattr(base, "kernel_waits", None)
-        self.cpu_slowdown = getattr(base, "cpu_slowdown", None) or {}
-        self.slowdown_fitted_on = getattr(base, "slowdown_fitted_on", None)
+
+    def __getattr__(self, name: str) -> Any:
+        # The optional parts of a cost model the replay reads with getattr (the kernel
+        # waits, the CPU tasks' slowdown curve and where it was fitted) are the base's: a
+        # fit that took its CPU work out under a curve is replayed under it.
+        if name == "base":  # not set yet (copying, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.base, name)
 
     def _model(self, task: str, kind: str) -> CostModel:
         return self.models.get((task, "cpu" if kind == "cpu" else "gpu"), self.base)

@@ -12,7 +12,7 @@ from sim_tasks.app.graphpage import (
     write_graph_picture,
     write_step_graph_picture,
 )
-from sim_tasks.model.scene import SCENE_DIR, load_scene
+from sim_tasks.model.scene import load_scene
 from taskgraph import TaskGraph
 
 pytestmark = pytest.mark.timeout(300)
@@ -139,9 +139,9 @@ def test_mode_shared_asks_no_device_for_a_graph_without_device_tasks(monkeypatch
         raise DeviceError("no OpenCL platform")
 
     monkeypatch.setattr("sim_tasks.app.drawing.open_device", no_device)
-    toml = (SCENE_DIR / "pile.toml").read_text().replace("count = 120", "count = 0")
-    (tmp_path / "large_only.toml").write_text(toml)
-    scene = load_scene(tmp_path / "large_only.toml")  # large discs only: CPU tasks alone
+    from simscenes import large_only_scene
+
+    scene = large_only_scene()  # large discs only: CPU tasks alone
     shared = write_step_graph_picture(scene, 2, "svg", "shared", tmp_path / "shared.svg")
     mapped = write_step_graph_picture(scene, 2, "svg", "mapped", tmp_path / "mapped.svg")
     assert shared.read_text() == mapped.read_text().replace("mapped memory", "shared memory")

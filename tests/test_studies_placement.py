@@ -3,13 +3,12 @@
 
 import numpy as np
 import pytest
+from test_placement import CLEAN_US
 
 from profiles.costmodel import QUANTILES, FittedCosts, TaskCost
 from sim_tasks.studies.placement import without_outliers
 
 pytestmark = pytest.mark.timeout(60)
-
-CLEAN_US = [100.0, 103.0, 98.0, 101.0, 99.0, 102.0, 97.0, 100.5]
 
 
 def quantiles(values):

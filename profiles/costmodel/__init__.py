@@ -35,7 +35,16 @@ from .contention import (
     cpu_slowdown,
     curve_work,
 )
-from .costs import FORMAT, QUANTILES, SYNC_PREFIXES, VARIABILITIES, VERSION, FittedCosts, TaskCost
+from .costs import (
+    FORMAT,
+    QUANTILES,
+    SYNC_PREFIXES,
+    VARIABILITIES,
+    VERSION,
+    FittedCosts,
+    TaskCost,
+    quantiles_of,
+)
 from .fit import fit_costs, fit_link, task_kinds
 from .overheads import GIL_HANDOFF_NS
 
@@ -56,5 +65,6 @@ __all__ = [
     "curve_work",
     "fit_costs",
     "fit_link",
+    "quantiles_of",
     "task_kinds",
 ]

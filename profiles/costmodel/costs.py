@@ -548,7 +548,8 @@ def _mean_cost(costs: list[TaskCost]) -> TaskCost:
 
 
 # -- fitting ------------------------------------------------------------------------------
-def _quantiles(values: list[float]) -> list[float]:
+def quantiles_of(values: list[float]) -> list[float]:
+    """The :data:`QUANTILES` percentiles of ``values``: a ``TaskCost``'s spread."""
     return [float(v) for v in np.percentile(np.asarray(values, dtype=float), QUANTILES)]
 
 

@@ -23,8 +23,8 @@ from .costs import (
     FittedCosts,
     TaskCost,
     _median,
-    _quantiles,
     _sync_group,
+    quantiles_of,
 )
 from .overheads import (
     _LATENCY_OVERHEADS,
@@ -296,10 +296,10 @@ def fit_costs(
             continue
         tasks[name] = TaskCost(
             kind=kind,
-            work_us=_quantiles([v * 1e6 for v in work[name]])
+            work_us=quantiles_of([v * 1e6 for v in work[name]])
             if work.get(name)
             else [0.0] * len(QUANTILES),
-            dispatch_us=_quantiles([v * 1e6 for v in dispatch[name]])
+            dispatch_us=quantiles_of([v * 1e6 for v in dispatch[name]])
             if dispatch.get(name)
             else None,
             commands=_median_commands(commands.get(name, [])),

@@ -71,12 +71,15 @@ def _step_figures(
     timelines: Sequence[tuple[str, Timeline]],
     panels: Sequence[Panel],
     extent_ms: float | None,
+    p90s: Sequence[dict[str, float]] | None = None,
 ) -> dict[str, dict]:
     """Per kept step number of any timeline, the timelines figure with every timeline
-    at that step (its own shown step where it did not keep it)."""
+    at that step (its own shown step where it did not keep it). ``p90s``: each panel's
+    :func:`~profiles.report.panels.p90_by_task`, when the caller has them."""
     numbers = sorted({s for _, tl in timelines for s, _, _ in tl.steps})
     kept = [{s for s, _, _ in p.timeline.steps} for p in panels]
-    p90s = [p90_by_task(p.timeline) for p in panels]  # once per timeline, not per step
+    if p90s is None:
+        p90s = [p90_by_task(p.timeline) for p in panels]  # once per timeline, not per step
     out = {}
     for n in numbers:
         chosen = [p.at(n) if n in k else p for p, k in zip(panels, kept, strict=True)]
@@ -119,8 +122,9 @@ def write_report(
         else "hetsim timelines"
     )
     panels = make_panels(timelines, step, follows)
-    figure = figure_dict(panels, extent_ms)
-    step_figs = _step_figures(timelines, panels, extent_ms)
+    p90s = [p90_by_task(p.timeline) for p in panels]  # once per timeline, not per figure
+    figure = figure_dict(panels, extent_ms, p90s)
+    step_figs = _step_figures(timelines, panels, extent_ms, p90s)
     summary_rows = []
     for p in panels:
         times, steps, _ = step_times(p.timeline)

@@ -57,6 +57,12 @@ def open_run_device(pocl_threads: int | None = None, device_name: str | None = N
     return open_device(device_name, pocl_threads=None)
 
 
+def needs_device(scene: Scene, placement: Any) -> bool:
+    """Whether a run of ``scene`` opens a device: for its small discs, or for a placement,
+    which may put large-disc phases on the device."""
+    return bool(scene.n_small) or placement is not None
+
+
 def summarise(sim: Simulation, timeline: Timeline, steps: int, warmup: int) -> dict[str, Any]:
     """The ``summary.json`` of a run (keys documented in ``docs/simulation.md``): the
     timeline's run description, the step times of the ``steps`` steps of this run less
@@ -162,9 +168,7 @@ def run_scene(
     """
     out = prepare_out(out, force=force, resume=resume) if out is not None else None
     confine_run_pocl(pocl_threads)
-    # A placement may put large-disc phases on the device, so it needs one too.
-    needs_device = scene.n_small or placement is not None
-    device = open_device(device_name, pocl_threads=None) if needs_device else None
+    device = open_device(device_name, pocl_threads=None) if needs_device(scene, placement) else None
     sim = Simulation(scene, cpu_workers=cpu_workers, device=device, mode=mode, placement=placement)
     if resume is not None:
         step = sim.load_checkpoint(resume)

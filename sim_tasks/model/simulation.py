@@ -151,8 +151,6 @@ class Simulation:
         # The grid build's and the guard reduction's shape (kernels.opencl.shape_for):
         # serial chunks on a CPU device, atomics and work-groups on a GPU.
         self.layout = steps.layout
-        self.shape = steps.layout.shape
-        self.group, self.compute_units = steps.layout.group, steps.layout.compute_units
         self.cell, self.grid_w, self.grid_h = steps.cell, steps.grid_w, steps.grid_h
         self.n_cells, self.scan_parts = steps.n_cells, steps.scan_parts
         self.grid_rows = steps.grid_rows
@@ -186,6 +184,11 @@ class Simulation:
         self.graph = placement.apply(self.bound_graph)
         self.placement = placement
         self.placements.append((self.steps_done, placement.as_dict()))
+
+    @property
+    def shape(self) -> str:
+        """The grid build's shape, ``chunks`` or ``blocks`` (:attr:`layout`)."""
+        return self.layout.shape
 
     # -- data ----------------------------------------------------------------------
     def _initial_data(self) -> DataStore:

@@ -190,7 +190,7 @@ class StepGraph:
             "perm": ((n,), i32),
             "zkeys": ((n,), u32),
             "cell_of": ((n,), i32),
-            **self._grid_scratch(),
+            **grid_scratch(self.layout, n, self.n_cells, self.grid_rows),
             "cell_start": ((self.n_cells + 1,), i32),
             "scan_sum": ((self.scan_parts,), i32),  # per scanned range or block
             "sorted_idx": ((n,), i32),
@@ -220,10 +220,6 @@ class StepGraph:
             )
         fills = {"nearest_s": far, "nearest_min": far}
         return {k: HandleSpec(shape, dt, fills.get(k, 0.0)) for k, (shape, dt) in shapes.items()}
-
-    def _grid_scratch(self) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-        """The grid build's scratch handles (:func:`~sim_tasks.model.layout.grid_scratch`)."""
-        return grid_scratch(self.layout, self.scene.n_small, self.n_cells, self.grid_rows)
 
     def describe(self) -> dict[str, Any]:
         """The graph as ``taskgraph.scheduler.describe_graph`` writes it into a timeline,

@@ -36,7 +36,7 @@ from profiles.report.styles import fmt
 from taskgraph import DeviceError, GraphError, Placement, open_device
 
 from ..app.outputs import write_json
-from ..app.runner import confine_run_pocl, run_scene
+from ..app.runner import confine_run_pocl, needs_device, run_scene
 from ..errors import OptionError
 from ..model.scene import Scene
 
@@ -169,8 +169,7 @@ def run_figure4(
     # PoCL reads its thread cap once, when it loads: confine it as the runs will
     # (run_scene) before this first device use.
     confine_run_pocl(pocl_threads)
-    # A placement may put the large-disc phases on the device: one is opened for it too.
-    device = open_device(device_name) if scene.n_small or placement is not None else None
+    device = open_device(device_name) if needs_device(scene, placement) else None
     if device is not None and not device.zero_copy:
         raise DeviceError(
             f"figure4 compares zero-copy shared memory with copies, and {device.name} has "

@@ -20,10 +20,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from profiles import Recorder
-from profiles.costmodel import QUANTILES, FittedCosts, TaskCost
+from profiles.costmodel import QUANTILES, FittedCosts, TaskCost, quantiles_of
 from taskgraph import Machine, Observers, Placement, default_cpu_workers
 from taskgraph.placement import (
     CALIBRATION_STEPS,
@@ -59,10 +57,6 @@ CALIBRATION_ROUNDS = 3
 CONFIRM_DRAWS = 8
 
 
-def _quantiles(values: list[float]) -> list[float]:
-    return [float(v) for v in np.percentile(np.asarray(values, dtype=float), QUANTILES)]
-
-
 def _without_outlying(
     quantiles: list[float], by_step: list[float | None], mads: float
 ) -> tuple[list[float], list[float | None]]:
@@ -76,7 +70,7 @@ def _without_outlying(
     for (i, _), keep in zip(present, mask, strict=True):
         if not keep:
             out[i] = None
-    return _quantiles([v for v in out if v is not None]), out
+    return quantiles_of([v for v in out if v is not None]), out
 
 
 def without_outliers(fitted: FittedCosts, mads: float = OUTLIER_MADS) -> FittedCosts:
@@ -157,10 +151,10 @@ def round_steps(steps: int, rounds: int) -> list[int]:
         raise ValueError(
             f"calibration needs 1 step and 1 round or more, got steps={steps}, rounds={rounds}"
         )
-    measured, warm = max(steps - 1, 0), min(steps, 1)
+    measured = steps - 1
     rounds = max(1, min(rounds, measured))
     share = [measured // rounds + (1 if i < measured % rounds else 0) for i in range(rounds)]
-    share[0] += warm
+    share[0] += 1  # the warm-up step
     return share
 
 
